@@ -1,0 +1,179 @@
+"""The Bench port: what the engine needs of a test bed, and nothing more.
+
+One protocol, many adapters (``simulated.py`` over ``sim/``, ``canbus/`` over python-can). The
+engine only ever talks to this protocol; ``tests/contract/`` runs one suite against every adapter.
+
+Time is the bench's: ``read(duration_s)`` returns the samples covering the next ``duration_s`` of
+bench time. A simulated bench computes them (as fast as it can, or paced); a hardware bench waits
+for them. Nothing above the port sleeps or reads the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+DecouplingMode = Literal["none", "p12", "full"]
+
+#: Measured channels every bench delivers, with their units in their names (DESIGN.md).
+CHANNELS: tuple[str, ...] = (
+    "speed_rpm",
+    "torque_nm",
+    "drive_torque_cmd_nm",
+    "speed_cmd_rpm",
+    "dc_voltage_v",
+    "dc_current_a",
+    "winding_temp_c",
+    "housing_temp_c",
+)
+
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+
+class Ratings(BaseModel):
+    """The bench envelope. Sequences are validated against it before anything moves."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    max_torque_nm: float = Field(52.0, gt=0, description="peak drive torque, both directions")
+    max_speed_rpm: float = Field(2000.0, gt=0, description="peak shaft speed, both directions")
+    max_power_w: float = Field(11000.0, gt=0, description="peak mechanical power |T * omega|")
+    max_winding_temp_c: float = Field(155.0, gt=0, description="winding temperature alarm limit")
+    max_housing_temp_c: float = Field(100.0, gt=0, description="housing temperature alarm limit")
+
+
+class BenchError(Exception):
+    """Base of everything a bench adapter raises."""
+
+
+class BenchFault(BenchError):
+    """The bench reports (or the adapter detected) a condition that requires a safe stop.
+
+    ``limit`` names the check (for example ``stale_data``, ``bus_off``, ``drive_fault``),
+    ``value`` what was seen and ``t_s`` the bench time at which it was seen.
+    """
+
+    def __init__(self, limit: str, message: str, *, value: float | None = None,
+                 t_s: float | None = None) -> None:
+        super().__init__(message)
+        self.limit = limit
+        self.value = value
+        self.t_s = t_s
+
+
+class StaleData(BenchFault):
+    """A required measurement stopped arriving (or never arrived)."""
+
+    def __init__(self, message: str, *, value: float | None = None,
+                 t_s: float | None = None) -> None:
+        super().__init__("stale_data", message, value=value, t_s=t_s)
+
+
+class BenchClosed(BenchError):
+    """The bench was used after ``close()``."""
+
+
+@dataclass(frozen=True)
+class Commands:
+    """Setpoints the bench is asked to follow. Ramps are executed by the bench, per sample."""
+
+    drive_torque_nm: float = 0.0
+    speed_rpm: float = 0.0
+    torque_ramp_nm_per_s: float | None = None  # None: step
+    speed_ramp_rpm_per_s: float | None = None  # None: step
+    decoupling: DecouplingMode = "none"
+    enabled: bool = False
+
+
+@dataclass(frozen=True)
+class SampleBlock:
+    """Samples covering one span of bench time: ``t_s`` and one float64 array per channel."""
+
+    t_s: NDArray[np.float64]
+    channels: Mapping[str, NDArray[np.float64]]
+    #: Noise-free values where the bench knows them (the simulator); empty on hardware.
+    truth: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def __getitem__(self, channel: str) -> NDArray[np.float64]:
+        return self.channels[channel]
+
+    @property
+    def t_end_s(self) -> float:
+        return float(self.t_s[-1]) if len(self) else math.nan
+
+    @staticmethod
+    def concat(blocks: list[SampleBlock]) -> SampleBlock:
+        """Join consecutive blocks (channels present in every block)."""
+        blocks = [b for b in blocks if len(b)]
+        if not blocks:
+            return SampleBlock(np.empty(0), {})
+        names = set(blocks[0].channels).intersection(*(b.channels for b in blocks[1:]))
+        truth_names = set(blocks[0].truth).intersection(*(b.truth for b in blocks[1:]))
+        return SampleBlock(
+            np.concatenate([b.t_s for b in blocks]),
+            {n: np.concatenate([b.channels[n] for b in blocks]) for n in sorted(names)},
+            {n: np.concatenate([b.truth[n] for b in blocks]) for n in sorted(truth_names)},
+        )
+
+
+@runtime_checkable
+class Bench(Protocol):
+    """A test bed: a torque-controlled drive motor against a speed-controlled dynamometer.
+
+    Contract (checked by ``tests/contract/``):
+
+    * context manager; ``close()`` is idempotent and calls ``safe_stop()`` first;
+    * ``set_commands`` only stores setpoints (clamped to the ratings is the adapter's duty on
+      hardware; the engine validates before); they take effect from the next sample read;
+    * ``read(duration_s)`` returns a block whose ``t_s`` continues the previous block's without
+      gap or overlap, covering ``duration_s`` of bench time (a hardware bench may return fewer
+      samples; it raises ``StaleData`` when required data is missing);
+    * ``safe_stop()`` is idempotent and never raises: drive torque ramps to zero, then speed ramps
+      to zero, then the drives are disabled;
+    * ``time_s`` is the bench time of the last sample read.
+    """
+
+    name: str
+
+    @property
+    def ratings(self) -> Ratings: ...
+
+    @property
+    def time_s(self) -> float: ...
+
+    @property
+    def commands(self) -> Commands: ...
+
+    def set_commands(
+        self,
+        *,
+        drive_torque_nm: float | None = None,
+        speed_rpm: float | None = None,
+        torque_ramp_nm_per_s: float | None = None,
+        speed_ramp_rpm_per_s: float | None = None,
+        decoupling: DecouplingMode | None = None,
+        enabled: bool | None = None,
+    ) -> None: ...
+
+    def read(self, duration_s: float) -> SampleBlock: ...
+
+    def safe_stop(self) -> None: ...
+
+    def snapshot(self) -> dict[str, object]:
+        """What this bench is (kind, ratings, parameters or profile), stored with each run."""
+        ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Bench: ...
+
+    def __exit__(self, *exc: object) -> None: ...
