@@ -1,0 +1,127 @@
+"""Engine and session factory from a database URL.
+
+SQLite (the default: a file, nothing to install) gets WAL journaling, foreign keys and a busy
+timeout on every connection; PostgreSQL is reached through psycopg 3
+(``postgresql+psycopg://user@host:5432/db``). ``connect()`` proves the database answers and turns
+every failure to reach it into one ``DatabaseUnavailable`` with a message a user can act on.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, OperationalError
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.store.errors import DatabaseUnavailable
+
+log = logging.getLogger(__name__)
+
+#: how long a SQLite connection waits for another writer before giving up
+SQLITE_BUSY_TIMEOUT_MS = 10_000
+DEFAULT_SQLITE_URL = "sqlite:///drivebench.sqlite3"
+
+
+def _json_serializer(value: Any) -> str:
+    # NaN/Infinity are not JSON (PostgreSQL refuses them); the repository maps them to null
+    # before they get here, so one reaching this point is a bug that must not be stored silently.
+    return json.dumps(value, allow_nan=False, separators=(",", ":"))
+
+
+def safe_url(url: str) -> str:
+    """The URL with any password hidden, for messages and logs."""
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        return "<unparseable database URL>"
+
+
+def is_sqlite(url_or_engine: str | Engine) -> bool:
+    if isinstance(url_or_engine, Engine):
+        return url_or_engine.dialect.name == "sqlite"
+    return make_url(url_or_engine).get_backend_name() == "sqlite"
+
+
+def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+    cursor = dbapi_connection.cursor()
+    try:
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA synchronous=NORMAL")  # durable at each commit under WAL
+    finally:
+        cursor.close()
+
+
+def make_engine(url: str, *, echo: bool = False) -> Engine:
+    """An Engine for ``url`` with the per-connection settings this project relies on.
+
+    Does not connect; ``connect()`` does (and checks).
+    """
+    try:
+        parsed = make_url(url)
+    except ArgumentError as exc:
+        raise DatabaseUnavailable(
+            "<unparseable database URL>", f"not a database URL ({exc})"
+        ) from exc
+    kwargs: dict[str, Any] = {"echo": echo, "json_serializer": _json_serializer}
+    backend = parsed.get_backend_name()
+    if backend == "sqlite":
+        if parsed.database in (None, "", ":memory:"):
+            raise DatabaseUnavailable(
+                safe_url(url),
+                "an in-memory SQLite database cannot be shared by the API and the worker; "
+                "give a file, for example sqlite:///drivebench.sqlite3",
+            )
+        kwargs["connect_args"] = {
+            "check_same_thread": False,
+            "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000,
+        }
+    elif backend == "postgresql":
+        if parsed.get_driver_name() != "psycopg":
+            raise DatabaseUnavailable(
+                safe_url(url),
+                f"PostgreSQL driver {parsed.get_driver_name()!r} is not supported; "
+                "use postgresql+psycopg://user@host:5432/dbname",
+            )
+        kwargs["pool_pre_ping"] = True
+        kwargs["connect_args"] = {"connect_timeout": 5}
+    else:
+        raise DatabaseUnavailable(
+            safe_url(url),
+            f"database backend {backend!r} is not supported; use sqlite:///FILE or "
+            "postgresql+psycopg://user@host:5432/dbname",
+        )
+    engine = create_engine(parsed, **kwargs)
+    if backend == "sqlite":
+        event.listen(engine, "connect", _sqlite_pragmas)
+    return engine
+
+
+def check_connection(engine: Engine) -> None:
+    """Run ``SELECT 1``; raise ``DatabaseUnavailable`` if the database does not answer."""
+    url = engine.url.render_as_string(hide_password=True)
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except OperationalError as exc:
+        cause = str(exc.orig).strip().splitlines()[0] if exc.orig is not None else str(exc)
+        raise DatabaseUnavailable(url, cause) from exc
+
+
+def connect(url: str, *, echo: bool = False) -> tuple[Engine, sessionmaker[Session]]:
+    """Engine and session factory for ``url``, after checking that the database answers."""
+    engine = make_engine(url, echo=echo)
+    check_connection(engine)
+    log.info("database: %s", safe_url(url))
+    return engine, make_sessionmaker(engine)
+
+
+def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    # expire_on_commit=False: the repository returns plain values built inside the session,
+    # but nothing should lazily reload after a commit either.
+    return sessionmaker(engine, expire_on_commit=False)

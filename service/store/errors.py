@@ -1,0 +1,60 @@
+"""The store's exceptions: one hierarchy for the database boundary (STYLE 9).
+
+``InvalidTransition`` is the engine's (``service.engine.states``); the repository raises it
+unchanged so the API maps it to 409 in one place.
+"""
+
+from __future__ import annotations
+
+
+class StoreError(Exception):
+    """Base of everything ``service.store`` raises on purpose."""
+
+
+class DatabaseUnavailable(StoreError):
+    """The database cannot be reached (or opened). The message names the URL without password."""
+
+    def __init__(self, url: str, cause: str) -> None:
+        super().__init__(
+            f"cannot connect to the database at {url}: {cause}. Check that the server is running "
+            "and that DRIVEBENCH_DATABASE_URL (or --database-url) is right."
+        )
+        self.url = url
+        self.cause = cause
+
+
+class MigrationsNotFound(StoreError):
+    """The Alembic script directory (``migrations/``) could not be located."""
+
+
+class NotFound(StoreError):
+    """A row that was asked for by id does not exist (the API maps it to 404)."""
+
+    def __init__(self, what: str, key: object) -> None:
+        super().__init__(f"{what} {key!r} not found")
+        self.what = what
+        self.key = key
+
+
+class DuplicatePoint(StoreError):
+    """A point index that already has a committed result for this run (never stored twice)."""
+
+    def __init__(self, run_id: int, index: int) -> None:
+        super().__init__(
+            f"run {run_id} already has a committed result for point index {index}; a point is "
+            "never stored twice (resume skips committed points)"
+        )
+        self.run_id = run_id
+        self.index = index
+
+
+class TokenNameTaken(StoreError):
+    """``create_token`` with a name that another token already has."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"an API token named {name!r} already exists; choose another --name")
+        self.name = name
+
+
+class InvalidActionRequest(StoreError):
+    """An operator request (pause/abort/stop) that does not apply to the run in its state."""

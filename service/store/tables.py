@@ -1,0 +1,234 @@
+"""SQLAlchemy 2.0 tables (typed declarative). The API's pydantic schemas are separate.
+
+The Alembic migrations in ``migrations/versions/`` must describe exactly these tables;
+``tests/integration/test_store.py`` compares them on SQLite and PostgreSQL.
+
+Conventions: times are UTC wall-clock (``*_at``) and bench time in seconds (``*_s``); floats are
+double precision; JSON columns never hold NaN or Infinity (the repository stores null instead).
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    CheckConstraint,
+    DateTime,
+    Dialect,
+    Double,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    TypeDecorator,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+from service.engine.states import RunState
+
+ROLES: tuple[str, ...] = ("viewer", "operator", "admin")
+ACTIONS: tuple[str, ...] = ("pause", "abort", "stop")
+OUTCOMES: tuple[str, ...] = ("allowed", "refused")
+STATES: tuple[str, ...] = tuple(s.value for s in RunState)
+
+NAMING = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def _in(column: str, values: tuple[str, ...]) -> str:
+    return f"{column} IN ({', '.join(repr(v) for v in values)})"
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC datetime on both backends (SQLite keeps no offset; we add it back)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError(f"naive datetime {value!r}: store times as aware UTC datetimes")
+        value = value.astimezone(UTC)
+        return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value.astimezone(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map = {  # noqa: RUF012 (SQLAlchemy reads this class attribute)
+        float: Double(),
+        datetime: UTCDateTime(),
+        dict[str, Any]: JSON(),
+        list[Any]: JSON(),
+    }
+
+
+class BenchTable(Base):
+    """A bench a worker drives, with the profile (ratings, parameters) it last registered."""
+
+    __tablename__ = "benches"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)  # the bench name, e.g. sim-1
+    kind: Mapped[str] = mapped_column(String(32))  # "sim" or "can"
+    profile: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class SequenceTable(Base):
+    """A sequence body, content-hashed: the same body is always the same row."""
+
+    __tablename__ = "sequences"
+    __table_args__ = (UniqueConstraint("name", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    version: Mapped[int] = mapped_column(Integer)  # 1, 2, ... per name, in order of first storage
+    content_hash: Mapped[str] = mapped_column(String(64), unique=True)  # sha256 of canonical JSON
+    body: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class RunTable(Base):
+    __tablename__ = "runs"
+    __table_args__ = (
+        CheckConstraint(_in("state", STATES), name="state"),
+        CheckConstraint(
+            f"requested_action IS NULL OR {_in('requested_action', ACTIONS)}",
+            name="requested_action",
+        ),
+        Index(None, "bench_id", "state", "queued_at"),
+        Index(None, "state"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"))
+    sequence_id: Mapped[int | None] = mapped_column(ForeignKey("sequences.id"))
+    sequence_snapshot: Mapped[dict[str, Any]]
+    bench_snapshot: Mapped[dict[str, Any]]
+    state: Mapped[str] = mapped_column(String(16))
+    requested_action: Mapped[str | None] = mapped_column(String(16))
+    requested_by: Mapped[str | None] = mapped_column(String(200))
+    created_by: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    queued_at: Mapped[datetime] = mapped_column(default=utcnow)  # re-set when a run is resumed
+    started_at: Mapped[datetime | None]
+    ended_at: Mapped[datetime | None]
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+    reason: Mapped[str | None] = mapped_column(Text)
+    points_done: Mapped[int] = mapped_column(Integer, default=0)
+    points_total: Mapped[int] = mapped_column(Integer, default=0)
+    bench_time_s: Mapped[float] = mapped_column(default=0.0)
+    current_label: Mapped[str | None] = mapped_column(String(200))
+    eta_bench_s: Mapped[float | None]
+
+
+class PointTable(Base):
+    """One measured operating point; committed in its own transaction when measured."""
+
+    __tablename__ = "points"
+    __table_args__ = (UniqueConstraint("run_id", "point_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    point_index: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(32))
+    label: Mapped[str] = mapped_column(String(200))
+    speed_target_rpm: Mapped[float | None]
+    torque_target_nm: Mapped[float | None]
+    quadrant: Mapped[str | None] = mapped_column(String(16))
+    stats: Mapped[dict[str, Any]]  # channel -> {mean, std, min, max, n}
+    p_mech_w: Mapped[float | None]  # null only if the measurement had no finite value
+    p_elec_w: Mapped[float | None]
+    efficiency: Mapped[float | None]  # null where undefined (no power flow)
+    steady: Mapped[bool]
+    settle_s: Mapped[float | None]
+    measure_s: Mapped[float | None]
+    t_start_s: Mapped[float | None]
+    t_end_s: Mapped[float | None]
+    evidence: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class TraceTable(Base):
+    """A named curve (step response, thermal hold), decimated; the first column is time."""
+
+    __tablename__ = "traces"
+    __table_args__ = (Index(None, "run_id", "name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String(200))
+    point_index: Mapped[int | None] = mapped_column(Integer)
+    columns: Mapped[dict[str, Any]]  # column name (with unit) -> list of values
+    metrics: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class EventTable(Base):
+    __tablename__ = "events"
+    __table_args__ = (Index(None, "run_id", "id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    t_s: Mapped[float | None]  # bench time; null for events raised outside the engine
+    wall_at: Mapped[datetime] = mapped_column(default=utcnow)
+    kind: Mapped[str] = mapped_column(String(32))
+    message: Mapped[str] = mapped_column(Text)
+    data: Mapped[dict[str, Any]]
+
+
+class AuditTable(Base):
+    """Who did (or tried to do) what. ``run_id`` has no foreign key: refusals may name no run."""
+
+    __tablename__ = "audit"
+    __table_args__ = (
+        CheckConstraint(_in("outcome", OUTCOMES), name="outcome"),
+        Index(None, "run_id"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow)
+    actor_name: Mapped[str | None] = mapped_column(String(200))
+    actor_role: Mapped[str | None] = mapped_column(String(16))
+    action: Mapped[str] = mapped_column(String(64))
+    run_id: Mapped[int | None] = mapped_column(Integer)
+    outcome: Mapped[str] = mapped_column(String(16))
+    detail: Mapped[str | None] = mapped_column(Text)
+
+
+class ApiTokenTable(Base):
+    """A bearer token: only the SHA-256 of the secret is stored, never the secret."""
+
+    __tablename__ = "api_tokens"
+    __table_args__ = (CheckConstraint(_in("role", ROLES), name="role"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    role: Mapped[str] = mapped_column(String(16))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    last_used_at: Mapped[datetime | None]
+    revoked_at: Mapped[datetime | None]
