@@ -1,0 +1,92 @@
+"""Turning sample blocks into a point's numbers: window statistics, powers, efficiency, and
+step-response metrics. Whole-array numpy, no state."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from service.bench.port import RPM_TO_RAD_S, SampleBlock
+from service.engine.records import ChannelStats
+
+#: below this mechanical power (W) efficiency is not defined: losses dominate the ratio
+MIN_POWER_FOR_EFFICIENCY_W = 1.0
+
+
+def channel_stats(block: SampleBlock, channels: Iterable[str]) -> dict[str, ChannelStats]:
+    out: dict[str, ChannelStats] = {}
+    for name in channels:
+        if name not in block.channels:
+            continue
+        v = block.channels[name]
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            continue
+        out[name] = ChannelStats(
+            mean=float(v.mean()),
+            std=float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            min=float(v.min()),
+            max=float(v.max()),
+            n=int(v.size),
+        )
+    return out
+
+
+def powers(block: SampleBlock) -> tuple[float, float, float]:
+    """Mean mechanical power ``p_mech_w = torque_nm * omega``, mean electrical power
+    ``p_elec_w = dc_voltage_v * dc_current_a`` (DESIGN.md), and the efficiency:
+    motoring (p_mech > 0) p_mech / p_elec, generating p_elec / p_mech; NaN without power flow."""
+    ch = block.channels
+    p_mech = float(np.nanmean(ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S))
+    if "dc_voltage_v" in ch and "dc_current_a" in ch:
+        p_elec = float(np.nanmean(ch["dc_voltage_v"] * ch["dc_current_a"]))
+    else:
+        p_elec = math.nan
+    return p_mech, p_elec, efficiency(p_mech, p_elec)
+
+
+def efficiency(p_mech_w: float, p_elec_w: float) -> float:
+    if not (math.isfinite(p_mech_w) and math.isfinite(p_elec_w)):
+        return math.nan
+    if abs(p_mech_w) < MIN_POWER_FOR_EFFICIENCY_W:
+        return math.nan
+    if p_mech_w > 0 and p_elec_w > 0:
+        return p_mech_w / p_elec_w  # motoring
+    if p_mech_w < 0 and p_elec_w < 0:
+        return p_elec_w / p_mech_w  # generating: electrical power returned / shaft power in
+    return math.nan  # the losses exceed the power converted: no meaningful ratio
+
+
+def step_metrics(
+    t_s: np.ndarray, values: np.ndarray, t_step_s: float, band: float
+) -> dict[str, Any]:
+    """Metrics of the deviation of ``values`` after a step at ``t_step_s``.
+
+    ``peak_to_peak``: max - min after the step (the paper's Fig. 7 figure of merit);
+    ``regulation_time_s``: time from the step until the signal last leaves the band of +-``band``
+    around its final value (mean of the last 20 % of the capture) -- 0 if it never leaves it.
+    """
+    after = t_s >= t_step_s
+    tt, vv = t_s[after], values[after]
+    if vv.size < 5:
+        return {"peak_to_peak": math.nan, "regulation_time_s": math.nan, "final": math.nan}
+    tail = vv[int(0.8 * vv.size):]
+    final = float(np.mean(tail))
+    outside = np.abs(vv - final) > band
+    if outside.any():
+        last = int(np.flatnonzero(outside)[-1])
+        reg = float(tt[min(last + 1, tt.size - 1)] - t_step_s)
+    else:
+        reg = 0.0
+    pre = values[~after]
+    return {
+        "peak_to_peak": float(vv.max() - vv.min()),
+        "max_deviation": float(np.max(np.abs(vv - (pre.mean() if pre.size else final)))),
+        "regulation_time_s": reg,
+        "final": final,
+        "band": band,
+        "settled_within_capture": bool(not outside[-max(1, vv.size // 10):].any()),
+    }

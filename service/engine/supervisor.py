@@ -1,0 +1,229 @@
+"""The limit supervisor: judged on every sample block, independent of the step logic.
+
+The runner passes every block it reads through ``Supervisor.check`` before a step handler sees it,
+so no step can starve the supervision. A warning becomes an event; an alarm raises ``LimitAlarm``,
+which the runner turns into an aborted run through ``safe_stop()``. Work is whole-array numpy per
+block, never per sample in Python.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.bench.port import RPM_TO_RAD_S, SampleBlock
+
+
+class RatingsLike(Protocol):
+    @property
+    def max_torque_nm(self) -> float: ...
+    @property
+    def max_speed_rpm(self) -> float: ...
+    @property
+    def max_power_w(self) -> float: ...
+    @property
+    def max_winding_temp_c(self) -> float: ...
+    @property
+    def max_housing_temp_c(self) -> float: ...
+
+
+class LimitAlarm(Exception):
+    """A limit was exceeded: the run must stop safely. Carries what, how much and when."""
+
+    def __init__(self, limit: str, value: float, threshold: float, t_s: float, unit: str) -> None:
+        super().__init__(
+            f"{limit}: {value:.6g} {unit} exceeds the alarm limit {threshold:.6g} {unit} "
+            f"at bench time {t_s:.3f} s"
+        )
+        self.limit = limit
+        self.value = value
+        self.threshold = threshold
+        self.t_s = t_s
+        self.unit = unit
+
+    def data(self) -> dict[str, Any]:
+        return {
+            "limit": self.limit,
+            "value": self.value,
+            "threshold": self.threshold,
+            "t_s": self.t_s,
+            "unit": self.unit,
+        }
+
+
+@dataclass(frozen=True)
+class LimitWarning:
+    limit: str
+    value: float
+    threshold: float
+    t_s: float
+    unit: str
+
+    def message(self) -> str:
+        return (
+            f"{self.limit}: {self.value:.6g} {self.unit} above the warning level "
+            f"{self.threshold:.6g} {self.unit} at bench time {self.t_s:.3f} s"
+        )
+
+    def data(self) -> dict[str, Any]:
+        return {
+            "limit": self.limit,
+            "value": self.value,
+            "threshold": self.threshold,
+            "t_s": self.t_s,
+            "unit": self.unit,
+        }
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Warning and alarm thresholds on a non-negative quantity (magnitudes are compared)."""
+
+    warn: float
+    alarm: float
+    unit: str
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Every limit the supervisor judges. Build it with ``from_ratings``."""
+
+    over_speed: Limit
+    over_torque: Limit
+    over_power: Limit
+    over_temp_winding: Limit
+    over_temp_housing: Limit
+    tracking_error: Limit  # |speed - speed command|, rpm
+    tracking_hold_s: float = 0.5  # the tracking error must persist this long to count
+    stale_after_s: float = 0.5  # no finite sample for this long -> stale data alarm
+
+    @staticmethod
+    def from_ratings(
+        ratings: RatingsLike, sequence_limits: dict[str, float] | None = None
+    ) -> Limits:
+        """Alarms slightly above the rating (measurement noise and transients at a rated point
+        must not trip), warnings at the rating; a sequence's own tighter limits become alarms."""
+        seq = {k: v for k, v in (sequence_limits or {}).items() if v is not None}
+
+        def lim(key: str, rating: float, unit: str, margin: float) -> Limit:
+            alarm = rating * margin
+            if key in seq:
+                alarm = min(alarm, float(seq[key]))
+            return Limit(warn=min(rating, alarm), alarm=alarm, unit=unit)
+
+        tracking = float(seq.get("max_speed_error_rpm", 0.1 * ratings.max_speed_rpm))
+        return Limits(
+            over_speed=lim("max_speed_rpm", ratings.max_speed_rpm, "rpm", 1.05),
+            over_torque=lim("max_torque_nm", ratings.max_torque_nm, "N m", 1.10),
+            over_power=lim("max_power_w", ratings.max_power_w, "W", 1.10),
+            over_temp_winding=Limit(
+                warn=min(ratings.max_winding_temp_c, seq.get("max_winding_temp_c", math.inf))
+                - 10.0,
+                alarm=min(ratings.max_winding_temp_c, seq.get("max_winding_temp_c", math.inf)),
+                unit="C",
+            ),
+            over_temp_housing=Limit(
+                warn=min(ratings.max_housing_temp_c, seq.get("max_housing_temp_c", math.inf))
+                - 10.0,
+                alarm=min(ratings.max_housing_temp_c, seq.get("max_housing_temp_c", math.inf)),
+                unit="C",
+            ),
+            tracking_error=Limit(warn=0.5 * tracking, alarm=tracking, unit="rpm"),
+        )
+
+
+@dataclass
+class Supervisor:
+    """Judges each block against ``limits``. Keeps the little state that spans blocks: how long
+    the tracking error has persisted, when the last finite sample arrived, which warnings are
+    active (a warning is reported when it starts, not on every block)."""
+
+    limits: Limits
+    _tracking_run_s: float = 0.0
+    _last_good_t_s: float | None = None
+    _active_warnings: set[str] = field(default_factory=set)
+
+    def check(self, block: SampleBlock) -> list[LimitWarning]:
+        """Raise ``LimitAlarm`` on an alarm; return the warnings that started in this block."""
+        if len(block) == 0:
+            return []
+        t = block.t_s
+        self._check_stale(block)
+        started: list[LimitWarning] = []
+        for name, values, limit in self._quantities(block):
+            mags = np.abs(values)
+            finite = np.isfinite(mags)
+            if not finite.any():
+                continue
+            over_alarm = finite & (mags > limit.alarm)
+            if over_alarm.any():
+                i = int(np.argmax(over_alarm))
+                raise LimitAlarm(name, float(mags[i]), limit.alarm, float(t[i]), limit.unit)
+            over_warn = finite & (mags > limit.warn)
+            if over_warn.any():
+                if name not in self._active_warnings:
+                    i = int(np.argmax(over_warn))
+                    started.append(LimitWarning(name, float(mags[i]), limit.warn, float(t[i]),
+                                            limit.unit))
+                    self._active_warnings.add(name)
+            else:
+                self._active_warnings.discard(name)
+        self._check_tracking(block)
+        return started
+
+    def _quantities(self, block: SampleBlock) -> Iterator[tuple[str, NDArray[np.float64], Limit]]:
+        ch = block.channels
+        lim = self.limits
+        if "speed_rpm" in ch:
+            yield "over_speed", ch["speed_rpm"], lim.over_speed
+        if "torque_nm" in ch:
+            yield "over_torque", ch["torque_nm"], lim.over_torque
+        if "speed_rpm" in ch and "torque_nm" in ch:
+            yield "over_power", ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S, lim.over_power
+        if "winding_temp_c" in ch:
+            yield "over_temperature_winding", ch["winding_temp_c"], lim.over_temp_winding
+        if "housing_temp_c" in ch:
+            yield "over_temperature_housing", ch["housing_temp_c"], lim.over_temp_housing
+
+    def _check_stale(self, block: SampleBlock) -> None:
+        ch = block.channels
+        required = [ch[n] for n in ("speed_rpm", "torque_nm") if n in ch]
+        if len(required) < 2:
+            raise LimitAlarm("stale_data", 0.0, 0.0, float(block.t_s[-1]), "channels")
+        good = np.logical_and.reduce([np.isfinite(a) for a in required])
+        if good.any():
+            self._last_good_t_s = float(block.t_s[np.flatnonzero(good)[-1]])
+            return
+        since = self._last_good_t_s if self._last_good_t_s is not None else float(block.t_s[0])
+        silent_s = float(block.t_s[-1]) - since
+        if silent_s >= self.limits.stale_after_s:
+            raise LimitAlarm("stale_data", silent_s, self.limits.stale_after_s,
+                             float(block.t_s[-1]), "s without data")
+
+    def _check_tracking(self, block: SampleBlock) -> None:
+        ch = block.channels
+        if "speed_rpm" not in ch or "speed_cmd_rpm" not in ch:
+            return
+        err = np.abs(ch["speed_rpm"] - ch["speed_cmd_rpm"])
+        over = np.isfinite(err) & (err > self.limits.tracking_error.alarm)
+        t = block.t_s
+        dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+        if not over.any():
+            self._tracking_run_s = 0.0
+            return
+        # longest run of consecutive violations, carrying the run that ended the last block
+        idx = np.flatnonzero(~over)
+        edges = np.concatenate(([-1], idx, [len(over)]))
+        runs = np.diff(edges) - 1
+        first_run = runs[0] * dt + self._tracking_run_s
+        longest = max(first_run, float(runs.max()) * dt)
+        if longest >= self.limits.tracking_hold_s:
+            raise LimitAlarm("tracking_error", float(err[over].max()),
+                             self.limits.tracking_error.alarm, float(t[-1]), "rpm")
+        # carry the violation still running at the end of this block into the next one
+        self._tracking_run_s = first_run if idx.size == 0 else float(runs[-1]) * dt
