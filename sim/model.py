@@ -1,0 +1,341 @@
+"""The fast block simulator: exact ZOH per sample, whole spans at once, no Python call per sample.
+
+Within one limit mode the sampled closed loop is linear, ``z[k+1] = F z[k] + G w[k]``
+(``sim.plant``). F is diagonalised once per mode (``F = V diag(lam) V^-1``) and every mode of the
+span is one first-order complex IIR filter (``scipy.signal.lfilter``) driven by the per-sample
+inputs (steps, ramps). After a span is computed, the limits are checked on the whole trajectory
+(``plant.limit_modes``); at the first sample whose active limits differ, the span is cut and the
+simulation continues from that sample in the new mode. This is the same sample-by-sample hybrid
+system the reference loop (``sim.reference``) steps through, so both agree to rounding.
+
+Losses and heat follow the mechanics: the thermal network runs on ``thermal_dt_s`` steps on the
+step-mean losses (``sim.thermal``), temperatures are interpolated to the samples.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+from sim import plant
+from sim.losses import copper_loss_w, electrical_power_w, iron_loss_w
+from sim.noise import SensorNoise
+from sim.params import SimParams
+from sim.plant import MU_C1, N_W, N_X, OMEGA, OMEGA_REF, ONE, T_D, T_F, T_M, X_P21, XI_PI
+from sim.steady import RPM_TO_RAD_S, steady_state
+from sim.thermal import run_thermal
+
+log = logging.getLogger(__name__)
+Array = NDArray[np.float64]
+_MAX_WINDOW = 1 << 16
+
+
+@dataclass(frozen=True)
+class SimBlock:
+    """Samples at ``t_s`` (end of each dt interval): noisy ``channels``, noise-free ``truth``."""
+
+    t_s: Array
+    channels: dict[str, Array]
+    truth: dict[str, Array]
+
+
+@dataclass(frozen=True)
+class _Modal:
+    lam: NDArray[np.complex128]
+    v: NDArray[np.complex128]
+    vinv: NDArray[np.complex128]
+    vinv_g: NDArray[np.complex128]
+    f: Array
+    g: Array
+    diagonal: bool  # False: eigenvectors too ill-conditioned, step sample by sample
+
+
+@lru_cache(maxsize=512)
+def _modal(p: SimParams, mode: plant.Mode, dt_s: float) -> _Modal:
+    d = plant.discrete(p, mode, dt_s)
+    lam, v = np.linalg.eig(d.f)
+    cond = np.linalg.cond(v)
+    ok = bool(np.isfinite(cond) and cond < 1e8)
+    if not ok:
+        log.debug("mode %s: eigenvector condition %.3g, stepping per sample", mode, cond)
+        vinv = np.zeros_like(v)
+    else:
+        vinv = np.linalg.inv(v)
+    return _Modal(lam, v, vinv, (vinv @ d.g).astype(np.complex128), d.f, d.g, ok)
+
+
+def propagate(m: _Modal, z0: Array, w: Array) -> Array:
+    """States z[0..n] (columns) from z0 under the inputs w[:, 0..n-1] in one mode."""
+    n = w.shape[1]
+    if not m.diagonal:
+        out = np.empty((z0.shape[0], n + 1))
+        out[:, 0] = z0
+        gw = m.g @ w
+        for k in range(n):  # fallback only for defective modes
+            out[:, k + 1] = m.f @ out[:, k] + gw[:, k]
+        return out
+    q = m.vinv_g @ w
+    y0 = m.vinv @ z0
+    modal = np.empty((len(m.lam), n + 1), dtype=np.complex128)
+    for i, lam in enumerate(m.lam):
+        src = np.empty(n + 1, dtype=np.complex128)
+        src[0] = y0[i]
+        src[1:] = q[i]
+        modal[i] = lfilter(np.array([1.0 + 0j]), np.array([1.0 + 0j, -lam]), src)
+    return (m.v @ modal).real
+
+
+def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> Array:
+    """Command at each sample interval, moving from cur to target at rate_per_s (inf = step)."""
+    if cur == target or not math.isfinite(rate_per_s) or rate_per_s <= 0:
+        return np.full(n, target)
+    k = np.arange(1, n + 1, dtype=float)
+    delta = target - cur
+    return cur + math.copysign(1.0, delta) * np.minimum(k * rate_per_s * dt_s, abs(delta))
+
+
+class Simulator:
+    """The simulated test bed; see ``/tmp/sim_api.md`` / ``sim/__init__.py`` for the contract."""
+
+    def __init__(
+        self,
+        params: SimParams | None = None,
+        seed: int | None = 0,
+        noise: bool = True,
+        dt_s: float = 1e-3,
+    ) -> None:
+        if not (isinstance(dt_s, float | int) and math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s = {dt_s!r} is invalid: must be a finite number > 0")
+        self.params = params if params is not None else SimParams()
+        self.dt_s = float(dt_s)
+        self.noise = bool(noise)
+        self._noise = SensorNoise(self.params, seed)
+        n_m, n_d = plant.delay_samples(self.params, self.dt_s)
+        self._z = np.zeros(N_X + n_m + n_d)
+        self._k = 0  # samples since start
+        self._torque_target = 0.0
+        self._torque_now = 0.0
+        self._speed_target = 0.0  # rad/s
+        self._speed_now = 0.0
+        self._torque_ramp = math.inf  # N m/s
+        self._speed_ramp = math.inf  # rad/s^2
+        self._t_f = 0.0
+        self._decoupling = "p12"
+        self._enabled = True
+        self._tw = self.params.t_amb_c
+        self._th = self.params.t_amb_c
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def time_s(self) -> float:
+        return self._k * self.dt_s
+
+    @property
+    def winding_temp_c(self) -> float:
+        return self._tw
+
+    @property
+    def housing_temp_c(self) -> float:
+        return self._th
+
+    @property
+    def commands_settled(self) -> bool:
+        """True once both ramped commands have reached their targets."""
+        return self._torque_now == self._torque_target and self._speed_now == self._speed_target
+
+    @property
+    def decoupling(self) -> str:
+        return self._decoupling
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @property
+    def state(self) -> dict[str, float]:
+        """The mechanical states by name (omega, t_m, t_d, xi_pi, x_p21)."""
+        names = ("omega", "t_m", "t_d", "xi_pi", "x_p21")
+        return {n: float(self._z[i]) for i, n in enumerate(names)}
+
+    # ------------------------------------------------------------------ inputs
+    def set_inputs(
+        self,
+        drive_torque_cmd_nm: float | None = None,
+        speed_cmd_rpm: float | None = None,
+        t_f_nm: float | None = None,
+        decoupling: str | None = None,
+        torque_ramp_nm_per_s: float | None = None,
+        speed_ramp_rpm_per_s: float | None = None,
+        enabled: bool | None = None,
+    ) -> None:
+        """Change commands; None keeps a value. Ramp rates: > 0, ``inf`` or 0 = step."""
+        for name, val in (
+            ("drive_torque_cmd_nm", drive_torque_cmd_nm),
+            ("speed_cmd_rpm", speed_cmd_rpm),
+            ("t_f_nm", t_f_nm),
+        ):
+            if val is not None and not math.isfinite(val):
+                raise ValueError(f"{name} = {val!r} is invalid: must be finite")
+        for name, val in (
+            ("torque_ramp_nm_per_s", torque_ramp_nm_per_s),
+            ("speed_ramp_rpm_per_s", speed_ramp_rpm_per_s),
+        ):
+            if val is not None and (math.isnan(val) or val < 0):
+                raise ValueError(f"{name} = {val!r} is invalid: must be >= 0 (0 or inf = step)")
+        if decoupling is not None:
+            if decoupling not in plant.DECOUPLING_MODES:
+                raise ValueError(
+                    f"decoupling = {decoupling!r} is invalid: must be none, p12 or full"
+                )
+            self._decoupling = decoupling
+        if drive_torque_cmd_nm is not None:
+            self._torque_target = float(drive_torque_cmd_nm)
+        if speed_cmd_rpm is not None:
+            self._speed_target = float(speed_cmd_rpm) * RPM_TO_RAD_S
+        if t_f_nm is not None:
+            self._t_f = float(t_f_nm)
+        if torque_ramp_nm_per_s is not None:
+            self._torque_ramp = torque_ramp_nm_per_s or math.inf
+        if speed_ramp_rpm_per_s is not None:
+            self._speed_ramp = (speed_ramp_rpm_per_s or math.inf) * RPM_TO_RAD_S
+        if enabled is not None and bool(enabled) != self._enabled:
+            self._enabled = bool(enabled)
+            if not self._enabled:
+                self._z[XI_PI] = 0.0  # PI held at zero while disabled
+        if not math.isfinite(self._torque_ramp):
+            self._torque_now = self._torque_target
+        if not math.isfinite(self._speed_ramp):
+            self._speed_now = self._speed_target
+
+    def settle(
+        self, speed_rpm: float, drive_torque_nm: float, decoupling: str | None = None
+    ) -> None:
+        """Set commands and put the mechanical state at their steady state (temperatures kept)."""
+        dec = decoupling or self._decoupling
+        ss = steady_state(
+            self.params, speed_rpm, drive_torque_nm, dec, self._t_f, winding_temp_c=self._tw
+        )
+        self.set_inputs(
+            drive_torque_cmd_nm=drive_torque_nm,
+            speed_cmd_rpm=speed_rpm,
+            decoupling=dec,
+            enabled=True,
+        )
+        self._torque_now, self._speed_now = self._torque_target, self._speed_target
+        self._z[:] = 0.0
+        self._z[OMEGA] = ss.omega_rad_s
+        self._z[T_M] = ss.t_m_nm
+        self._z[T_D] = ss.t_d_nm
+        self._z[XI_PI] = ss.xi_pi
+        self._z[X_P21] = ss.x_p21
+        n_m, _n_d = plant.delay_samples(self.params, self.dt_s)
+        self._z[N_X : N_X + n_m] = ss.t_m_nm
+        self._z[N_X + n_m :] = ss.t_d_nm
+
+    def set_temperatures(
+        self, winding_c: float | None = None, housing_c: float | None = None
+    ) -> None:
+        if winding_c is not None:
+            self._tw = float(winding_c)
+        if housing_c is not None:
+            self._th = float(housing_c)
+
+    # ------------------------------------------------------------------ simulation
+    def _inputs(self, n: int) -> Array:
+        w = np.empty((N_W, n))
+        w[MU_C1] = _ramp(self._torque_now, self._torque_target, self._torque_ramp, n, self.dt_s)
+        w[OMEGA_REF] = _ramp(self._speed_now, self._speed_target, self._speed_ramp, n, self.dt_s)
+        w[T_F] = self._t_f
+        w[ONE] = 1.0
+        self._torque_now = float(w[MU_C1, -1])
+        self._speed_now = float(w[OMEGA_REF, -1])
+        return w
+
+    def _mode_at(self, z: Array, w: Array) -> plant.Mode:
+        if not self._enabled:
+            return (self._decoupling, False, 0, 0, 0)
+        s = plant.limit_modes(self.params, self._decoupling, z[:, None], w[:, None])
+        return (self._decoupling, True, int(s[0][0]), int(s[1][0]), int(s[2][0]))
+
+    def _mechanics(self, w: Array) -> Array:
+        """States after each interval (columns 1..n; column 0 = the state at the start)."""
+        n = w.shape[1]
+        out = np.empty((self._z.shape[0], n + 1))
+        out[:, 0] = self._z
+        k, window, z = 0, 256, self._z
+        while k < n:
+            mode = self._mode_at(z, w[:, k])
+            span = min(n - k, window)
+            traj = propagate(_modal(self.params, mode, self.dt_s), z, w[:, k : k + span])
+            accept = span
+            if self._enabled:
+                s_pi, s_m, s_d = plant.limit_modes(
+                    self.params, self._decoupling, traj[:, :span], w[:, k : k + span]
+                )
+                bad = np.flatnonzero((s_pi != mode[2]) | (s_m != mode[3]) | (s_d != mode[4]))
+                if bad.size:
+                    accept = int(bad[0])
+            out[:, k + 1 : k + accept + 1] = traj[:, 1 : accept + 1]
+            z = traj[:, accept]
+            k += accept
+            window = min(_MAX_WINDOW, window * 2 if accept == span else max(16, 2 * accept))
+        self._z = z.copy()
+        return out
+
+    def advance(self, duration_s: float) -> SimBlock:
+        """Simulate the next ``duration_s`` (rounded to whole samples) and return its samples."""
+        if not (math.isfinite(duration_s) and duration_s >= 0):
+            raise ValueError(f"duration_s = {duration_s!r} is invalid: must be finite and >= 0")
+        n = round(duration_s / self.dt_s)
+        p = self.params
+        w = self._inputs(n) if n else np.empty((N_W, 0))
+        z = self._mechanics(w)[:, 1:] if n else np.empty((self._z.shape[0], 0))
+        omega, t_m, t_d = z[OMEGA], z[T_M], z[T_D]
+        rows = plant.output_rows(p)
+        t_sh = rows["t_sh"][:N_X] @ z[:N_X] + rows["t_sh"][N_X:] @ w
+        # heat: thermal steps of thermal_dt_s over the step-mean losses
+        m = max(1, round(p.thermal_dt_s / self.dt_s))
+        starts = np.arange(0, n, m)
+        p_fe = iron_loss_w(p, omega)
+        if n:
+            counts = np.diff(np.append(starts, n))
+            tm2_mean = np.add.reduceat(t_m * t_m, starts) / counts
+            pfe_mean = np.add.reduceat(p_fe, starts) / counts + p.p_0_w
+            tw_b, th_b = run_thermal(p, self._tw, self._th, tm2_mean, pfe_mean, counts * self.dt_s)
+            bounds = np.append(starts, n).astype(float)
+            idx = np.arange(1, n + 1, dtype=float)
+            tw = np.interp(idx, bounds, tw_b)
+            th = np.interp(idx, bounds, th_b)
+            self._tw, self._th = float(tw_b[-1]), float(th_b[-1])
+        else:
+            tw = th = np.empty(0)
+        p_elec = electrical_power_w(p, omega, t_m, tw)
+        truth = {
+            "speed_rpm": omega / RPM_TO_RAD_S,
+            "torque_nm": t_sh,
+            "drive_torque_cmd_nm": w[MU_C1].copy(),
+            "speed_cmd_rpm": w[OMEGA_REF] / RPM_TO_RAD_S,
+            "dc_voltage_v": np.full(n, p.v_dc_v),
+            "dc_current_a": p_elec / p.v_dc_v,
+            "winding_temp_c": tw,
+            "housing_temp_c": th,
+            "drive_torque_nm": t_m.copy(),
+            "dyno_torque_nm": t_d.copy(),
+        }
+        if self.noise:
+            channels = self._noise.apply(truth)
+        else:
+            channels = {k: v.copy() for k, v in truth.items()}
+        truth["p_elec_w"] = p_elec
+        truth["p_mech_w"] = t_sh * omega
+        truth["p_cu_w"] = copper_loss_w(p, t_m, tw)
+        truth["p_fe_w"] = p_fe
+        t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * self.dt_s
+        self._k += n
+        return SimBlock(t_s=t_s, channels=channels, truth=truth)
