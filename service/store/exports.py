@@ -1,0 +1,207 @@
+"""Exports of a run's results: efficiency-map CSV and PNG, trace CSV.
+
+The CSVs open with ``pandas.read_csv`` unmodified: one header row whose names carry their units,
+one row per point (or trace sample), numbers as plain decimals (never ``1e-05``), an empty cell
+where a value is undefined. The PNG is drawn with matplotlib's Agg backend on a ``Figure`` of its
+own (no pyplot state), so it is safe to call from request handlers in threads.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from service.store.rows import PointRow, TraceRow
+
+#: (column name with unit, how to get it from a point), in CSV order
+_COLUMNS: tuple[tuple[str, Callable[[PointRow], Any]], ...] = (
+    ("point_index", lambda p: p.index),
+    ("label", lambda p: p.label),
+    ("kind", lambda p: p.kind),
+    ("quadrant", lambda p: p.quadrant),
+    ("speed_target_rpm", lambda p: p.speed_target_rpm),
+    ("torque_target_nm", lambda p: p.torque_target_nm),
+    ("speed_rpm", lambda p: p.mean("speed_rpm")),
+    ("speed_std_rpm", lambda p: _stat(p, "speed_rpm", "std")),
+    ("torque_nm", lambda p: p.mean("torque_nm")),
+    ("torque_std_nm", lambda p: _stat(p, "torque_nm", "std")),
+    ("dc_voltage_v", lambda p: p.mean("dc_voltage_v")),
+    ("dc_current_a", lambda p: p.mean("dc_current_a")),
+    ("winding_temp_c", lambda p: p.mean("winding_temp_c")),
+    ("housing_temp_c", lambda p: p.mean("housing_temp_c")),
+    ("p_mech_w", lambda p: p.p_mech_w),
+    ("p_elec_w", lambda p: p.p_elec_w),
+    ("efficiency_pct", lambda p: None if p.efficiency is None else 100.0 * p.efficiency),
+    ("steady", lambda p: p.steady),
+    ("settle_s", lambda p: p.settle_s),
+    ("measure_s", lambda p: p.measure_s),
+    ("t_start_s", lambda p: p.t_start_s),
+    ("t_end_s", lambda p: p.t_end_s),
+)
+EFFICIENCY_MAP_COLUMNS: tuple[str, ...] = tuple(name for name, _ in _COLUMNS)
+
+
+def _stat(point: PointRow, channel: str, key: str) -> float | None:
+    value = point.stats.get(channel, {}).get(key)
+    return None if value is None else float(value)
+
+
+def plain(value: Any) -> str:
+    """One CSV cell: plain decimal for numbers, empty for None/NaN, True/False for booleans."""
+    if value is None:
+        return ""
+    if isinstance(value, bool | np.bool_):
+        return "True" if value else "False"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        if not math.isfinite(value):
+            return ""
+        return np.format_float_positional(float(value), trim="0")
+    return str(value)
+
+
+def efficiency_map_csv(points: Sequence[PointRow]) -> str:
+    """The efficiency map as CSV text: ``EFFICIENCY_MAP_COLUMNS``, one row per point, in index
+    order. Efficiency is in percent (motoring p_mech/p_elec, generating p_elec/p_mech)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(EFFICIENCY_MAP_COLUMNS)
+    for point in sorted(points, key=lambda p: p.index):
+        writer.writerow([plain(get(point)) for _, get in _COLUMNS])
+    return out.getvalue()
+
+
+def trace_csv(trace: TraceRow) -> str:
+    """A trace as CSV text: its columns (names with units, time first), one row per sample."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    names = list(trace.columns)
+    writer.writerow(names)
+    n = max((len(v) for v in trace.columns.values()), default=0)
+    for i in range(n):
+        writer.writerow(
+            [plain(trace.columns[c][i]) if i < len(trace.columns[c]) else "" for c in names]
+        )
+    return out.getvalue()
+
+
+def _axis_values(points: Sequence[PointRow]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Measured speed (rpm), torque (N m) and efficiency (%) of the points, targets where the
+    measurement is missing; efficiency NaN where undefined."""
+    speed, torque, eff = [], [], []
+    for p in points:
+        s = p.mean("speed_rpm")
+        t = p.mean("torque_nm")
+        speed.append(s if math.isfinite(s) else (p.speed_target_rpm or math.nan))
+        torque.append(t if math.isfinite(t) else (p.torque_target_nm or math.nan))
+        eff.append(math.nan if p.efficiency is None else 100.0 * p.efficiency)
+    return np.asarray(speed, float), np.asarray(torque, float), np.asarray(eff, float)
+
+
+def _spans_area(x: np.ndarray, y: np.ndarray) -> bool:
+    """At least three points that are not all on one line (a triangulation exists)."""
+    if len(x) < 3:
+        return False
+    pts = np.column_stack([x - x.mean(), y - y.mean()])
+    scale = np.abs(pts).max(axis=0)
+    if np.any(scale == 0):
+        return False
+    return bool(np.linalg.matrix_rank(pts / scale, tol=1e-9) == 2)
+
+
+def efficiency_map_png(points: Sequence[PointRow], *, title: str = "Efficiency map") -> bytes:
+    """PNG: filled contours of efficiency (%) over speed x torque, motoring and generating
+    regions contoured separately (efficiency is not interpolated across zero power), with the
+    measured points marked. Fewer than three usable points: the points alone, and a note."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.tri import Triangulation
+
+    speed, torque, eff = _axis_values(points)
+    fig = Figure(figsize=(8.0, 6.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    usable = np.isfinite(speed) & np.isfinite(torque) & np.isfinite(eff)
+    power = speed * torque
+    motoring = usable & (power > 0)
+    generating = usable & (power < 0)
+    levels = np.linspace(0.0, 100.0, 21)
+    if usable.any():
+        lo = max(0.0, math.floor(np.nanmin(eff[usable]) / 5.0) * 5.0)
+        hi = min(100.0, math.ceil(np.nanmax(eff[usable]) / 5.0) * 5.0)
+        if hi - lo >= 5.0:
+            levels = np.linspace(lo, hi, round((hi - lo) / 2.5) + 1)
+    contoured = None
+    for region in (motoring, generating):
+        x, y, z = speed[region], torque[region], eff[region]
+        if _spans_area(x, y):
+            tri = Triangulation(x, y)
+            contoured = ax.tricontourf(
+                tri, np.clip(z, levels[0], levels[-1]), levels=levels, cmap="viridis"
+            )
+            lines = ax.tricontour(tri, z, levels=levels[::2], colors="k", linewidths=0.4)
+            ax.clabel(lines, fmt="%.0f", fontsize=7)
+    if contoured is not None:
+        fig.colorbar(contoured, ax=ax, label="efficiency (%)")
+    ax.scatter(
+        speed[motoring],
+        torque[motoring],
+        marker="o",
+        s=18,
+        c="w",
+        edgecolors="k",
+        label=f"motoring ({int(motoring.sum())})",
+        zorder=3,
+    )
+    ax.scatter(
+        speed[generating],
+        torque[generating],
+        marker="v",
+        s=22,
+        c="w",
+        edgecolors="k",
+        label=f"generating ({int(generating.sum())})",
+        zorder=3,
+    )
+    undefined = ~usable & np.isfinite(speed) & np.isfinite(torque)
+    if undefined.any():
+        ax.scatter(
+            speed[undefined],
+            torque[undefined],
+            marker="x",
+            s=18,
+            c="r",
+            label=f"no efficiency ({int(undefined.sum())})",
+            zorder=3,
+        )
+    if contoured is None:
+        ax.text(
+            0.5,
+            0.5,
+            "too few points for contours",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            color="0.4",
+        )
+    ax.axhline(0.0, color="0.5", linewidth=0.6)
+    placed = np.isfinite(speed) & np.isfinite(torque)
+    if placed.any():  # a margin so that markers on the edge of the grid are not cut in half
+        for values, set_lim in ((speed[placed], ax.set_xlim), (torque[placed], ax.set_ylim)):
+            lo_v, hi_v = float(values.min()), float(values.max())
+            pad = 0.04 * (hi_v - lo_v) if hi_v > lo_v else max(1.0, 0.04 * abs(hi_v))
+            set_lim(lo_v - pad, hi_v + pad)
+    ax.set_xlabel("speed (rpm)")
+    ax.set_ylabel("torque (N m)")
+    ax.set_title(title)
+    if len(points):
+        ax.legend(loc="best", fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
