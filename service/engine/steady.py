@@ -1,0 +1,550 @@
+"""Steady-state detection for ``wait_steady``, fed one sample block at a time.
+
+Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per channel:
+
+``r_test``
+    The Cao-Rhinehart ratio-of-variances statistic (Cao & Rhinehart 1995, J. Process Control
+    5(6) 363-374), exponentially filtered, evaluated on means over ``r_sample_s``::
+
+        X_f,i  = l1 X_i + (1 - l1) X_f,i-1                      (filtered value)
+        v2_f,i = l2 (X_i - X_f,i-1)^2 + (1 - l2) v2_f,i-1       (filtered squared deviation)
+        d2_f,i = l3 (X_i - X_i-1)^2 + (1 - l3) d2_f,i-1         (filtered squared difference)
+        R_i    = (2 - l1) v2_f,i / d2_f,i
+
+    At steady state with white noise ``E[R] = 1``; a trend inflates ``v2`` much more than ``d2``.
+    The channel passes when ``R < r_critical``. Raw 1 kHz samples would drown any slow transient
+    in white noise (``d2`` is then pure noise and ``R`` stays near 1), hence the means.
+
+``slope``
+    A moving window over the last ``window_s`` of raw samples: the least-squares slope must be at
+    most ``max_slope_per_s`` in magnitude and the standard deviation of the residuals about that
+    line at most ``band``. This is what catches slow (thermal) drift, which the R-test misses.
+
+``combined`` (the default) requires both. A point is steady when every channel is.
+
+Work per block is whole-array numpy/scipy: the three filters run through
+``scipy.signal.lfilter`` with their state carried across blocks, over all channels at once.
+See ``docs/steady-state.md`` for the defaults and the critical value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+from sequences.steps import SteadyCriteria
+from service.bench.port import SampleBlock
+from service.engine.records import ChannelStats
+
+Source = Literal["channels", "truth"]
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "BinMeans",
+    "ChannelVerdict",
+    "RState",
+    "SteadyDetector",
+    "SteadyStatus",
+    "r_statistic",
+    "slope_resolution_per_s",
+    "window_stats",
+]
+
+
+def _json_float(x: float) -> float | None:
+    """JSON has no NaN or infinity: those become ``None``."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+# --- block means across block boundaries ------------------------------------------------------
+
+
+class BinMeans:
+    """Means over consecutive spans of ``span_s`` bench time, carried across blocks.
+
+    Bins are laid on the bench clock from the first sample (bin ``b`` covers
+    ``[t0 + b span_s, t0 + (b + 1) span_s)``). A bin is emitted once it is complete: when a later
+    sample has been seen, or when its last sample reaches the end of the bin. Only the samples of
+    the one incomplete bin are kept between calls.
+    """
+
+    def __init__(self, span_s: float, rows: int) -> None:
+        if not (span_s > 0 and math.isfinite(span_s)):
+            raise ValueError(f"span_s must be a positive number of seconds, got {span_s!r}")
+        self.span_s = float(span_s)
+        self._rows = rows
+        self._t0: float | None = None
+        self._dt_s = math.nan
+        self._pend: list[tuple[FloatArray, FloatArray]] = []  # chunks of the incomplete bin
+        self._pend_n = 0
+        self._pend_first_s = math.nan
+
+    @property
+    def dt_s(self) -> float:
+        """Sample interval estimated from the data (NaN before two samples were seen)."""
+        return self._dt_s
+
+    def _bin(self, t: float) -> int:
+        assert self._t0 is not None
+        # The 1e-6 guards against t = t0 + k dt landing a hair below a bin edge in floating point.
+        return math.floor((t - self._t0) / self.span_s + 1e-6)
+
+    def _empty(self) -> tuple[FloatArray, FloatArray]:
+        return np.empty(0), np.empty((self._rows, 0))
+
+    def push(self, t_s: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Add samples (``y`` has shape ``(rows, n)``); return the completed bins.
+
+        Returns ``(t_mean_s, y_mean)``: the mean time of each completed bin and the means of each
+        row, shape ``(rows, bins)``.
+        """
+        n = int(t_s.size)
+        if n == 0:
+            return self._empty()
+        if self._t0 is None:
+            self._t0 = float(t_s[0])
+        first_s = self._pend_first_s if self._pend_n else float(t_s[0])
+        total = self._pend_n + n
+        last_s = float(t_s[-1])
+        if total >= 2:  # mean interval: cheap, and exact for the regular sampling of a bench
+            self._dt_s = (last_s - first_s) / (total - 1)
+        dt = self._dt_s if math.isfinite(self._dt_s) else 0.0
+        b_last = self._bin(last_s)
+        last_complete = dt > 0 and last_s + 1.5 * dt >= self._t0 + (b_last + 1) * self.span_s
+        if not last_complete and self._bin(first_s) == b_last:
+            # Fast path: everything still falls in one incomplete bin.
+            self._pend.append((t_s, y))
+            self._pend_first_s = first_s
+            self._pend_n = total
+            return self._empty()
+        if self._pend:
+            t_all = np.concatenate([c[0] for c in self._pend] + [t_s])
+            y_all = np.concatenate([c[1] for c in self._pend] + [y], axis=1)
+        else:
+            t_all, y_all = t_s, y
+        bins = np.floor((t_all - self._t0) / self.span_s + 1e-6).astype(np.int64)
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(bins)) + 1))
+        n_done = starts.size if last_complete else starts.size - 1
+        end = t_all.size if last_complete else int(starts[-1])
+        self._pend = [] if last_complete else [(t_all[end:], y_all[:, end:])]
+        self._pend_n = t_all.size - end
+        self._pend_first_s = float(t_all[end]) if self._pend_n else math.nan
+        if n_done == 0:
+            return self._empty()
+        starts_done = starts[:n_done]
+        counts = np.diff(np.append(starts_done, end)).astype(np.float64)
+        t_mean = np.add.reduceat(t_all[:end], starts_done) / counts
+        y_mean = np.add.reduceat(y_all[:, :end], starts_done, axis=1) / counts
+        return t_mean, y_mean
+
+
+# --- the R-statistic ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RState:
+    """Filter state of the R-statistic per channel, carried from one call to the next."""
+
+    x_f: FloatArray  # filtered value X_f,i
+    v2_f: FloatArray  # filtered squared deviation from the previous filtered value
+    d2_f: FloatArray  # filtered squared difference of successive values
+    x_last: FloatArray  # the last value X_i (for the next difference)
+    n: int  # values seen so far
+
+
+def r_statistic(
+    x: FloatArray,
+    lambdas: tuple[float, float, float] = (0.2, 0.1, 0.1),
+    state: RState | None = None,
+) -> tuple[FloatArray, RState]:
+    """Cao-Rhinehart R for each value of ``x`` (shape ``(channels, n)``), continuing ``state``.
+
+    Without a state the first value initialises the filters (``X_f = X_0``, ``v2 = d2 = 0``) and
+    its ``R`` is NaN. Splitting ``x`` into pieces and carrying the state gives the same result as
+    one call on the whole: the filters are ``lfilter`` calls whose initial conditions come from
+    the state. With ``l2 == l3`` the zero start biases ``v2`` and ``d2`` by the same factor, so
+    their ratio is unbiased from the start (only noisier).
+    """
+    l1, l2, l3 = lambdas
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    r_first: FloatArray | None = None
+    if state is None:
+        if x.shape[1] == 0:
+            raise ValueError("r_statistic needs at least one value to start from")
+        x0 = x[:, 0].copy()
+        zeros = np.zeros_like(x0)
+        state = RState(x_f=x0, v2_f=zeros, d2_f=zeros.copy(), x_last=x0, n=1)
+        r_first = np.full((x.shape[0], 1), np.nan)
+        x = x[:, 1:]
+    if x.shape[1] == 0:
+        r = r_first if r_first is not None else np.empty((x.shape[0], 0))
+        return r, state
+    # X_f,i = l1 X_i + (1 - l1) X_f,i-1; lfilter's state for y[n] = b0 x[n] - a1 y[n-1] is -a1 y.
+    x_f, _ = lfilter([l1], [1.0, l1 - 1.0], x, axis=1, zi=((1.0 - l1) * state.x_f)[:, None])
+    x_f_prev = np.concatenate((state.x_f[:, None], x_f[:, :-1]), axis=1)
+    v2_f, _ = lfilter(
+        [l2], [1.0, l2 - 1.0], (x - x_f_prev) ** 2, axis=1, zi=((1.0 - l2) * state.v2_f)[:, None]
+    )
+    x_prev = np.concatenate((state.x_last[:, None], x[:, :-1]), axis=1)
+    d2_f, _ = lfilter(
+        [l3], [1.0, l3 - 1.0], (x - x_prev) ** 2, axis=1, zi=((1.0 - l3) * state.d2_f)[:, None]
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = (2.0 - l1) * v2_f / d2_f
+    new_state = RState(
+        x_f=x_f[:, -1].copy(),
+        v2_f=v2_f[:, -1].copy(),
+        d2_f=d2_f[:, -1].copy(),
+        x_last=x[:, -1].copy(),
+        n=state.n + x.shape[1],
+    )
+    if r_first is not None:
+        r = np.concatenate((r_first, r), axis=1)
+    return r, new_state
+
+
+# --- window statistics ---------------------------------------------------------------------------
+
+
+def slope_resolution_per_s(noise_std: float, window_s: float, rate_hz: float) -> float:
+    """Standard error of the least-squares slope of white noise over a window (units per second).
+
+    ``noise_std * sqrt(12 / (rate_hz * window_s**3))`` (for ``n = rate_hz * window_s`` samples).
+    A channel's ``max_slope_per_s`` should be several times this (steady points pass), and a drift
+    the criteria must catch should exceed ``max_slope_per_s`` by several times it too.
+    """
+    n = rate_hz * window_s
+    return float(noise_std * math.sqrt(12.0 / (n * window_s**2)))
+
+
+def _fit_lines(t_s: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Least-squares line per row of ``y`` against ``t_s``: (mean, slope per s, residual std)."""
+    n = t_s.size
+    k = y.shape[0]
+    if n < 3:
+        nan = np.full(k, np.nan)
+        return (y.mean(axis=1) if n else nan.copy()), nan, nan.copy()
+    tc = t_s - t_s.mean()
+    s_tt = float(tc @ tc)
+    mean = y.mean(axis=1)
+    yc = y - mean[:, None]
+    slope = (yc @ tc) / s_tt if s_tt > 0 else np.full(k, np.nan)
+    resid = yc - slope[:, None] * tc
+    rss = np.einsum("ij,ij->i", resid, resid)
+    return mean, slope, np.sqrt(rss / (n - 2))
+
+
+def window_stats(
+    block: SampleBlock, channels: Sequence[str], *, source: Source = "channels"
+) -> dict[str, ChannelStats]:
+    """Mean, standard deviation (n - 1), min, max and n of each channel over the block.
+
+    ``source="truth"`` uses the noise-free arrays (the simulator's), for benchmarks.
+    """
+    arrays = block.channels if source == "channels" else block.truth
+    out: dict[str, ChannelStats] = {}
+    for name in channels:
+        if name not in arrays:
+            raise ValueError(
+                f"channel {name!r} is not in the block's {source} "
+                f"(available: {', '.join(sorted(arrays)) or 'none'})"
+            )
+        y = np.asarray(arrays[name], dtype=np.float64)
+        n = int(y.size)
+        if n == 0:
+            out[name] = ChannelStats(math.nan, math.nan, math.nan, math.nan, 0)
+            continue
+        out[name] = ChannelStats(
+            mean=float(y.mean()),
+            std=float(y.std(ddof=1)) if n > 1 else 0.0,
+            min=float(y.min()),
+            max=float(y.max()),
+            n=n,
+        )
+    return out
+
+
+# --- the detector --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ChannelVerdict:
+    """One channel's statistics at one update, and which tests it passed."""
+
+    channel: str
+    mean: float
+    slope_per_s: float
+    residual_std: float
+    r_value: float
+    max_slope_per_s: float
+    band: float
+    passed_slope: bool
+    passed_band: bool
+    passed_r: bool
+    passed: bool  # the tests of the criteria's method, all passed (and enough data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "mean": _json_float(self.mean),
+            "slope_per_s": _json_float(self.slope_per_s),
+            "residual_std": _json_float(self.residual_std),
+            "r_value": _json_float(self.r_value),
+            "max_slope_per_s": self.max_slope_per_s,
+            "band": self.band,
+            "passed_slope": self.passed_slope,
+            "passed_band": self.passed_band,
+            "passed_r": self.passed_r,
+            "passed": self.passed,
+        }
+
+
+@dataclass(frozen=True)
+class SteadyStatus:
+    """The detector's verdict after one block.
+
+    ``ready``: enough data for the method (the window is full; the R filters have warmed up).
+    ``steady``: ready and every channel passed.
+    """
+
+    steady: bool
+    ready: bool
+    t_s: float
+    channels: Mapping[str, ChannelVerdict]
+
+
+def _check_criteria(c: SteadyCriteria) -> None:
+    def fail(field: str, value: object, limit: str) -> None:
+        raise ValueError(f"SteadyCriteria.{field} = {value!r}: must be {limit}")
+
+    if not c.channels:
+        fail("channels", c.channels, "at least one channel criterion")
+    if c.method not in ("r_test", "slope", "combined"):
+        fail("method", c.method, "one of r_test, slope, combined")
+    for field in ("window_s", "r_sample_s"):
+        v = getattr(c, field)
+        if not (math.isfinite(v) and v > 0):
+            fail(field, v, "a positive number of seconds")
+    for field in ("r_lambda1", "r_lambda2", "r_lambda3"):
+        v = getattr(c, field)
+        if not (0.0 < v <= 1.0):
+            fail(field, v, "in (0, 1]")
+    if not (math.isfinite(c.r_critical) and c.r_critical > 1.0):
+        fail("r_critical", c.r_critical, "a finite number above 1 (R is about 1 at steady state)")
+    seen: set[str] = set()
+    for i, ch in enumerate(c.channels):
+        if ch.channel in seen:
+            fail(f"channels[{i}].channel", ch.channel, "unique")
+        seen.add(ch.channel)
+        for field in ("max_slope_per_s", "band"):
+            v = getattr(ch, field)
+            if not (math.isfinite(v) and v > 0):
+                fail(f"channels[{i}].{field}", v, "a positive finite number")
+
+
+class SteadyDetector:
+    """Decides when the channels of a ``wait_steady`` are steady; fed block by block.
+
+    Make one per ``wait_steady`` (or call ``reset()``) and feed it every block read from the bench
+    from the start of the wait. ``update`` returns the verdict at the end of the block; the first
+    block at which it is steady is the decision (``evidence()["t_decision_s"]``).
+
+    ``source="truth"`` is the benchmark oracle: the same criteria applied to the noise-free
+    ``block.truth`` arrays. Slope and band are judged on the true signals alone; the R-statistic,
+    a ratio of noise variances, is undefined without noise, so the oracle uses its expected value
+    for the true signal plus the measured noise (``block.channels - block.truth``, as variance of
+    the ``r_sample_s`` means): ``R = (2 - l1)(v2_true + w2 2 s2 / (2 - l1)) / (d2_true + w3 2 s2)``
+    with ``w2, w3`` the filters' start-up weights.
+    """
+
+    def __init__(self, criteria: SteadyCriteria, *, source: Source = "channels") -> None:
+        _check_criteria(criteria)
+        if source not in ("channels", "truth"):
+            raise ValueError(f"source = {source!r}: must be 'channels' or 'truth'")
+        self.criteria = criteria
+        self.source: Source = source
+        self._names = tuple(c.channel for c in criteria.channels)
+        self._max_slope = np.array([c.max_slope_per_s for c in criteria.channels])
+        self._band = np.array([c.band for c in criteria.channels])
+        self._lambdas = (criteria.r_lambda1, criteria.r_lambda2, criteria.r_lambda3)
+        # R is judged once the slower of the variance filters has seen about one time constant.
+        self._r_warmup = math.ceil(1.0 / min(criteria.r_lambda2, criteria.r_lambda3)) + 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything seen (a new wait)."""
+        k = len(self._names)
+        rows = 2 * k if self.source == "truth" else k
+        self._bins = BinMeans(self.criteria.r_sample_s, rows)
+        self._r_state: RState | None = None
+        self._r_last = np.full(k, np.nan)
+        self._noise_ss = np.zeros(k)  # oracle: sum of squared (measured - true) bin means
+        self._noise_n = 0
+        self._win_t: FloatArray = np.empty(0)
+        self._win_y: FloatArray = np.empty((k, 0))
+        self._t_first_s = math.nan
+        self._t_decision_s: float | None = None
+        self._status = SteadyStatus(False, False, math.nan, {})
+
+    @property
+    def status(self) -> SteadyStatus:
+        return self._status
+
+    @property
+    def t_decision_s(self) -> float | None:
+        """Bench time of the first update that was steady (``None`` until then)."""
+        return self._t_decision_s
+
+    def _arrays(self, block: SampleBlock) -> tuple[FloatArray, FloatArray | None]:
+        src = block.channels if self.source == "channels" else block.truth
+        missing = [n for n in self._names if n not in src]
+        if missing:
+            hint = (
+                " (source='truth' needs a bench that knows the noise-free values: the simulator)"
+                if self.source == "truth"
+                else ""
+            )
+            raise ValueError(
+                f"steady criteria name channel(s) {missing} that the block's {self.source} lack "
+                f"(available: {', '.join(sorted(src)) or 'none'}){hint}"
+            )
+        y = np.vstack([np.asarray(src[n], dtype=np.float64) for n in self._names])
+        measured = None
+        if self.source == "truth" and all(n in block.channels for n in self._names):
+            measured = np.vstack(
+                [np.asarray(block.channels[n], dtype=np.float64) for n in self._names]
+            )
+        return y, measured
+
+    def update(self, block: SampleBlock) -> SteadyStatus:
+        """Add one block; return the verdict at its last sample."""
+        if len(block) == 0:
+            return self._status
+        t = np.asarray(block.t_s, dtype=np.float64)
+        y, measured = self._arrays(block)
+        if math.isnan(self._t_first_s):
+            self._t_first_s = float(t[0])
+        self._update_r(t, y, measured)
+        mean, slope, resid_std, full = self._update_window(t, y)
+
+        c = self.criteria
+        r_ready = self._r_state is not None and self._r_state.n >= self._r_warmup
+        passed_r = r_ready & np.nan_to_num(self._r_last < c.r_critical, nan=False)
+        with np.errstate(invalid="ignore"):
+            passed_slope = full & (np.abs(slope) <= self._max_slope)
+            passed_band = full & (resid_std <= self._band)
+        if c.method == "r_test":
+            ready, passed = r_ready, passed_r
+        elif c.method == "slope":
+            ready, passed = full, passed_slope & passed_band
+        else:
+            ready, passed = r_ready and full, passed_r & passed_slope & passed_band
+        verdicts = {
+            name: ChannelVerdict(
+                channel=name,
+                mean=float(mean[i]),
+                slope_per_s=float(slope[i]),
+                residual_std=float(resid_std[i]),
+                r_value=float(self._r_last[i]),
+                max_slope_per_s=float(self._max_slope[i]),
+                band=float(self._band[i]),
+                passed_slope=bool(passed_slope[i]),
+                passed_band=bool(passed_band[i]),
+                passed_r=bool(passed_r[i]),
+                passed=bool(passed[i]),
+            )
+            for i, name in enumerate(self._names)
+        }
+        steady = bool(ready and passed.all())
+        t_end = float(t[-1])
+        if steady and self._t_decision_s is None:
+            self._t_decision_s = t_end
+        self._status = SteadyStatus(steady=steady, ready=bool(ready), t_s=t_end, channels=verdicts)
+        return self._status
+
+    def _update_r(self, t: FloatArray, y: FloatArray, measured: FloatArray | None) -> None:
+        k = len(self._names)
+        if self.source == "truth":
+            rows = np.vstack((y, measured if measured is not None else y))
+            _, means = self._bins.push(t, rows)
+            if means.shape[1] == 0:
+                return
+            true_means, meas_means = means[:k], means[k:]
+            self._noise_ss += np.sum((meas_means - true_means) ** 2, axis=1)
+            self._noise_n += means.shape[1]
+            _, self._r_state = r_statistic(true_means, self._lambdas, self._r_state)
+            self._r_last = self._oracle_r(self._r_state)
+            return
+        _, means = self._bins.push(t, y)
+        if means.shape[1] == 0:
+            return
+        r, self._r_state = r_statistic(means, self._lambdas, self._r_state)
+        self._r_last = r[:, -1]
+
+    def _oracle_r(self, s: RState) -> FloatArray:
+        l1, l2, l3 = self._lambdas
+        s2 = self._noise_ss / max(self._noise_n, 1)
+        updates = s.n - 1
+        w2, w3 = 1.0 - (1.0 - l2) ** updates, 1.0 - (1.0 - l3) ** updates
+        num = (2.0 - l1) * s.v2_f + w2 * 2.0 * s2
+        den = s.d2_f + w3 * 2.0 * s2
+        # Without any noise a perfectly flat true signal has R = 0/0: call it 1 (steady).
+        tiny = 1e-300
+        flat = (num <= tiny) & (den <= tiny)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(flat, 1.0, num / den)
+        return np.asarray(r, dtype=np.float64)
+
+    def _update_window(
+        self, t: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
+        w = self.criteria.window_s
+        if self._win_t.size:
+            self._win_t = np.concatenate((self._win_t, t))
+            self._win_y = np.concatenate((self._win_y, y), axis=1)
+        else:
+            self._win_t, self._win_y = t, y
+        dt = self._bins.dt_s
+        dt = dt if math.isfinite(dt) and dt > 0 else 0.0
+        t_end = float(self._win_t[-1])
+        # Keep the last window_s of samples: n = window_s / dt samples each covering dt.
+        i0 = int(np.searchsorted(self._win_t, t_end - w + 0.5 * dt, side="left"))
+        if i0:
+            self._win_t = self._win_t[i0:]
+            self._win_y = self._win_y[:, i0:]
+        full = dt > 0 and (t_end - self._t_first_s + dt) >= w - 0.5 * dt
+        mean, slope, resid_std = _fit_lines(self._win_t, self._win_y)
+        return mean, slope, resid_std, bool(full)
+
+    def evidence(self) -> dict[str, Any]:
+        """What the decision rests on, JSON-serialisable (NaN and infinities become ``None``).
+
+        The statistics are those of the last update: at the decision if the caller stops feeding
+        blocks once ``steady`` is true (as the engine does).
+        """
+        c = self.criteria
+        st = self._status
+        t_dec = self._t_decision_s
+        return {
+            "method": c.method,
+            "source": self.source,
+            "steady": st.steady,
+            "ready": st.ready,
+            "window_s": c.window_s,
+            "r_sample_s": c.r_sample_s,
+            "r_lambdas": list(self._lambdas),
+            "r_critical": c.r_critical,
+            "t_start_s": _json_float(self._t_first_s),
+            "t_s": _json_float(st.t_s),
+            "t_decision_s": t_dec,
+            "time_to_steady_s": (
+                _json_float(t_dec - self._t_first_s) if t_dec is not None else None
+            ),
+            "channels": {name: v.to_dict() for name, v in st.channels.items()},
+        }
