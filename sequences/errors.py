@@ -1,0 +1,191 @@
+"""One exception hierarchy for the sequence language, with structured details.
+
+Every problem is an ``ErrorDetail``: where it is (``loc``, ``step``, ``field``), what was found
+(``value``) and what was allowed (``limit``, ``limit_name``). ``SequenceError.to_dict()`` is the
+JSON the API returns with status 422::
+
+    {"error": "limit", "message": "...", "details": [
+        {"type": "over_limit", "loc": ["steps", 3, "torque_nm"], "step": 3, "field": "torque_nm",
+         "value": 60.0, "limit": 52.0, "limit_name": "ratings.max_torque_nm",
+         "msg": "steps[3] (set_point): torque_nm = 60 N m exceeds ratings.max_torque_nm = 52 N m"}
+    ]}
+
+``SequenceParseError``: the text is not YAML/JSON (or the file is missing). ``SequenceSchemaError``:
+the document does not match the language (unknown field, wrong type, NaN, negative window...).
+``SequenceLimitError``: the document is well formed but commands something the bench (or the
+sequence's own limits) does not allow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import ValidationError
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` as something ``json.dumps`` accepts without ``allow_nan`` (NaN/inf as text)."""
+    if value is None or isinstance(value, bool | str | int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    return repr(value)
+
+
+@dataclass(frozen=True)
+class ErrorDetail:
+    """One problem in a sequence document.
+
+    ``loc``: path in the document (``["steps", 3, "reference", "torque_nm"]``); ``step``: the index
+    into ``steps`` (``None`` for document-level fields); ``field``: the dotted path within the step
+    (or the document); ``value``: what was found; ``limit`` / ``limit_name``: what was allowed and
+    where that bound comes from (``ratings.max_power_w``, ``limits.max_torque_nm``, ``gt``...).
+    """
+
+    type: str
+    msg: str
+    loc: tuple[str | int, ...] = ()
+    step: int | None = None
+    field: str | None = None
+    value: Any = None
+    limit: float | None = None
+    limit_name: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "type": self.type,
+            "loc": list(self.loc),
+            "step": self.step,
+            "field": self.field,
+            "value": json_safe(self.value),
+            "limit": json_safe(self.limit),
+            "limit_name": self.limit_name,
+            "msg": self.msg,
+        }
+
+
+@dataclass
+class SequenceError(Exception):
+    """Base of everything the sequence language raises. ``details`` lists every problem found."""
+
+    message: str
+    details: list[ErrorDetail] = field(default_factory=list)
+    kind: str = "sequence"
+
+    def __post_init__(self) -> None:
+        super().__init__(self.message)
+
+    def __str__(self) -> str:
+        if not self.details:
+            return self.message
+        lines = [self.message, *(f"  - {d.msg}" for d in self.details)]
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "error": self.kind,
+            "message": self.message,
+            "details": [d.to_dict() for d in self.details],
+        }
+
+
+class SequenceParseError(SequenceError):
+    """The source is not readable YAML/JSON, or the file does not exist."""
+
+    def __init__(self, message: str, details: Sequence[ErrorDetail] = ()) -> None:
+        super().__init__(message, list(details), "parse")
+
+
+class SequenceSchemaError(SequenceError):
+    """The document does not follow the sequence language."""
+
+    def __init__(self, message: str, details: Sequence[ErrorDetail] = ()) -> None:
+        super().__init__(message, list(details), "schema")
+
+    @classmethod
+    def from_pydantic(cls, exc: ValidationError, source: str = "sequence") -> SequenceSchemaError:
+        details = [_detail_from_pydantic(e) for e in exc.errors()]
+        n = len(details)
+        return cls(f"{source}: {n} problem{'s' if n != 1 else ''} in the document", details)
+
+
+class SequenceLimitError(SequenceError):
+    """A commanded value lies outside the bench ratings or the sequence's own limits."""
+
+    def __init__(self, message: str, details: Sequence[ErrorDetail] = ()) -> None:
+        super().__init__(message, list(details), "limit")
+
+
+def where(step: int | None, field_path: str | None = None, step_type: str | None = None) -> str:
+    """``steps[3] (set_point): torque_nm`` or ``limits.max_torque_nm``: for messages."""
+    if step is None:
+        return field_path or ""
+    kind = f" ({step_type})" if step_type else ""
+    return f"steps[{step}]{kind}: {field_path}" if field_path else f"steps[{step}]{kind}"
+
+
+def _detail_from_pydantic(err: Any) -> ErrorDetail:
+    raw_loc = tuple(err.get("loc", ()))
+    step: int | None = None
+    step_type: str | None = None
+    rest: tuple[str | int, ...] = raw_loc
+    if len(raw_loc) >= 2 and raw_loc[0] == "steps" and isinstance(raw_loc[1], int):
+        step = raw_loc[1]
+        rest = raw_loc[2:]
+        # a discriminated union puts the tag ("set_point") into the location: keep it aside
+        if rest and isinstance(rest[0], str) and rest[0] in _STEP_TYPES:
+            step_type = str(rest[0])
+            rest = rest[1:]
+        loc: tuple[str | int, ...] = ("steps", step, *rest)
+    else:
+        loc = raw_loc
+    field_path = ".".join(str(p) for p in rest if not str(p).startswith("function-"))
+    ctx = err.get("ctx") or {}
+    limit: float | None = None
+    limit_name: str | None = None
+    for key in ("gt", "ge", "lt", "le", "min_length", "max_length"):
+        if key in ctx:
+            limit_name = key
+            try:
+                limit = float(ctx[key])
+            except (TypeError, ValueError):
+                limit = None
+            break
+    value = err.get("input")
+    text = str(err.get("msg", "invalid"))
+    if text.startswith("Value error, "):
+        text = text[len("Value error, ") :]
+    shown = json_safe(value)
+    got = "" if isinstance(shown, dict | list) else f" (got {shown!r})"
+    msg = f"{where(step, field_path, step_type) or 'document'}: {text}{got}"
+    return ErrorDetail(
+        type=str(err.get("type", "invalid")),
+        msg=msg,
+        loc=loc,
+        step=step,
+        field=field_path or None,
+        value=value,
+        limit=limit,
+        limit_name=limit_name,
+    )
+
+
+_STEP_TYPES = frozenset(
+    {
+        "set_point",
+        "set_decoupling",
+        "wait_steady",
+        "measure",
+        "hold",
+        "thermal_hold",
+        "efficiency_map",
+        "step_response",
+    }
+)

@@ -1,0 +1,28 @@
+"""``expand(sequence, ratings)``: the frozen steps (``sequences.steps``) the engine executes.
+
+Deterministic: the same sequence and ratings give the same list, with no bench. The sequence is
+validated first (``SequenceLimitError`` before the first step is yielded). How document steps
+group into operating points, and why every point is self-contained, is in ``sequences.plan``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from sequences.envelope import RatingsLike
+from sequences.models import Sequence
+from sequences.plan import build_plan
+from sequences.steps import Step
+from sequences.validate import limit_error
+
+
+def expand(sequence: Sequence, ratings: RatingsLike) -> Iterator[Step]:
+    """Set-up steps, then each operating point: ``BeginPoint`` and the steps that belong to it.
+
+    Raises ``SequenceLimitError`` (at the call, not at the first ``next``) when the sequence
+    commands anything outside the envelope.
+    """
+    plan = build_plan(sequence, ratings)
+    if plan.errors:
+        raise limit_error(sequence, list(plan.errors))
+    return iter(plan.steps)
