@@ -1,0 +1,141 @@
+"""The FastAPI app factory. Everything is built here from ``Settings``; nothing at import time.
+
+``create_app(settings)`` connects the repository, builds the benches (``service.composition``),
+one worker per bench (started in the lifespan when ``settings.start_workers``), the SSE broker,
+the routers and the offline docs UI (Swagger UI assets served from the ``swagger-ui-bundle``
+package, no CDN). Migrations and crash recovery are the caller's (``drivebench serve``): the
+factory assumes a migrated database.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+
+from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
+from service.composition import BenchSlot, build_benches
+from service.live import Broker
+from service.settings import Settings
+from service.store import Repository, connect
+from service.worker import Worker
+
+log = logging.getLogger(__name__)
+
+DOCS_STATIC = "/docs-static"
+
+DESCRIPTION = """
+drivebench runs automated tests on an electric-drive test bed (a torque-controlled drive motor
+against a speed-controlled dynamometer): efficiency maps, temperature-rise holds, step responses.
+
+**Start here:** click *Authorize* and paste a token (`drivebench token create --role operator`),
+then `POST /runs` with the example body to start the shipped efficiency map on `sim-1`; follow it
+with `GET /runs/{run_id}` and download `GET /runs/{run_id}/efficiency-map.csv`.
+
+Roles: `viewer` reads; `operator` also starts, pauses, resumes, aborts and stops runs; `admin`
+also manages tokens. Numbers are finite JSON numbers (NaN/Infinity are refused).
+"""
+
+TAGS = [
+    {"name": "benches", "description": "the test beds this service drives"},
+    {"name": "sequences", "description": "stored test sequences, validation and preview"},
+    {"name": "library", "description": "the sequences shipped with drivebench"},
+    {"name": "runs", "description": "queued and executed runs: control, results, live stream"},
+    {"name": "health", "description": "liveness of the service and its database"},
+]
+
+
+@dataclass
+class Services:
+    """What the routes need, on ``app.state.services`` (see ``service.api.deps``)."""
+
+    settings: Settings
+    repo: Repository
+    broker: Broker
+    benches: dict[str, BenchSlot]
+    workers: dict[str, Worker] = field(default_factory=dict)
+    version: str = "unknown"
+
+
+def _swagger_assets_dir() -> str:
+    import swagger_ui_bundle
+
+    return str(swagger_ui_bundle.swagger_ui_path)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("drivebench")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI:
+    """The app for ``settings``: benches, workers, routes, docs. Pass ``repo`` to share one."""
+    from service.api.routers import benches, health, library, runs, sequences
+
+    if repo is None:
+        _engine, sessions = connect(settings.database_url)
+        repo = Repository(sessions)
+    slots = build_benches(settings)
+    broker = Broker()
+    services = Services(settings, repo, broker, {s.id: s for s in slots}, version=_version())
+    for slot in slots:
+        repo.upsert_bench(slot.id, slot.kind, slot.snapshot)
+        services.workers[slot.id] = Worker(slot, repo, broker, poll_s=settings.worker_poll_s)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        if settings.start_workers:
+            for worker in services.workers.values():
+                worker.start()
+        try:
+            yield
+        finally:
+            for worker in services.workers.values():
+                worker.stop()
+
+    app = FastAPI(
+        title="drivebench",
+        version=_version(),
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        docs_url=None,
+        redoc_url=None,
+        lifespan=lifespan,
+    )
+    app.state.services = services
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    install_error_handlers(app)
+    app.add_exception_handler(RequestValidationError, json_invalid_handler)
+
+    for module in (benches, sequences, library, runs, health):
+        app.include_router(module.router)
+
+    app.mount(DOCS_STATIC, StaticFiles(directory=_swagger_assets_dir()), name="docs-static")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="drivebench API",
+            swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_STATIC}/favicon-32x32.png",
+            swagger_ui_parameters={
+                "persistAuthorization": True,
+                "validatorUrl": None,  # no badge fetched from validator.swagger.io
+                "tryItOutEnabled": True,
+            },
+        )
+
+    return app

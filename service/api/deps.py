@@ -1,0 +1,26 @@
+"""``Annotated[..., Depends(...)]`` aliases the routes declare (STYLE 7)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from service.api.app import Services
+from service.api.auth import Admin, Caller, Operator, Principal, Viewer
+from service.store import Repository
+
+
+def get_services(request: Request) -> Services:
+    services: Services = request.app.state.services
+    return services
+
+
+def get_repo(request: Request) -> Repository:
+    return get_services(request).repo
+
+
+ServicesDep = Annotated[Services, Depends(get_services)]
+RepoDep = Annotated[Repository, Depends(get_repo)]
+
+__all__ = ["Admin", "Caller", "Operator", "Principal", "RepoDep", "ServicesDep", "Viewer"]

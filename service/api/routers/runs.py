@@ -1,0 +1,511 @@
+"""``/runs``: start runs, list and follow them, pause/resume/abort/stop, fetch results.
+
+Routes validate, call one repository (or worker) method and map domain errors to status codes
+(``service.api.errors``). Operator actions are audited, refusals included.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Path, Query, Request, status
+from fastapi.responses import JSONResponse, Response, StreamingResponse
+
+from service import sequencing
+from service.api.app import Services
+from service.api.auth import Principal
+from service.api.deps import Operator, ServicesDep, Viewer
+from service.api.errors import BenchBusy, StrictJSONRoute, UnknownBench
+from service.api.routers.sequences import resolve_document
+from service.api.schemas import (
+    ActionRequest,
+    EventPublic,
+    Page,
+    PointPublic,
+    ProgressPublic,
+    RunCreate,
+    RunPublic,
+    TracePublic,
+    error_responses,
+)
+from service.api.sse import format_sse
+from service.engine.states import TERMINAL, InvalidTransition, RunState
+from service.store import exports
+from service.store.rows import RunRow
+from service.worker import run_message
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
+
+RunId = Annotated[int, Path(ge=1, le=2**31 - 1, description="run id", examples=[1])]
+ACTIVE = (RunState.QUEUED, RunState.RUNNING, RunState.PAUSED)
+#: how often an open stream re-reads the run from the database (a worker in another process)
+STREAM_POLL_S = 1.0
+STREAM_KEEPALIVE_S = 15.0
+
+EXAMPLE_RUN: dict[str, Any] = {
+    "id": 1,
+    "bench_id": "sim-1",
+    "sequence_id": 1,
+    "sequence_name": "efficiency_map",
+    "state": "running",
+    "requested_action": None,
+    "requested_by": None,
+    "created_by": "alice",
+    "created_at": "2026-01-05T09:00:00Z",
+    "queued_at": "2026-01-05T09:00:00Z",
+    "started_at": "2026-01-05T09:00:01Z",
+    "ended_at": None,
+    "reason": None,
+    "progress": {
+        "points_done": 12,
+        "points_total": 48,
+        "bench_time_s": 96.4,
+        "eta_bench_s": 289.2,
+        "current_label": None,
+    },
+}
+RUN_CREATE_EXAMPLES = {
+    "library": {
+        "summary": "the shipped efficiency map on sim-1",
+        "value": {"bench": "sim-1", "library": "efficiency_map", "start": "queue"},
+    },
+    "stored": {
+        "summary": "a stored sequence, only if the bench is free",
+        "value": {"bench": "sim-1", "sequence_id": 1, "start": "now"},
+    },
+    "inline": {
+        "summary": "an inline sequence",
+        "value": {
+            "bench": "sim-1",
+            "sequence": {
+                "name": "two-points",
+                "version": 1,
+                "steps": [
+                    {"type": "efficiency_map", "speeds_rpm": [500, 1000], "torques_nm": [10]}
+                ],
+            },
+        },
+    },
+}
+
+
+def run_public(row: RunRow) -> RunPublic:
+    name = row.sequence_snapshot.get("name") if isinstance(row.sequence_snapshot, dict) else None
+    return RunPublic(
+        id=row.id,
+        bench_id=row.bench_id,
+        sequence_id=row.sequence_id,
+        sequence_name=str(name) if name is not None else None,
+        state=row.state,
+        requested_action=row.requested_action,
+        requested_by=row.requested_by,
+        created_by=row.created_by,
+        created_at=row.created_at,
+        queued_at=row.queued_at,
+        started_at=row.started_at,
+        ended_at=row.ended_at,
+        reason=row.reason,
+        progress=ProgressPublic(
+            points_done=row.points_done,
+            points_total=row.points_total,
+            bench_time_s=row.bench_time_s,
+            eta_bench_s=row.eta_bench_s,
+            current_label=row.current_label,
+        ),
+    )
+
+
+def _audit(
+    services: Services,
+    who: Principal,
+    action: str,
+    run_id: int | None,
+    outcome: str,
+    detail: str | None = None,
+) -> None:
+    try:
+        services.repo.audit(
+            action,
+            outcome,
+            actor_name=who.name,
+            actor_role=who.role.name,
+            run_id=run_id,
+            detail=detail,
+        )
+    except Exception:  # the audit must never turn an accepted abort into an error
+        log.exception("audit of %s on run %s failed", action, run_id)
+
+
+RUN_EXAMPLE_RESPONSE = {"content": {"application/json": {"example": EXAMPLE_RUN}}}
+
+
+@router.post(
+    "",
+    summary="Start a run: validate the sequence against the bench and queue it",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=RunPublic,
+    responses={202: RUN_EXAMPLE_RESPONSE, **error_responses(401, 403, 404, 409, 413, 422)},
+)
+def create_run(
+    services: ServicesDep,
+    caller: Operator,
+    body: Annotated[RunCreate, Body(openapi_examples=RUN_CREATE_EXAMPLES)],
+) -> RunPublic:
+    slot = services.benches.get(body.bench)
+    if slot is None:
+        raise UnknownBench(body.bench, list(services.benches))
+    try:
+        document, sequence_id = resolve_document(services, body)
+        checked = sequencing.check(
+            document, slot.ratings, loc=("sequence",) if body.sequence is not None else ()
+        )
+        if body.start == "now":
+            busy = services.repo.list_runs(state=ACTIVE, bench_id=slot.id, limit=1)
+            if busy.total:
+                raise BenchBusy(slot.id, busy.items[0].id)
+        if sequence_id is None:
+            sequence_id = services.repo.put_sequence(checked.sequence.name, document).id
+        row = services.repo.create_run(
+            bench_id=slot.id,
+            sequence_snapshot=document,
+            sequence_id=sequence_id,
+            bench_snapshot=slot.snapshot,
+            created_by=caller.name,
+            points_total=checked.points_total,
+        )
+    except Exception as exc:
+        _audit(services, caller, "start", None, "refused", f"bench {body.bench}: {exc}")
+        raise
+    _audit(services, caller, "start", row.id, "allowed", f"bench {slot.id}")
+    services.workers[slot.id].wake()
+    return run_public(row)
+
+
+@router.get(
+    "",
+    summary="List runs, newest first (filter by state and bench)",
+    response_model=Page[RunPublic],
+    responses=error_responses(401, 403, 422),
+)
+def list_runs(
+    services: ServicesDep,
+    _caller: Viewer,
+    state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
+    bench: Annotated[str | None, Query(max_length=64, description="only this bench")] = None,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> Page[RunPublic]:
+    page = services.repo.list_runs(state=state, bench_id=bench, offset=offset, limit=limit)
+    return Page[RunPublic](
+        items=[run_public(r) for r in page.items],
+        total=page.total,
+        offset=page.offset,
+        limit=page.limit,
+    )
+
+
+@router.get(
+    "/{run_id}",
+    summary="One run: state, reason, progress",
+    response_model=RunPublic,
+    responses={200: RUN_EXAMPLE_RESPONSE, **error_responses(401, 403, 404, 422)},
+)
+def get_run(run_id: RunId, services: ServicesDep, _caller: Viewer) -> RunPublic:
+    return run_public(services.repo.get_run(run_id))
+
+
+# --- operator actions ----------------------------------------------------------------------
+
+ActionBody = Annotated[ActionRequest | None, Body(examples=[{"reason": "checking the coupling"}])]
+ACTION_RESPONSES = {202: RUN_EXAMPLE_RESPONSE, **error_responses(401, 403, 404, 409, 413, 422)}
+
+
+def _request(
+    services: Services, caller: Principal, run_id: int, action: str, reason: str | None
+) -> RunPublic:
+    try:
+        row = services.repo.request_action(run_id, action, requested_by=caller.name)
+    except InvalidTransition as exc:
+        _audit(services, caller, action, run_id, "refused", str(exc))
+        raise
+    worker = services.workers.get(row.bench_id)
+    if worker is not None:
+        worker.notify(run_id, action, reason or f"{action} requested by {caller.name}")
+    _audit(services, caller, action, run_id, "allowed", reason)
+    return run_public(row)
+
+
+@router.post(
+    "/{run_id}/pause",
+    summary="Pause a running run at the next operating point",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=RunPublic,
+    responses=ACTION_RESPONSES,
+)
+def pause_run(
+    run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
+) -> RunPublic:
+    return _request(services, caller, run_id, "pause", body.reason if body else None)
+
+
+@router.post(
+    "/{run_id}/resume",
+    summary="Resume a paused run, or re-queue an interrupted one (continues at the first "
+    "point without a result)",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=RunPublic,
+    responses=ACTION_RESPONSES,
+)
+def resume_run(
+    run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
+) -> RunPublic:
+    try:
+        row = services.repo.resume_run(run_id, requested_by=caller.name)
+    except InvalidTransition as exc:
+        _audit(services, caller, "resume", run_id, "refused", str(exc))
+        raise
+    worker = services.workers.get(row.bench_id)
+    if worker is not None:
+        if row.state == RunState.QUEUED:
+            worker.wake()
+        else:
+            worker.notify(run_id, None)
+    _audit(services, caller, "resume", run_id, "allowed", body.reason if body else None)
+    return run_public(row)
+
+
+@router.post(
+    "/{run_id}/abort",
+    summary="Abort a run now (within one sample block); never refused to an operator",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=RunPublic,
+    responses={
+        **ACTION_RESPONSES,
+        200: {"model": RunPublic, "description": "the run had already ended"},
+    },
+)
+def abort_run(
+    run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
+) -> RunPublic | JSONResponse:
+    reason = (body.reason if body and body.reason else None) or f"aborted by {caller.name}"
+    # the executing worker hears it first: nothing below (database, audit) can delay the abort
+    for worker in services.workers.values():
+        if worker.notify(run_id, "abort", reason):
+            break
+    try:
+        return _request(services, caller, run_id, "abort", reason)
+    except InvalidTransition:
+        row = services.repo.get_run(run_id)
+        if row.state not in TERMINAL:
+            raise
+        return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
+
+
+@router.post(
+    "/{run_id}/stop",
+    summary="Stop a run after the current operating point (ends completed)",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=RunPublic,
+    responses=ACTION_RESPONSES,
+)
+def stop_run(
+    run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
+) -> RunPublic:
+    return _request(services, caller, run_id, "stop", body.reason if body else None)
+
+
+# --- results -------------------------------------------------------------------------------
+
+
+@router.get(
+    "/{run_id}/points",
+    summary="The measured points of a run, in the order they were committed",
+    response_model=list[PointPublic],
+    responses=error_responses(401, 403, 404, 422),
+)
+def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[PointPublic]:
+    services.repo.get_run(run_id)
+    return [PointPublic.model_validate(p) for p in services.repo.list_points(run_id)]
+
+
+@router.get(
+    "/{run_id}/events",
+    summary="Events of a run: state changes, limit warnings and alarms, steady decisions",
+    response_model=list[EventPublic],
+    responses=error_responses(401, 403, 404, 422),
+)
+def list_events(
+    run_id: RunId,
+    services: ServicesDep,
+    _caller: Viewer,
+    kind: Annotated[list[str] | None, Query(description="only these kinds")] = None,
+    after_id: Annotated[int | None, Query(ge=0, description="only events after this id")] = None,
+) -> list[EventPublic]:
+    services.repo.get_run(run_id)
+    rows = services.repo.list_events(run_id, after_id=after_id, kinds=kind)
+    return [EventPublic.model_validate(e) for e in rows]
+
+
+@router.get(
+    "/{run_id}/traces",
+    summary="The traces of a run (step responses, thermal curves), without their data",
+    response_model=list[TracePublic],
+    responses=error_responses(401, 403, 404, 422),
+)
+def list_traces(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[TracePublic]:
+    services.repo.get_run(run_id)
+    return [TracePublic.model_validate(t) for t in services.repo.list_traces(run_id)]
+
+
+CSV = {"content": {"text/csv": {"schema": {"type": "string"}}}}
+
+
+@router.get(
+    "/{run_id}/efficiency-map.csv",
+    summary="Efficiency map as CSV (one row per point, units in the column names)",
+    response_class=Response,
+    responses={
+        200: {**CSV, "description": "opens with pandas.read_csv"},
+        **error_responses(401, 403, 404, 422),
+    },
+)
+def efficiency_map_csv(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
+    services.repo.get_run(run_id)
+    text = exports.efficiency_map_csv(services.repo.list_points(run_id))
+    return Response(
+        text,
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="run-{run_id}-efficiency-map.csv"'},
+    )
+
+
+@router.get(
+    "/{run_id}/efficiency-map.png",
+    summary="Efficiency map plot: contours over speed x torque, measured points marked",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "PNG image",
+        },
+        **error_responses(401, 403, 404, 422),
+    },
+)
+def efficiency_map_png(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
+    run = services.repo.get_run(run_id)
+    name = run.sequence_snapshot.get("name", "") if isinstance(run.sequence_snapshot, dict) else ""
+    png = exports.efficiency_map_png(
+        services.repo.list_points(run_id), title=f"Run {run_id} {name} on {run.bench_id}"
+    )
+    return Response(png, media_type="image/png")
+
+
+@router.get(
+    "/{run_id}/traces/{name}.csv",
+    summary="One trace as CSV (first column: time)",
+    response_class=Response,
+    responses={
+        200: {**CSV, "description": "opens with pandas.read_csv"},
+        **error_responses(401, 403, 404, 422),
+    },
+)
+def trace_csv(
+    run_id: RunId,
+    name: Annotated[str, Path(max_length=200, examples=["torque_step_1000rpm"])],
+    services: ServicesDep,
+    _caller: Viewer,
+) -> Response:
+    services.repo.get_run(run_id)
+    text = exports.trace_csv(services.repo.get_trace(run_id, name))
+    return Response(text, media_type="text/csv")
+
+
+# --- live stream ---------------------------------------------------------------------------
+
+
+@router.get(
+    "/{run_id}/stream",
+    summary="Server-sent events: state, progress, points, events of a run until it ends",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            "description": "event: state|progress|point|event, data: one JSON object; "
+            "the points and events already stored come first",
+        },
+        **error_responses(401, 403, 404, 422),
+    },
+)
+async def stream_run(
+    run_id: RunId, request: Request, services: ServicesDep, _caller: Viewer
+) -> StreamingResponse:
+    repo = services.repo
+    run = await asyncio.to_thread(repo.get_run, run_id)  # NotFound -> 404 before streaming
+    sub = services.broker.subscribe(run_id)
+
+    async def messages() -> AsyncIterator[str]:
+        try:
+            # what is stored already, then live messages; points are sent once each
+            seen_points: set[int] = set()
+            last_event_id = 0
+            current = run
+            yield format_sse("state", run_message(current))
+            yield format_sse("progress", _progress(current))
+            for p in await asyncio.to_thread(repo.list_points, run_id):
+                seen_points.add(p.index)
+                yield format_sse("point", PointPublic.model_validate(p).model_dump(mode="json"))
+            for e in await asyncio.to_thread(repo.list_events, run_id):
+                last_event_id = e.id
+                yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
+            idle_s = 0.0
+            while current.state not in TERMINAL:
+                if await request.is_disconnected():
+                    return
+                try:
+                    msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)
+                except TimeoutError:
+                    idle_s += STREAM_POLL_S
+                    current = await asyncio.to_thread(repo.get_run, run_id)
+                    if idle_s >= STREAM_KEEPALIVE_S:
+                        idle_s = 0.0
+                        yield ": keep-alive\n\n"
+                    if current.state in TERMINAL:
+                        yield format_sse("state", run_message(current))
+                    continue
+                idle_s = 0.0
+                if msg.type == "point":
+                    index = int(msg.data.get("index", -1))
+                    if index in seen_points:
+                        continue
+                    seen_points.add(index)
+                if msg.type == "event":
+                    event_id = int(msg.data.get("id", 0))
+                    if event_id <= last_event_id:
+                        continue
+                    last_event_id = event_id
+                if msg.type == "state":
+                    current = await asyncio.to_thread(repo.get_run, run_id)
+                yield format_sse(msg.type, msg.data)
+        finally:
+            services.broker.unsubscribe(sub)
+
+    return StreamingResponse(
+        messages(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+def _progress(row: RunRow) -> dict[str, Any]:
+    return {
+        "points_done": row.points_done,
+        "points_total": row.points_total,
+        "bench_time_s": row.bench_time_s,
+        "eta_bench_s": row.eta_bench_s,
+        "current_label": row.current_label,
+    }

@@ -1,0 +1,156 @@
+"""``/sequences``: store, list, fetch, validate and preview test sequences."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Query, status
+
+from service import sequencing
+from service.api.app import Services
+from service.api.deps import Operator, ServicesDep, Viewer
+from service.api.errors import StrictJSONRoute, UnknownBench
+from service.api.schemas import (
+    Page,
+    PreviewPublic,
+    SequenceCheck,
+    SequencePublic,
+    ValidationReport,
+    error_responses,
+)
+from service.bench.port import Ratings
+
+router = APIRouter(prefix="/sequences", tags=["sequences"], route_class=StrictJSONRoute)
+
+#: a small efficiency map, valid on the simulated bench (the shipped one: GET /library)
+EXAMPLE_SEQUENCE: dict[str, Any] = {
+    "name": "small-map",
+    "version": 1,
+    "description": "3 x 2 efficiency map, motoring",
+    "steps": [
+        {
+            "type": "efficiency_map",
+            "speeds_rpm": [500, 1000, 1500],
+            "torques_nm": [10, 20],
+        }
+    ],
+}
+
+EXAMPLE_CHECK: dict[str, Any] = {"bench": "sim-1", "library": "efficiency_map"}
+
+
+def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str, Any], int | None]:
+    """The sequence document a request names, and its stored id if it named one."""
+    if check.sequence_id is not None:
+        return dict(services.repo.get_sequence(check.sequence_id).body), check.sequence_id
+    if check.library is not None:
+        return sequencing.library_document(check.library), None
+    assert check.sequence is not None  # SequenceCheck guarantees exactly one source
+    return dict(check.sequence), None
+
+
+def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]:
+    if bench_id is None:
+        bench_id = next(iter(services.benches))
+    slot = services.benches.get(bench_id)
+    if slot is None:
+        raise UnknownBench(bench_id, list(services.benches))
+    return bench_id, slot.ratings
+
+
+def _where(check: SequenceCheck) -> tuple[str, ...]:
+    return ("sequence",) if check.sequence is not None else ()
+
+
+@router.post(
+    "",
+    summary="Store a sequence (content-hashed: the same body is the same sequence)",
+    status_code=status.HTTP_201_CREATED,
+    response_model=SequencePublic,
+    responses=error_responses(401, 403, 413, 422),
+)
+def create_sequence(
+    services: ServicesDep,
+    caller: Operator,
+    document: Annotated[
+        dict[str, Any],
+        Body(
+            description="a sequence document (GET /library shows complete ones)",
+            examples=[EXAMPLE_SEQUENCE],
+        ),
+    ],
+) -> SequencePublic:
+    seq = sequencing.parse(document)
+    row = services.repo.put_sequence(seq.name, document)
+    return SequencePublic.model_validate(row)
+
+
+@router.get(
+    "",
+    summary="List stored sequences",
+    response_model=Page[SequencePublic],
+    responses=error_responses(401, 403, 422),
+)
+def list_sequences(
+    services: ServicesDep,
+    _caller: Viewer,
+    name: Annotated[str | None, Query(max_length=200, description="only this name")] = None,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> Page[SequencePublic]:
+    page = services.repo.list_sequences(name=name, offset=offset, limit=limit)
+    return Page[SequencePublic](
+        items=[SequencePublic.model_validate(r) for r in page.items],
+        total=page.total,
+        offset=page.offset,
+        limit=page.limit,
+    )
+
+
+@router.get(
+    "/{sequence_id}",
+    summary="One stored sequence",
+    response_model=SequencePublic,
+    responses=error_responses(401, 403, 404, 422),
+)
+def get_sequence(sequence_id: int, services: ServicesDep, _caller: Viewer) -> SequencePublic:
+    return SequencePublic.model_validate(services.repo.get_sequence(sequence_id))
+
+
+@router.post(
+    "/validate",
+    summary="Check a sequence against a bench's ratings (422 lists every problem)",
+    response_model=ValidationReport,
+    responses=error_responses(401, 403, 404, 413, 422),
+)
+def validate_sequence(
+    services: ServicesDep,
+    _caller: Viewer,
+    check: Annotated[SequenceCheck, Body(examples=[EXAMPLE_CHECK])],
+) -> ValidationReport:
+    bench_id, ratings = ratings_for(services, check.bench)
+    document, _ = resolve_document(services, check)
+    checked = sequencing.check(document, ratings, loc=_where(check))
+    return ValidationReport(
+        name=checked.sequence.name,
+        bench=bench_id,
+        points=checked.points_total,
+        steps=len(checked.steps),
+    )
+
+
+@router.post(
+    "/preview",
+    summary="What a sequence will do on a bench: points and estimated bench time",
+    response_model=PreviewPublic,
+    responses=error_responses(401, 403, 404, 413, 422),
+)
+def preview_sequence(
+    services: ServicesDep,
+    _caller: Viewer,
+    check: Annotated[SequenceCheck, Body(examples=[EXAMPLE_CHECK])],
+) -> PreviewPublic:
+    bench_id, ratings = ratings_for(services, check.bench)
+    document, _ = resolve_document(services, check)
+    result = sequencing.preview(document, ratings, loc=_where(check))
+    return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)

@@ -1,0 +1,259 @@
+"""The API's pydantic schemas: what clients send (``*Create``) and receive (``*Public``).
+
+Separate from the tables (STYLE 7): the repository returns plain rows (``service.store.rows``)
+and these are built from them with ``model_validate(row)``. Request schemas forbid unknown fields
+and non-finite numbers.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from service.engine.states import RunState
+
+T = TypeVar("T")
+
+#: the shipped efficiency map, as an inline document example (a library name also works)
+EXAMPLE_RUN_CREATE: dict[str, Any] = {
+    "bench": "sim-1",
+    "library": "efficiency_map",
+    "start": "queue",
+}
+
+
+class Strict(BaseModel):
+    """Base of request bodies: unknown fields and NaN/Infinity are errors."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Public(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+# --- errors ----------------------------------------------------------------------------------
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int] = Field(description="where: 'body', then the path to the field")
+    msg: str = Field(description="what is wrong, naming the field, the value and the limit")
+    type: str = Field(description="machine-readable kind, e.g. over_limit, extra_forbidden")
+    model_config = ConfigDict(extra="allow")
+
+
+class ErrorBody(BaseModel):
+    detail: str | list[ErrorItem] = Field(
+        description="a message, or (422) one item per problem found"
+    )
+    model_config = ConfigDict(json_schema_extra={"examples": [{"detail": "run 12345 not found"}]})
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` for a route: each listed status documented with ``ErrorBody``."""
+    text = {
+        401: "missing or unknown bearer token",
+        403: "the token's role is too small",
+        404: "no such resource",
+        409: "the run's state (or a busy bench) does not allow this",
+        413: "request body too large",
+        422: "the request (or the sequence) is invalid; every problem is listed",
+        503: "the database does not answer",
+    }
+    return {c: {"model": ErrorBody, "description": text.get(c, "error")} for c in codes}
+
+
+# --- benches ---------------------------------------------------------------------------------
+
+
+class RatingsPublic(Public):
+    max_torque_nm: float
+    max_speed_rpm: float
+    max_power_w: float
+    max_winding_temp_c: float
+    max_housing_temp_c: float
+
+
+class BenchPublic(Public):
+    id: str = Field(examples=["sim-1"])
+    kind: str = Field(description="'sim' (simulated) or 'can' (CAN-attached)", examples=["sim"])
+    ratings: RatingsPublic | None = Field(
+        description="null for a bench known only from the database"
+    )
+    parameters: dict[str, Any] = Field(
+        description="the bench snapshot stored with every run (model parameters or CAN profile)"
+    )
+    state: Literal["idle", "running", "paused", "offline"] = Field(
+        description="'offline': registered in the database, not driven by this process"
+    )
+    current_run_id: int | None = None
+    last_sample: dict[str, float | None] | None = Field(
+        None, description="latest value of every channel of the last sample block read"
+    )
+    last_sample_t_s: float | None = Field(None, description="bench time of that sample")
+
+
+# --- sequences -------------------------------------------------------------------------------
+
+
+class SequenceCreate(Strict):
+    """A sequence document (the JSON form of a library YAML file)."""
+
+    sequence: dict[str, Any] = Field(
+        description="the sequence document: name, steps (see GET /library for complete ones)"
+    )
+
+
+class SequencePublic(Public):
+    id: int
+    name: str
+    version: int = Field(description="1, 2, ... per name, in order of first storage")
+    content_hash: str = Field(description="SHA-256 of the canonical JSON body")
+    body: dict[str, Any]
+    created_at: datetime
+
+
+class SequenceCheck(Strict):
+    """A sequence to validate or preview: inline, a stored id or a library name."""
+
+    bench: str | None = Field(
+        None,
+        description="bench whose ratings apply (default: the first bench)",
+        examples=["sim-1"],
+    )
+    sequence: dict[str, Any] | None = Field(None, description="inline sequence document")
+    sequence_id: int | None = Field(None, ge=1, description="a stored sequence")
+    library: str | None = Field(
+        None, description="a shipped sequence by name", examples=["efficiency_map"]
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one_source(self) -> SequenceCheck:
+        given = [n for n in ("sequence", "sequence_id", "library") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of sequence, sequence_id, library (got "
+                f"{', '.join(given) or 'none'})"
+            )
+        return self
+
+
+class ValidationReport(BaseModel):
+    valid: Literal[True] = True
+    name: str
+    bench: str
+    points: int = Field(description="operating points the sequence expands into")
+    steps: int = Field(description="expanded steps")
+
+
+class PreviewPublic(BaseModel):
+    name: str
+    bench: str
+    preview: dict[str, Any] = Field(description="the expansion: points, estimated bench time")
+
+
+class LibraryEntry(BaseModel):
+    name: str = Field(examples=["efficiency_map"])
+    title: str | None = None
+    description: str | None = None
+    sequence: dict[str, Any]
+
+
+# --- runs --------------------------------------------------------------------------------
+
+
+class RunCreate(SequenceCheck):
+    """Start a run: a bench and one of an inline sequence, a stored sequence id, a library name."""
+
+    bench: str = Field(description="bench id", examples=["sim-1"])
+    start: Literal["queue", "now"] = Field(
+        "queue",
+        description="'queue': wait behind the bench's other runs; 'now': 409 if the bench is busy",
+    )
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_RUN_CREATE]})
+
+
+class ActionRequest(Strict):
+    reason: str | None = Field(None, max_length=500, examples=["torque ripple looks wrong"])
+
+
+class ProgressPublic(BaseModel):
+    points_done: int
+    points_total: int
+    bench_time_s: float
+    eta_bench_s: float | None = None
+    current_label: str | None = None
+
+
+class RunPublic(Public):
+    id: int
+    bench_id: str
+    sequence_id: int | None
+    sequence_name: str | None = None
+    state: RunState
+    requested_action: str | None = Field(
+        None, description="pending operator request the worker has not acted on yet"
+    )
+    requested_by: str | None = None
+    created_by: str | None = None
+    created_at: datetime
+    queued_at: datetime
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+    reason: str | None = None
+    progress: ProgressPublic
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    total: int = Field(description="matching items over all pages")
+    offset: int
+    limit: int
+
+
+class PointPublic(Public):
+    index: int = Field(description="the point's index in the expansion")
+    kind: str
+    label: str
+    speed_target_rpm: float | None
+    torque_target_nm: float | None
+    quadrant: str | None
+    stats: dict[str, dict[str, float | int | None]] = Field(
+        description="channel -> window statistics {mean, std, min, max, n}"
+    )
+    p_mech_w: float | None
+    p_elec_w: float | None
+    efficiency: float | None = Field(description="null where undefined (no power flow)")
+    steady: bool
+    settle_s: float | None
+    measure_s: float | None
+    t_start_s: float | None
+    t_end_s: float | None
+    evidence: dict[str, Any] = Field(description="which steady criterion passed, statistics")
+    created_at: datetime
+
+
+class EventPublic(Public):
+    id: int
+    t_s: float | None = Field(description="bench time; null for events outside the engine")
+    wall_at: datetime
+    kind: str
+    message: str
+    data: dict[str, Any]
+
+
+class TracePublic(Public):
+    name: str
+    point_index: int | None
+    n_rows: int
+    column_names: list[str]
+    metrics: dict[str, Any]
+
+
+class HealthPublic(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: Literal["ok", "unavailable"]
+    benches: dict[str, str] = Field(description="bench id -> idle | running | paused | offline")
+    version: str

@@ -1,0 +1,108 @@
+"""The one place concrete bench adapters are chosen (DESIGN: composition from configuration).
+
+``build_benches(settings)`` turns the ``benches`` setting into ``BenchSlot`` values: ``"sim"``
+-> a simulated bench with the paper's Table 1 parameters (``sim-1``, ``sim-2``, ... when repeated),
+anything else -> a CAN profile path (``service.bench.canbus``), talking to the in-process
+emulator when ``emulate`` is set. A slot opens a fresh bench for each run, so every run starts
+from the same bench state (a simulated bench at ambient temperature).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from service.bench.port import Bench, Ratings
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+class CompositionError(Exception):
+    """A bench entry in the settings cannot be turned into a bench (the message says why)."""
+
+
+@dataclass(frozen=True)
+class BenchSlot:
+    """A bench this process drives: how to open it, and what it is."""
+
+    id: str
+    kind: str  # "sim" | "can"
+    open: Callable[[], Bench] = field(repr=False)
+    ratings: Ratings
+    snapshot: dict[str, Any]
+
+
+def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
+    from service.bench.simulated import SimulatedBench
+    from sim.params import SimParams
+
+    def open_bench() -> Bench:
+        return SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace)
+
+    probe = open_bench()
+    try:
+        return BenchSlot(bench_id, "sim", open_bench, probe.ratings, dict(probe.snapshot()))
+    finally:
+        probe.close()
+
+
+def _can_slot(profile_path: str, emulate: bool, taken: set[str]) -> BenchSlot:
+    path = Path(profile_path)
+    try:
+        canbus: Any = importlib.import_module("service.bench.canbus")
+        opener = canbus.open_bench
+    except (ImportError, AttributeError) as exc:
+        raise CompositionError(
+            f"bench {profile_path!r}: the CAN adapter (service.bench.canbus.open_bench) is not "
+            f"available in this build ({exc})"
+        ) from exc
+    if not path.exists():
+        builtin = getattr(canbus, "builtin_profile", None)
+        if builtin is not None:
+            try:
+                path = Path(builtin(profile_path))
+            except Exception as exc:
+                raise CompositionError(
+                    f"bench {profile_path!r}: no such profile file (and no built-in profile of "
+                    "that name)"
+                ) from exc
+        else:
+            raise CompositionError(f"bench {profile_path!r}: no such profile file")
+
+    def open_bench() -> Bench:
+        bench: Bench = opener(path, emulate=emulate)
+        return bench
+
+    try:
+        probe = open_bench()
+    except Exception as exc:
+        raise CompositionError(f"bench {profile_path!r}: cannot open it: {exc}") from exc
+    try:
+        name = probe.name
+        if name in taken:
+            raise CompositionError(
+                f"bench {profile_path!r}: the name {name!r} is already used by another bench"
+            )
+        return BenchSlot(name, "can", open_bench, probe.ratings, dict(probe.snapshot()))
+    finally:
+        probe.close()
+
+
+def build_benches(settings: Settings) -> list[BenchSlot]:
+    """One slot per entry of ``settings.benches``, in order; ids are unique."""
+    slots: list[BenchSlot] = []
+    n_sim = 0
+    for entry in settings.benches:
+        taken = {s.id for s in slots}
+        if entry == "sim":
+            n_sim += 1
+            slots.append(_sim_slot(f"sim-{n_sim}", seed=n_sim - 1, pace=settings.pace))
+        else:
+            slots.append(_can_slot(entry, settings.emulate, taken))
+    log.info("benches: %s", ", ".join(f"{s.id} ({s.kind})" for s in slots))
+    return slots

@@ -1,0 +1,59 @@
+"""Service settings: command-line options or ``DRIVEBENCH_*`` environment variables.
+
+``Settings()`` reads the environment; ``drivebench serve`` overrides fields from its options.
+Nothing here is read at import time: the app factory and the commands receive a ``Settings``.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: ``sqlite:///drivebench.db`` is relative to the working directory (SQLAlchemy URL rules).
+DEFAULT_DATABASE_URL = "sqlite:///drivebench.db"
+
+
+class Settings(BaseSettings):
+    """Everything the service needs to start. Environment: ``DRIVEBENCH_<FIELD>``."""
+
+    model_config = SettingsConfigDict(env_prefix="DRIVEBENCH_", extra="ignore")
+
+    database_url: str = Field(
+        DEFAULT_DATABASE_URL,
+        description="SQLAlchemy URL; postgresql+psycopg://user@host:5432/db for a shared lab",
+    )
+    host: str = Field("127.0.0.1", description="address uvicorn listens on")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port (0: any free port)")
+    benches: list[str] = Field(
+        default_factory=lambda: ["sim"],
+        description="one entry per bench: 'sim' (simulated, Table 1 parameters) or a CAN "
+        'profile path; JSON list in the environment, e.g. \'["sim", "sim"]\'',
+    )
+    pace: float | None = Field(
+        None,
+        gt=0,
+        description="simulated benches run at this multiple of real time; None: as fast as "
+        "possible",
+    )
+    emulate: bool = Field(
+        False, description="CAN benches talk to the in-process emulator on a virtual bus"
+    )
+    max_body_bytes: int = Field(
+        1_000_000, gt=0, description="largest accepted request body; larger bodies get 413"
+    )
+    worker_poll_s: float = Field(
+        0.5,
+        gt=0,
+        description="how often an idle worker looks for queued runs in the database (it is "
+        "also woken at once when this process queues a run)",
+    )
+    start_workers: bool = Field(
+        True, description="run one worker thread per bench inside the API process"
+    )
+
+    @field_validator("benches")
+    @classmethod
+    def _at_least_one_bench(cls, value: list[str]) -> list[str]:
+        if not value:
+            raise ValueError("benches: give at least one bench ('sim' or a CAN profile path)")
+        return value
