@@ -19,6 +19,7 @@ sequence's own limits) does not allow.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -111,7 +112,7 @@ class SequenceSchemaError(SequenceError):
 
     @classmethod
     def from_pydantic(cls, exc: ValidationError, source: str = "sequence") -> SequenceSchemaError:
-        details = [_detail_from_pydantic(e) for e in exc.errors()]
+        details = _collapse_unions([_detail_from_pydantic(e) for e in exc.errors()])
         n = len(details)
         return cls(f"{source}: {n} problem{'s' if n != 1 else ''} in the document", details)
 
@@ -146,7 +147,10 @@ def _detail_from_pydantic(err: Any) -> ErrorDetail:
         loc: tuple[str | int, ...] = ("steps", step, *rest)
     else:
         loc = raw_loc
-    field_path = ".".join(str(p) for p in rest if not str(p).startswith("function-"))
+    # a union puts each member's name ("literal[...]", "Grid", "list[...]") into the location
+    rest = tuple(p for p in rest if isinstance(p, int) or _FIELD_NAME.match(p))
+    loc = tuple(p for p in loc if isinstance(p, int) or _FIELD_NAME.match(p))
+    field_path = ".".join(str(p) for p in rest)
     ctx = err.get("ctx") or {}
     limit: float | None = None
     limit_name: str | None = None
@@ -176,6 +180,24 @@ def _detail_from_pydantic(err: Any) -> ErrorDetail:
         limit_name=limit_name,
     )
 
+
+def _collapse_unions(details: list[ErrorDetail]) -> list[ErrorDetail]:
+    """One detail per location: a value that fits no member of a union gives one error per
+    member; keep the first, and drop a location's error when a deeper one explains it."""
+    out: list[ErrorDetail] = []
+    seen: set[tuple[str | int, ...]] = set()
+    for d in details:
+        if d.loc in seen:
+            continue
+        deeper = any(len(o.loc) > len(d.loc) and o.loc[: len(d.loc)] == d.loc for o in details)
+        if deeper:
+            continue
+        seen.add(d.loc)
+        out.append(d)
+    return out
+
+
+_FIELD_NAME = re.compile(r"^[a-z_][a-z0-9_]*$")
 
 _STEP_TYPES = frozenset(
     {

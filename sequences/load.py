@@ -60,8 +60,12 @@ def parse_text(text: str, source: str = "<text>") -> Any:
             [ErrorDetail(type="parse", msg=f"line {exc.lineno} column {exc.colno}: {exc.msg}")],
         ) from exc
     except yaml.YAMLError as exc:
+        text = str(exc)
+        mark = getattr(exc, "problem_mark", None)
+        if isinstance(exc, yaml.MarkedYAMLError) and mark is not None:
+            text = f"line {mark.line + 1} column {mark.column + 1}: {exc.problem}"
         raise SequenceParseError(
-            f"{source}: not valid YAML: {exc}", [ErrorDetail(type="parse", msg=str(exc))]
+            f"{source}: not valid YAML: {text}", [ErrorDetail(type="parse", msg=text)]
         ) from exc
 
 
