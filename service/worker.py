@@ -168,13 +168,13 @@ class RunSink:
         self._broker.publish(self._run_id, "event", json_safe(message))
         if record.kind == "state" and record.data.get("to") in ("paused", "running"):
             try:
-                row = self._repo.transition_run(
+                run = self._repo.transition_run(
                     self._run_id, record.data["to"], record_event=False, t_s=record.t_s
                 )
             except InvalidTransition as exc:
                 log.warning("run %d: %s", self._run_id, exc)
                 return
-            self._broker.publish(self._run_id, "state", run_message(row))
+            self._broker.publish(self._run_id, "state", run_message(run))
 
     def progress(self, progress: Progress) -> None:
         self._db.progress(progress)
