@@ -41,11 +41,21 @@ class Ratings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    max_torque_nm: float = Field(52.0, gt=0, description="peak drive torque, both directions")
-    max_speed_rpm: float = Field(2000.0, gt=0, description="peak shaft speed, both directions")
-    max_power_w: float = Field(11000.0, gt=0, description="peak mechanical power |T * omega|")
-    max_winding_temp_c: float = Field(155.0, gt=0, description="winding temperature alarm limit")
-    max_housing_temp_c: float = Field(100.0, gt=0, description="housing temperature alarm limit")
+    max_torque_nm: float = Field(
+        default=52.0, gt=0, description="peak drive torque, both directions"
+    )
+    max_speed_rpm: float = Field(
+        default=2000.0, gt=0, description="peak shaft speed, both directions"
+    )
+    max_power_w: float = Field(
+        default=11000.0, gt=0, description="peak mechanical power |T * omega|"
+    )
+    max_winding_temp_c: float = Field(
+        default=155.0, gt=0, description="winding temperature alarm limit"
+    )
+    max_housing_temp_c: float = Field(
+        default=100.0, gt=0, description="housing temperature alarm limit"
+    )
 
 
 class BenchError(Exception):
@@ -59,8 +69,9 @@ class BenchFault(BenchError):
     ``value`` what was seen and ``t_s`` the bench time at which it was seen.
     """
 
-    def __init__(self, limit: str, message: str, *, value: float | None = None,
-                 t_s: float | None = None) -> None:
+    def __init__(
+        self, limit: str, message: str, *, value: float | None = None, t_s: float | None = None
+    ) -> None:
         super().__init__(message)
         self.limit = limit
         self.value = value
@@ -70,8 +81,9 @@ class BenchFault(BenchError):
 class StaleData(BenchFault):
     """A required measurement stopped arriving (or never arrived)."""
 
-    def __init__(self, message: str, *, value: float | None = None,
-                 t_s: float | None = None) -> None:
+    def __init__(
+        self, message: str, *, value: float | None = None, t_s: float | None = None
+    ) -> None:
         super().__init__("stale_data", message, value=value, t_s=t_s)
 
 

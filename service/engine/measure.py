@@ -73,7 +73,7 @@ def step_metrics(
     tt, vv = t_s[after], values[after]
     if vv.size < 5:
         return {"peak_to_peak": math.nan, "regulation_time_s": math.nan, "final": math.nan}
-    tail = vv[int(0.8 * vv.size):]
+    tail = vv[int(0.8 * vv.size) :]
     final = float(np.mean(tail))
     outside = np.abs(vv - final) > band
     if outside.any():
@@ -88,5 +88,5 @@ def step_metrics(
         "regulation_time_s": reg,
         "final": final,
         "band": band,
-        "settled_within_capture": bool(not outside[-max(1, vv.size // 10):].any()),
+        "settled_within_capture": bool(not outside[-max(1, vv.size // 10) :].any()),
     }

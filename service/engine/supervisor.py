@@ -168,8 +168,9 @@ class Supervisor:
             if over_warn.any():
                 if name not in self._active_warnings:
                     i = int(np.argmax(over_warn))
-                    started.append(LimitWarning(name, float(mags[i]), limit.warn, float(t[i]),
-                                            limit.unit))
+                    started.append(
+                        LimitWarning(name, float(mags[i]), limit.warn, float(t[i]), limit.unit)
+                    )
                     self._active_warnings.add(name)
             else:
                 self._active_warnings.discard(name)
@@ -202,8 +203,13 @@ class Supervisor:
         since = self._last_good_t_s if self._last_good_t_s is not None else float(block.t_s[0])
         silent_s = float(block.t_s[-1]) - since
         if silent_s >= self.limits.stale_after_s:
-            raise LimitAlarm("stale_data", silent_s, self.limits.stale_after_s,
-                             float(block.t_s[-1]), "s without data")
+            raise LimitAlarm(
+                "stale_data",
+                silent_s,
+                self.limits.stale_after_s,
+                float(block.t_s[-1]),
+                "s without data",
+            )
 
     def _check_tracking(self, block: SampleBlock) -> None:
         ch = block.channels
@@ -223,7 +229,12 @@ class Supervisor:
         first_run = runs[0] * dt + self._tracking_run_s
         longest = max(first_run, float(runs.max()) * dt)
         if longest >= self.limits.tracking_hold_s:
-            raise LimitAlarm("tracking_error", float(err[over].max()),
-                             self.limits.tracking_error.alarm, float(t[-1]), "rpm")
+            raise LimitAlarm(
+                "tracking_error",
+                float(err[over].max()),
+                self.limits.tracking_error.alarm,
+                float(t[-1]),
+                "rpm",
+            )
         # carry the violation still running at the end of this block into the next one
         self._tracking_run_s = first_run if idx.size == 0 else float(runs[-1]) * dt

@@ -12,11 +12,17 @@ from service.engine.supervisor import LimitAlarm, Limits, Supervisor
 
 def block(t0: float, n: int = 100, **channels: float | np.ndarray) -> SampleBlock:
     t = t0 + 0.001 * np.arange(1, n + 1)
-    base = {"speed_rpm": 1000.0, "torque_nm": 10.0, "speed_cmd_rpm": 1000.0,
-            "winding_temp_c": 40.0, "housing_temp_c": 30.0}
+    base = {
+        "speed_rpm": 1000.0,
+        "torque_nm": 10.0,
+        "speed_cmd_rpm": 1000.0,
+        "winding_temp_c": 40.0,
+        "housing_temp_c": 30.0,
+    }
     base.update(channels)
-    return SampleBlock(t, {k: np.broadcast_to(np.asarray(v, float), (n,)).copy()
-                           for k, v in base.items()})
+    return SampleBlock(
+        t, {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in base.items()}
+    )
 
 
 @pytest.fixture
@@ -60,7 +66,8 @@ def test_warning_is_reported_once_when_it_starts(sup: Supervisor) -> None:
     assert sup.check(block(0.1, winding_temp_c=150.0)) == []
     sup.check(block(0.2))
     assert [w.limit for w in sup.check(block(0.3, winding_temp_c=150.0))] == [
-        "over_temperature_winding"]
+        "over_temperature_winding"
+    ]
 
 
 def test_tracking_error_must_persist_across_blocks(sup: Supervisor) -> None:

@@ -1,0 +1,494 @@
+"""The run engine: executes expanded steps against a Bench, block by block, on the bench's clock.
+
+Steps are data (``sequences.steps``); the runner holds one ``{step type: handler}`` table
+(STYLE 1). Every block read goes through the limit supervisor before a handler sees it, so no
+step can starve it. Every way a run ends passes through ``bench.safe_stop()`` exactly once, in the
+one ``finally`` of ``run()`` (STYLE 4). Nothing here sleeps or reads the wall clock: a one-hour
+hold on the simulator takes as long as the simulator needs to compute it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from sequences.steps import (
+    BeginPoint,
+    Cooldown,
+    Hold,
+    Measure,
+    SetDecoupling,
+    SetPoint,
+    Step,
+    StepResponse,
+    ThermalHold,
+    WaitSteady,
+)
+from service.bench.port import Bench, BenchError, BenchFault, SampleBlock
+from service.engine.control import RunControl
+from service.engine.measure import channel_stats, powers, step_metrics
+from service.engine.records import EventRecord, PointRecord, Progress, Sink, TraceRecord
+from service.engine.states import RunState
+from service.engine.steady import SteadyDetector
+from service.engine.supervisor import LimitAlarm, Limits, Supervisor
+from service.engine.thermal import ThermalEquilibrium
+
+log = logging.getLogger(__name__)
+
+#: a commanded ramp counts as finished when the command channel is this close to its target
+RAMP_DONE_TOL = 1e-6
+#: extra bench time allowed beyond the nominal ramp duration before a set point is a failure
+RAMP_MARGIN_S = 2.0
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    state: RunState
+    reason: str | None
+    points_done: int
+    points_total: int
+    bench_time_s: float
+
+
+class _Aborted(Exception):
+    pass
+
+
+class _Stopped(Exception):
+    pass
+
+
+class StepFailed(Exception):
+    """A step could not do what it declares (timeout with on_timeout=fail, ramp never reached)."""
+
+
+@dataclass
+class _PointState:
+    begin: BeginPoint
+    t_start_s: float
+    settle_s: float = math.nan
+    steady: bool | None = None
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+
+def _split(steps: Sequence[Step]) -> tuple[list[Step], list[tuple[BeginPoint, list[Step]]]]:
+    """Set-up steps before the first BeginPoint, then (BeginPoint, its steps) per point."""
+    setup: list[Step] = []
+    points: list[tuple[BeginPoint, list[Step]]] = []
+    for s in steps:
+        if isinstance(s, BeginPoint):
+            points.append((s, []))
+        elif points:
+            points[-1][1].append(s)
+        else:
+            setup.append(s)
+    return setup, points
+
+
+class Runner:
+    def __init__(
+        self,
+        bench: Bench,
+        steps: Sequence[Step],
+        sink: Sink,
+        *,
+        control: RunControl | None = None,
+        limits: Limits | None = None,
+        skip_points: frozenset[int] | set[int] = frozenset(),
+        block_s: float = 0.1,
+        hold_block_s: float = 2.0,
+        run_label: str = "run",
+    ) -> None:
+        if not (block_s > 0 and hold_block_s > 0):
+            raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
+        self._bench = bench
+        self._setup, self._points = _split(steps)
+        self._sink = sink
+        self._control = control or RunControl()
+        self._supervisor = Supervisor(limits or Limits.from_ratings(bench.ratings))
+        self._skip = frozenset(skip_points)
+        self._block_s = block_s
+        self._hold_block_s = hold_block_s
+        self._label = run_label
+        self._point: _PointState | None = None
+        self._last_block: SampleBlock | None = None
+        self._points_done = 0
+        self._executed_bench_s = 0.0
+        self._executed_points = 0
+        self._handlers: dict[type, Callable[[Any], None]] = {
+            BeginPoint: self._begin_point,
+            SetDecoupling: self._set_decoupling,
+            SetPoint: self._set_point,
+            WaitSteady: self._wait_steady,
+            Measure: self._measure,
+            Hold: self._hold,
+            ThermalHold: self._thermal_hold,
+            Cooldown: self._cooldown,
+            StepResponse: self._step_response,
+        }
+
+    @property
+    def points_total(self) -> int:
+        return len(self._points)
+
+    # --- the run ---------------------------------------------------------------------------
+
+    def run(self) -> RunOutcome:
+        state, reason = RunState.COMPLETED, None
+        try:
+            self._bench.set_commands(enabled=True)
+            for step in self._setup:
+                self._execute(step)
+            pending: list[Step] = []  # command effects of skipped points, applied before the next
+            for begin, steps in self._points:
+                self._between_points()
+                if begin.index in self._skip:
+                    pending.extend(s for s in steps if isinstance(s, SetDecoupling | SetPoint))
+                    self._points_done += 1
+                    continue
+                for s in pending:
+                    self._execute(s)
+                pending.clear()
+                t0 = self._bench.time_s
+                self._execute(begin)
+                for step in steps:
+                    self._execute(step)
+                self._points_done += 1
+                self._executed_points += 1
+                self._executed_bench_s += self._bench.time_s - t0
+                self._report_progress(None)
+        except _Stopped:
+            reason = self._control.reason or "stopped by operator"
+            reason = f"{reason} after {self._points_done} of {self.points_total} points"
+        except _Aborted:
+            state, reason = RunState.ABORTED, self._control.reason or "aborted by operator"
+        except LimitAlarm as alarm:
+            state, reason = RunState.ABORTED, str(alarm)
+            self._event("limit_alarm", str(alarm), alarm.data())
+        except BenchFault as fault:
+            state, reason = RunState.ABORTED, f"bench fault {fault.limit}: {fault}"
+            self._event(
+                "fault", reason, {"limit": fault.limit, "value": fault.value, "t_s": fault.t_s}
+            )
+        except StepFailed as exc:
+            state, reason = RunState.FAILED, str(exc)
+        except BenchError as exc:
+            state, reason = RunState.FAILED, f"bench error: {exc}"
+        except Exception as exc:  # a bug must still end in a safe stop and a recorded failure
+            log.exception("%s: internal error", self._label)
+            state, reason = RunState.FAILED, f"internal error: {exc!r}"
+        finally:
+            self._bench.safe_stop()
+        self._event(
+            "state",
+            f"run {state.value}" + (f": {reason}" if reason else ""),
+            {"from": "running", "to": state.value, "reason": reason},
+        )
+        return RunOutcome(state, reason, self._points_done, self.points_total, self._bench.time_s)
+
+    def _execute(self, step: Step) -> None:
+        handler = self._handlers.get(type(step))
+        if handler is None:
+            raise StepFailed(f"no handler for step type {type(step).__name__}")
+        handler(step)
+
+    # --- reading, supervision, operator requests --------------------------------------------
+
+    def _read(self, duration_s: float) -> SampleBlock:
+        self._control.poll()
+        if self._control.requested == "abort":
+            raise _Aborted
+        block = self._bench.read(duration_s)
+        for warning in self._supervisor.check(block):
+            self._event("limit_warning", warning.message(), warning.data())
+        self._last_block = block
+        return block
+
+    def _blocks(self, total_s: float, block_s: float) -> Iterator[SampleBlock]:
+        """Blocks covering ``total_s`` of bench time, each at most ``block_s`` long."""
+        end = self._bench.time_s + total_s
+        while True:
+            remaining = end - self._bench.time_s
+            if remaining <= 1e-9:
+                return
+            yield self._read(min(block_s, remaining))
+
+    def _between_points(self) -> None:
+        """Operator requests that take effect at a point boundary: stop and pause."""
+        self._control.poll()
+        req = self._control.requested
+        if req == "abort":
+            raise _Aborted
+        if req == "stop":
+            raise _Stopped
+        if req != "pause":
+            return
+        self._event("state", self._control.reason or "paused", {"from": "running", "to": "paused"})
+        held = self._bench.commands
+        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=None)
+        while True:
+            # the bench stays supervised while paused; we wait for the operator, not the bench
+            self._read(self._block_s)
+            self._control.wait_for_change(self._block_s)
+            self._control.poll()
+            req = self._control.requested
+            if req == "abort":
+                raise _Aborted
+            if req != "pause":
+                break
+        self._bench.set_commands(drive_torque_nm=held.drive_torque_nm)
+        self._event("state", "resumed", {"from": "paused", "to": "running"})
+        if req == "stop":
+            raise _Stopped
+
+    # --- records ------------------------------------------------------------------------------
+
+    def _event(self, kind: Any, message: str, data: dict[str, Any] | None = None) -> None:
+        self._sink.event(EventRecord(self._bench.time_s, kind, message, data or {}))
+
+    def _report_progress(self, label: str | None) -> None:
+        remaining = self.points_total - self._points_done
+        eta = (
+            self._executed_bench_s / self._executed_points * remaining
+            if self._executed_points
+            else None
+        )
+        self._sink.progress(
+            Progress(self._points_done, self.points_total, self._bench.time_s, eta, label)
+        )
+
+    def _require_point(self, step: object) -> _PointState:
+        if self._point is None:
+            raise StepFailed(f"{type(step).__name__} outside an operating point")
+        return self._point
+
+    # --- handlers -------------------------------------------------------------------------------
+
+    def _begin_point(self, step: BeginPoint) -> None:
+        self._point = _PointState(step, self._bench.time_s)
+        self._report_progress(step.label)
+
+    def _set_decoupling(self, step: SetDecoupling) -> None:
+        self._bench.set_commands(decoupling=step.mode)
+
+    def _set_point(self, step: SetPoint) -> None:
+        before = self._bench.commands
+        self._bench.set_commands(
+            speed_rpm=step.speed_rpm,
+            drive_torque_nm=step.torque_nm,
+            speed_ramp_rpm_per_s=step.speed_ramp_rpm_per_s,
+            torque_ramp_nm_per_s=step.torque_ramp_nm_per_s,
+        )
+        targets = {
+            "speed_cmd_rpm": (step.speed_rpm, before.speed_rpm, step.speed_ramp_rpm_per_s),
+            "drive_torque_cmd_nm": (
+                step.torque_nm,
+                before.drive_torque_nm,
+                step.torque_ramp_nm_per_s,
+            ),
+        }
+        ramp_s = 0.0
+        waiting: dict[str, float] = {}
+        for channel, (target, old, rate) in targets.items():
+            if target is None:
+                continue
+            waiting[channel] = target
+            if rate:
+                ramp_s = max(ramp_s, abs(target - old) / rate)
+        deadline = self._bench.time_s + ramp_s + RAMP_MARGIN_S
+        while waiting:
+            block = self._read(self._block_s)
+            for channel, target in list(waiting.items()):
+                if channel not in block.channels:
+                    del waiting[channel]  # this bench does not report the command: trust it
+                elif abs(block.channels[channel][-1] - target) <= RAMP_DONE_TOL * max(
+                    1.0, abs(target)
+                ):
+                    del waiting[channel]
+            if waiting and self._bench.time_s > deadline:
+                raise StepFailed(
+                    f"set_point: commands {sorted(waiting)} did not reach their targets "
+                    f"{waiting} within {ramp_s + RAMP_MARGIN_S:.1f} s of bench time"
+                )
+
+    def _wait_steady(self, step: WaitSteady) -> None:
+        point = self._require_point(step)
+        detector = SteadyDetector(step.criteria)
+        t0 = self._bench.time_s
+        steady = False
+        while True:
+            block = self._read(self._block_s)
+            status = detector.update(block)
+            elapsed = self._bench.time_s - t0
+            if elapsed >= step.min_s and status.steady:
+                steady = True
+                break
+            if elapsed >= step.max_s:
+                break
+        settle_s = self._bench.time_s - point.t_start_s
+        evidence = {
+            "steady": detector.evidence(),
+            "time_to_steady_s": settle_s if steady else None,
+            "max_dwell_s": step.max_s,
+            "time_saved_s": max(0.0, step.max_s - (self._bench.time_s - t0)) if steady else 0.0,
+        }
+        point.steady, point.settle_s = steady, settle_s
+        point.evidence.update(evidence)
+        verdict = "steady" if steady else f"not steady after {step.max_s:g} s"
+        self._event(
+            "steady", f"{point.begin.label}: {verdict}", {"point": point.begin.index, **evidence}
+        )
+        if not steady and step.on_timeout == "fail":
+            raise StepFailed(
+                f"{point.begin.label}: not steady within max_s={step.max_s:g} s "
+                f"(wait_steady on_timeout=fail)"
+            )
+
+    def _measure(self, step: Measure) -> None:
+        point = self._require_point(step)
+        t0 = self._bench.time_s
+        block = SampleBlock.concat(list(self._blocks(step.window_s, self._block_s)))
+        channels = dict.fromkeys((*step.channels, "speed_rpm", "torque_nm"))
+        stats = channel_stats(block, channels)
+        p_mech, p_elec, eta = powers(block)
+        settle = point.settle_s if math.isfinite(point.settle_s) else t0 - point.t_start_s
+        record = PointRecord(
+            index=point.begin.index,
+            kind=point.begin.kind,
+            label=point.begin.label,
+            speed_target_rpm=point.begin.speed_rpm,
+            torque_target_nm=point.begin.torque_nm,
+            quadrant=point.begin.quadrant,
+            stats=stats,
+            p_mech_w=p_mech,
+            p_elec_w=p_elec,
+            efficiency=eta,
+            steady=bool(point.steady),
+            settle_s=settle,
+            measure_s=self._bench.time_s - t0,
+            t_start_s=point.t_start_s,
+            t_end_s=self._bench.time_s,
+            evidence=dict(point.evidence) or {"method": "none (no wait_steady before measure)"},
+        )
+        self._sink.point(record)
+
+    def _hold(self, step: Hold) -> None:
+        for _ in self._blocks(step.duration_s, self._hold_block_s):
+            pass
+
+    def _thermal_hold(self, step: ThermalHold) -> None:
+        point = self._require_point(step)
+        detector = ThermalEquilibrium(step.criteria)
+        t0 = self._bench.time_s
+        reached = False
+        while True:
+            block = self._read(self._hold_block_s)
+            status = detector.update(block)
+            elapsed = self._bench.time_s - t0
+            if elapsed >= step.min_s and status.stop:
+                reached = True
+                break
+            if elapsed >= step.max_s:
+                break
+        thermal_evidence: dict[str, Any] = detector.evidence()
+        evidence = {"thermal": thermal_evidence, "hold_s": self._bench.time_s - t0}
+        point.evidence.update(evidence)
+        point.steady = reached
+        point.settle_s = self._bench.time_s - point.t_start_s
+        curve = detector.trace()
+        self._sink.trace(
+            TraceRecord(
+                name=f"thermal_{point.begin.index}",
+                point_index=point.begin.index,
+                columns=curve,
+                metrics=thermal_evidence,
+            )
+        )
+        verdict = "thermal equilibrium" if reached else f"no equilibrium within {step.max_s:g} s"
+        self._event(
+            "thermal", f"{point.begin.label}: {verdict}", {"point": point.begin.index, **evidence}
+        )
+        if not reached and step.on_timeout == "fail":
+            raise StepFailed(f"{point.begin.label}: {verdict} (thermal_hold on_timeout=fail)")
+
+    def _cooldown(self, step: Cooldown) -> None:
+        block = self._last_block if self._last_block is not None else self._read(self._block_s)
+        if step.channel not in block.channels:
+            raise StepFailed(f"cooldown: the bench does not report channel {step.channel!r}")
+        temp = float(block.channels[step.channel][-1])
+        if temp <= step.above_c:
+            return
+        self._event(
+            "cooldown",
+            f"{step.channel} {temp:.1f} C above {step.above_c:g} C: "
+            f"zero torque until below {step.below_c:g} C",
+            {"channel": step.channel, "value_c": temp},
+        )
+        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=None)
+        t0 = self._bench.time_s
+        while temp > step.below_c:
+            if self._bench.time_s - t0 > step.max_s:
+                raise StepFailed(
+                    f"cooldown: {step.channel} still {temp:.1f} C after "
+                    f"max_s={step.max_s:g} s (limit below_c={step.below_c:g} C)"
+                )
+            block = self._read(self._hold_block_s)
+            temp = float(block.channels[step.channel].mean())
+        self._event(
+            "cooldown",
+            f"{step.channel} {temp:.1f} C: cooled down in {self._bench.time_s - t0:.0f} s",
+            {"channel": step.channel, "value_c": temp},
+        )
+
+    def _step_response(self, step: StepResponse) -> None:
+        point = self._require_point(step)
+        blocks = list(self._blocks(step.pre_s, self._block_s))
+        t_step = self._bench.time_s
+        if step.kind == "torque":
+            self._bench.set_commands(drive_torque_nm=step.to_value, torque_ramp_nm_per_s=None)
+            watched, band_unit = "speed_rpm", "rpm"
+        else:
+            self._bench.set_commands(speed_rpm=step.to_value, speed_ramp_rpm_per_s=None)
+            watched, band_unit = "torque_nm", "N m"
+        blocks += list(self._blocks(step.capture_s, self._block_s))
+        trace = SampleBlock.concat(blocks)
+        metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band)
+        metrics.update(
+            {
+                "watched": watched,
+                "band_unit": band_unit,
+                "kind": step.kind,
+                "from": step.from_value,
+                "to": step.to_value,
+                "decoupling": self._bench.commands.decoupling,
+            }
+        )
+        columns = {"t_s": (trace.t_s - t_step).tolist()}
+        for name in ("speed_rpm", "torque_nm", "speed_cmd_rpm", "drive_torque_cmd_nm"):
+            if name in trace.channels:
+                columns[name] = trace.channels[name].tolist()
+        self._sink.trace(TraceRecord(step.name, point.begin.index, columns, metrics))
+        p_mech, p_elec, eta = powers(trace)
+        self._sink.point(
+            PointRecord(
+                index=point.begin.index,
+                kind=point.begin.kind,
+                label=point.begin.label,
+                speed_target_rpm=point.begin.speed_rpm,
+                torque_target_nm=point.begin.torque_nm,
+                quadrant=point.begin.quadrant,
+                stats=channel_stats(trace, ("speed_rpm", "torque_nm")),
+                p_mech_w=p_mech,
+                p_elec_w=p_elec,
+                efficiency=eta,
+                steady=bool(metrics.get("settled_within_capture")),
+                settle_s=float(metrics["regulation_time_s"]),
+                measure_s=step.pre_s + step.capture_s,
+                t_start_s=point.t_start_s,
+                t_end_s=self._bench.time_s,
+                evidence={"step_response": metrics, **point.evidence},
+            )
+        )
