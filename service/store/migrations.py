@@ -2,14 +2,16 @@
 
 The Alembic environment lives in the top-level ``migrations/`` directory (DESIGN.md). It is found,
 in order: ``DRIVEBENCH_MIGRATIONS_DIR`` if set; ``migrations/`` in the source checkout this
-package was imported from (``service/store/`` -> two levels up). An installed wheel does not carry
-the top-level directory; then ``MigrationsNotFound`` says so and what to set.
+package was imported from (``service/store/`` -> two levels up); ``<prefix>/share/drivebench/
+migrations`` where a wheel installs it if the project ships it as data files. If none has it,
+``MigrationsNotFound`` says where it looked and what to set.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import sys
 from pathlib import Path
 
 from alembic import command
@@ -36,6 +38,7 @@ def migrations_dir() -> Path:
     if configured:
         candidates.append(Path(configured))
     candidates.append(Path(__file__).resolve().parents[2] / "migrations")
+    candidates.append(Path(sys.prefix) / "share" / "drivebench" / "migrations")
     for path in candidates:
         if (path / "env.py").is_file() and (path / "versions").is_dir():
             return path
