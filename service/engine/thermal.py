@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -118,16 +118,23 @@ def _grid_start(t: FloatArray, y: FloatArray, taus: FloatArray, pairs: bool) -> 
 class Prediction:
     """The extrapolated final temperature from the latest fit.
 
-    ``uncertainty_k`` is two standard errors of ``final_c`` (about 95 %), from the fit's covariance
-    scaled by the residual variance; it does not cover model error beyond what the residuals show.
-    ``valid``: the fit converged, every value is finite, the time constants are positive and the
+    ``fit_uncertainty_k`` is two standard errors of ``final_c`` (about 95 %) from the fit's
+    covariance, scaled by the residual variance. It says nothing about model error: early in a
+    two-time-constant rise a one-time-constant fit of the fast mode is tight and wrong. Hence
+    ``drift_k``, how far ``final_c`` moved since the previous fit, and
+    ``uncertainty_k = hypot(fit_uncertainty_k, drift_k)``: a prediction is only as certain as it
+    is stable.
+    ``valid``: the fit converged, every value is finite, the time constants are positive, the
     longest is at most ``max_tau_span_ratio`` times the span of data fitted (extrapolating further
-    is guesswork).
+    is guesswork), there was a previous fit to compare with, and ``uncertainty_k`` is at most
+    the detector's ``max_valid_uncertainty_k`` (1 K by default).
     """
 
     model: Model | None = None
     final_c: float = math.nan
     uncertainty_k: float = math.nan
+    fit_uncertainty_k: float = math.nan
+    drift_k: float = math.nan
     tau_s: float = math.nan  # the longest (dominant) time constant
     tau1_s: float = math.nan
     tau2_s: float = math.nan  # NaN for the one-time-constant model
@@ -142,6 +149,8 @@ class Prediction:
             "model": self.model,
             "final_c": _jf(self.final_c),
             "uncertainty_k": _jf(self.uncertainty_k),
+            "fit_uncertainty_k": _jf(self.fit_uncertainty_k),
+            "drift_k": _jf(self.drift_k),
             "tau_s": _jf(self.tau_s),
             "tau1_s": _jf(self.tau1_s),
             "tau2_s": _jf(self.tau2_s),
@@ -242,8 +251,9 @@ class ThermalEquilibrium:
 
     ``fit_every_s``: bench time between exponential fits (each costs a few milliseconds);
     ``fit_points``: the history is averaged into at most this many bins for fitting;
-    ``max_tau_span_ratio``: see ``Prediction.valid``; ``max_points``: cap on the decimated history
-    (when reached, neighbouring points are averaged in pairs, halving its resolution).
+    ``max_tau_span_ratio``, ``max_valid_uncertainty_k``: see ``Prediction.valid``;
+    ``max_points``: cap on the decimated history (when reached, neighbouring points are averaged
+    in pairs, halving its resolution).
     """
 
     def __init__(
@@ -254,6 +264,7 @@ class ThermalEquilibrium:
         fit_points: int = 300,
         min_fit_span_s: float = 300.0,
         max_tau_span_ratio: float = 3.0,
+        max_valid_uncertainty_k: float = 1.0,
         max_points: int = 50_000,
     ) -> None:
         _check(criteria)
@@ -266,6 +277,7 @@ class ThermalEquilibrium:
         self.fit_points = int(fit_points)
         self.min_fit_span_s = float(min_fit_span_s)
         self.max_tau_span_ratio = float(max_tau_span_ratio)
+        self.max_valid_uncertainty_k = float(max_valid_uncertainty_k)
         self.max_points = int(max_points)
         self._bins = BinMeans(criteria.sample_s, 1)
         self._t = np.empty(1024)
@@ -274,6 +286,7 @@ class ThermalEquilibrium:
         self._t_first_s = math.nan
         self._t_last_fit_s = -math.inf
         self._t_decision_s: float | None = None
+        self._prev_final_c: float | None = None
         self.fits_done = 0
         self._prediction = Prediction()
         self._status = ThermalStatus(
@@ -396,13 +409,22 @@ class ThermalEquilibrium:
         fits = [f for m in ("one_tau", "two_tau") if (f := _fit_model(t, y, m, span, dt))]
         usable = [f for f in fits if self._sensible(f, span)]
         aic: dict[str, float] = {f.model: f.aic for f in fits}
-        if not usable:
-            best = min(fits, key=lambda f: f.aic) if fits else None
-            if best is None:
-                return Prediction(t_s=t_s, span_s=span, aic=aic)
-            return self._prediction_from(best, span, t_s, aic, valid=False)
-        best = min(usable, key=lambda f: f.aic)
-        return self._prediction_from(best, span, t_s, aic, valid=True)
+        pool = usable or fits
+        if not pool:
+            return Prediction(t_s=t_s, span_s=span, aic=aic)
+        best = min(pool, key=lambda f: f.aic)
+        p = self._prediction_from(best, span, t_s, aic)
+        prev, self._prev_final_c = self._prev_final_c, p.final_c
+        if prev is None or not math.isfinite(prev):
+            return replace(p, uncertainty_k=p.fit_uncertainty_k, valid=False)
+        drift = abs(p.final_c - prev)
+        uncertainty = math.hypot(p.fit_uncertainty_k, drift)
+        return replace(
+            p,
+            drift_k=drift,
+            uncertainty_k=uncertainty,
+            valid=bool(usable) and uncertainty <= self.max_valid_uncertainty_k,
+        )
 
     def _sensible(self, f: _Fit, span: float) -> bool:
         taus = np.exp(f.params[-2:] if f.model == "two_tau" else f.params[-1:])
@@ -414,9 +436,7 @@ class ThermalEquilibrium:
         )
 
     @staticmethod
-    def _prediction_from(
-        f: _Fit, span: float, t_s: float, aic: dict[str, float], *, valid: bool
-    ) -> Prediction:
+    def _prediction_from(f: _Fit, span: float, t_s: float, aic: dict[str, float]) -> Prediction:
         if f.model == "one_tau":
             tau1 = float(np.exp(f.params[2]))
             tau2 = math.nan
@@ -428,7 +448,7 @@ class ThermalEquilibrium:
         return Prediction(
             model=f.model,
             final_c=float(f.params[0]),
-            uncertainty_k=2.0 * f.sigma_final,
+            fit_uncertainty_k=2.0 * f.sigma_final,
             tau_s=tau,
             tau1_s=tau1,
             tau2_s=tau2,
@@ -436,7 +456,6 @@ class ThermalEquilibrium:
             aic=aic,
             t_s=t_s,
             span_s=span,
-            valid=valid,
         )
 
     # -- results --
