@@ -18,13 +18,14 @@ import logging
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import lfilter
 
 from sim import plant
-from sim.losses import copper_loss_w, electrical_power_w, iron_loss_w
+from sim.losses import copper_loss_w, iron_loss_w
 from sim.noise import SensorNoise
 from sim.params import SimParams
 from sim.plant import MU_C1, N_W, N_X, OMEGA, OMEGA_REF, ONE, T_D, T_F, T_M, X_P21, XI_PI
@@ -47,10 +48,19 @@ class SimBlock:
 
 @dataclass(frozen=True)
 class _Modal:
-    lam: NDArray[np.complex128]
-    v: NDArray[np.complex128]
-    vinv: NDArray[np.complex128]
-    vinv_g: NDArray[np.complex128]
+    """Modal form of one mode's ``z+ = F z + G w``: real eigenvalues and one of each complex pair.
+
+    ``z = V_r y_r + 2 Re(V_c y_c)`` with ``y+ = lam y + (V^-1 G) w`` per mode.
+    """
+
+    lam_r: Array
+    v_r: Array
+    vinv_r: Array
+    vinv_g_r: Array
+    lam_c: NDArray[np.complex128]
+    v_c: NDArray[np.complex128]
+    vinv_c: NDArray[np.complex128]
+    vinv_g_c: NDArray[np.complex128]
     f: Array
     g: Array
     diagonal: bool  # False: eigenvectors too ill-conditioned, step sample by sample
@@ -62,33 +72,100 @@ def _modal(p: SimParams, mode: plant.Mode, dt_s: float) -> _Modal:
     lam, v = np.linalg.eig(d.f)
     cond = np.linalg.cond(v)
     ok = bool(np.isfinite(cond) and cond < 1e8)
-    if not ok:
+    if ok:
+        vinv = np.linalg.inv(v)
+    else:
         log.debug("mode %s: eigenvector condition %.3g, stepping per sample", mode, cond)
         vinv = np.zeros_like(v)
+    vinv_g = vinv @ d.g
+    real = np.flatnonzero(lam.imag == 0)
+    pair = np.flatnonzero(lam.imag > 0)
+    return _Modal(
+        lam_r=lam[real].real.copy(),
+        v_r=v[:, real].real.copy(),
+        vinv_r=vinv[real].real.copy(),
+        vinv_g_r=vinv_g[real].real.copy(),
+        lam_c=lam[pair].astype(np.complex128),
+        v_c=v[:, pair].astype(np.complex128),
+        vinv_c=vinv[pair].astype(np.complex128),
+        vinv_g_c=vinv_g[pair].astype(np.complex128),
+        f=d.f,
+        g=d.g,
+        diagonal=ok and len(real) + 2 * len(pair) == len(lam),
+    )
+
+
+def _mode_response(
+    lam: complex,
+    y0: complex,
+    q: NDArray[np.generic],
+    const: bool,
+    n: int,
+    tol: float,
+    dtype: type,
+) -> NDArray[np.generic] | complex:
+    """y[0..n] of ``y+ = lam*y + q[k]`` from y0; a scalar when it stays constant within tol."""
+    if const:
+        qc = q[0]
+        if abs(1.0 - lam) > 1e-300:
+            yss = qc / (1.0 - lam)
+            if abs(y0 - yss) < tol:
+                return complex(yss)
+        src: NDArray[Any] = np.full(n + 1, qc, dtype=dtype)
     else:
-        vinv = np.linalg.inv(v)
-    return _Modal(lam, v, vinv, (vinv @ d.g).astype(np.complex128), d.f, d.g, ok)
+        src = np.empty(n + 1, dtype=dtype)
+        src[1:] = q
+    src[0] = y0
+    one: NDArray[Any] = np.ones(1, dtype=dtype)
+    y: NDArray[Any] = lfilter(one, np.array([1.0, -lam], dtype=dtype), src)
+    return y
 
 
-def propagate(m: _Modal, z0: Array, w: Array) -> Array:
-    """States z[0..n] (columns) from z0 under the inputs w[:, 0..n-1] in one mode."""
+def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Array, bool]:
+    """States z[0..n] (columns) from z0 under inputs w[:, 0..n-1] in one mode.
+
+    ``const``: all input columns are equal (a hold); modes whose deviation from their fixed point
+    is below rounding level are then not filtered. Returns (states, whether they are constant).
+    """
     n = w.shape[1]
     if not m.diagonal:
-        out = np.empty((z0.shape[0], n + 1))
-        out[:, 0] = z0
+        seq = np.empty((z0.shape[0], n + 1))
+        seq[:, 0] = z0
         gw = m.g @ w
         for k in range(n):  # fallback only for defective modes
-            out[:, k + 1] = m.f @ out[:, k] + gw[:, k]
-        return out
-    q = m.vinv_g @ w
-    y0 = m.vinv @ z0
-    modal = np.empty((len(m.lam), n + 1), dtype=np.complex128)
-    for i, lam in enumerate(m.lam):
-        src = np.empty(n + 1, dtype=np.complex128)
-        src[0] = y0[i]
-        src[1:] = q[i]
-        modal[i] = lfilter(np.array([1.0 + 0j]), np.array([1.0 + 0j, -lam]), src)
-    return (m.v @ modal).real
+            seq[:, k + 1] = m.f @ seq[:, k] + gw[:, k]
+        return seq, False
+    tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
+    wq = w[:, :1] if const else w
+    base = np.zeros(z0.shape[0])
+    out: Array | None = None
+    y0r, qr = m.vinv_r @ z0, m.vinv_g_r @ wq
+    for i, lam in enumerate(m.lam_r):
+        vnorm = max(1e-300, float(np.max(np.abs(m.v_r[:, i]))))
+        y = _mode_response(lam, y0r[i], qr[i], const, n, tol / vnorm, np.float64)
+        if isinstance(y, complex):
+            base += m.v_r[:, i] * y.real
+        else:
+            term = np.outer(m.v_r[:, i], np.asarray(y, dtype=np.float64))
+            out = term if out is None else out + term
+    y0c, qc = m.vinv_c @ z0, m.vinv_g_c @ wq
+    for i, lam in enumerate(m.lam_c):
+        vnorm = max(1e-300, float(np.max(np.abs(m.v_c[:, i]))))
+        y = _mode_response(lam, y0c[i], qc[i], const, n, 0.5 * tol / vnorm, np.complex128)
+        if isinstance(y, complex):
+            base += 2.0 * (m.v_c[:, i] * y).real
+        else:
+            v = m.v_c[:, i]
+            yc = np.asarray(y, dtype=np.complex128)
+            term = 2.0 * (np.outer(v.real, yc.real) - np.outer(v.imag, yc.imag))
+            out = term if out is None else out + term
+    if out is None:
+        full = np.empty((z0.shape[0], n + 1))
+        full[:] = base[:, None]
+        full[:, 0] = z0
+        return full, True
+    out += base[:, None]
+    return out, False
 
 
 def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> Array:
@@ -97,7 +174,10 @@ def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> 
         return np.full(n, target)
     k = np.arange(1, n + 1, dtype=float)
     delta = target - cur
-    return cur + math.copysign(1.0, delta) * np.minimum(k * rate_per_s * dt_s, abs(delta))
+    moved = k * (rate_per_s * dt_s)
+    return np.where(
+        moved >= abs(delta) * (1.0 - 1e-9), target, cur + math.copysign(1.0, delta) * moved
+    )
 
 
 class Simulator:
@@ -119,6 +199,7 @@ class Simulator:
         n_m, n_d = plant.delay_samples(self.params, self.dt_s)
         self._z = np.zeros(N_X + n_m + n_d)
         self._k = 0  # samples since start
+        self._window = 256  # span tried at once in one limit mode (adapts to mode switches)
         self._torque_target = 0.0
         self._torque_now = 0.0
         self._speed_target = 0.0  # rad/s
@@ -268,13 +349,16 @@ class Simulator:
         n = w.shape[1]
         out = np.empty((self._z.shape[0], n + 1))
         out[:, 0] = self._z
-        k, window, z = 0, 256, self._z
+        k, window, z = 0, self._window, self._z
+        const = bool(np.all(w == w[:, :1]))
         while k < n:
             mode = self._mode_at(z, w[:, k])
             span = min(n - k, window)
-            traj = propagate(_modal(self.params, mode, self.dt_s), z, w[:, k : k + span])
+            traj, flat = propagate(
+                _modal(self.params, mode, self.dt_s), z, w[:, k : k + span], const
+            )
             accept = span
-            if self._enabled:
+            if self._enabled and not flat:
                 s_pi, s_m, s_d = plant.limit_modes(
                     self.params, self._decoupling, traj[:, :span], w[:, k : k + span]
                 )
@@ -286,6 +370,7 @@ class Simulator:
             k += accept
             window = min(_MAX_WINDOW, window * 2 if accept == span else max(16, 2 * accept))
         self._z = z.copy()
+        self._window = window
         return out
 
     def advance(self, duration_s: float) -> SimBlock:
@@ -315,7 +400,8 @@ class Simulator:
             self._tw, self._th = float(tw_b[-1]), float(th_b[-1])
         else:
             tw = th = np.empty(0)
-        p_elec = electrical_power_w(p, omega, t_m, tw)
+        p_cu = copper_loss_w(p, t_m, tw)
+        p_elec = t_m * omega + p_cu + p_fe + p.p_0_w  # = losses.electrical_power_w
         truth = {
             "speed_rpm": omega / RPM_TO_RAD_S,
             "torque_nm": t_sh,
@@ -325,8 +411,8 @@ class Simulator:
             "dc_current_a": p_elec / p.v_dc_v,
             "winding_temp_c": tw,
             "housing_temp_c": th,
-            "drive_torque_nm": t_m.copy(),
-            "dyno_torque_nm": t_d.copy(),
+            "drive_torque_nm": t_m,
+            "dyno_torque_nm": t_d,
         }
         if self.noise:
             channels = self._noise.apply(truth)
@@ -334,7 +420,7 @@ class Simulator:
             channels = {k: v.copy() for k, v in truth.items()}
         truth["p_elec_w"] = p_elec
         truth["p_mech_w"] = t_sh * omega
-        truth["p_cu_w"] = copper_loss_w(p, t_m, tw)
+        truth["p_cu_w"] = p_cu
         truth["p_fe_w"] = p_fe
         t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * self.dt_s
         self._k += n

@@ -1,9 +1,18 @@
-"""Seeded sensor noise (Gaussian per sample) and optional quantisation, per channel."""
+"""Seeded sensor noise (Gaussian per sample) and optional quantisation, per channel.
+
+Speed matters here (a one-hour hold at 1 kHz needs ~3e7 draws), so the Gaussian deviates are
+drawn by inverse-CDF lookup: a 16-bit uniform integer indexes a table of the 65536 mid-point
+quantiles of N(0, 1), rescaled to unit variance. That is a Gaussian quantised to 2^16 levels with
+its tails cut at 4.3 sigma (probability 1.7e-5); about 4x faster than numpy's ziggurat here.
+"""
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtri
 
 from sim.params import SimParams
 
@@ -22,12 +31,27 @@ def channel_noise(p: SimParams) -> dict[str, tuple[float, float]]:
     }
 
 
+@lru_cache(maxsize=1)
+def gaussian_table() -> NDArray[np.float64]:
+    """The 65536 mid-point quantiles of the standard normal, scaled to exactly unit variance."""
+    table = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0)
+    scaled: NDArray[np.float64] = table / table.std()
+    return scaled
+
+
 class SensorNoise:
     """Adds seeded noise to a block of true channel values (one generator, reproducible)."""
 
     def __init__(self, p: SimParams, seed: int | None) -> None:
         self._spec = channel_noise(p)
         self._rng = np.random.Generator(np.random.SFC64(seed))
+        table = gaussian_table()
+        self._tables = {name: sigma * table for name, (sigma, _) in self._spec.items() if sigma}
+
+    def standard_normal(self, n: int) -> NDArray[np.float64]:
+        """n standard normal deviates (table method, see the module doc)."""
+        idx = self._rng.integers(0, 65536, n, dtype=np.uint16)
+        return gaussian_table()[idx]
 
     def apply(self, truth: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
         out: dict[str, NDArray[np.float64]] = {}
@@ -36,12 +60,14 @@ class SensorNoise:
             if spec is None:
                 out[name] = values.copy()
                 continue
-            sigma, q = spec
-            v = values
-            if sigma > 0:
-                noise = self._rng.standard_normal(values.shape[0], dtype=np.float32)
-                v = values + sigma * noise
+            table = self._tables.get(name)
+            v = (
+                values.copy()
+                if table is None
+                else values + table[self._rng.integers(0, 65536, values.shape[0], dtype=np.uint16)]
+            )
+            q = spec[1]
             if q > 0:
                 v = np.round(v / q) * q
-            out[name] = v if v is not values else values.copy()
+            out[name] = v
         return out

@@ -223,7 +223,7 @@ class ReferenceSimulator(Simulator):
 
 
 def _step_towards(cur: float, target: float, step: float) -> float:
-    if not math.isfinite(step) or abs(target - cur) <= step:
+    if not math.isfinite(step) or abs(target - cur) <= step * (1.0 + 1e-9):
         return target
     return cur + math.copysign(step, target - cur)
 
