@@ -193,8 +193,25 @@ def _collapse_unions(details: list[ErrorDetail]) -> list[ErrorDetail]:
         if deeper:
             continue
         seen.add(d.loc)
-        out.append(d)
+        same = [o for o in details if o.loc == d.loc]
+        # the member whose shape the value has explains best: skip "wrong type" errors
+        fitting = [o for o in same if o.type not in _WRONG_TYPE]
+        out.append(fitting[0] if fitting else d)
     return out
+
+
+_WRONG_TYPE = frozenset(
+    {
+        "list_type",
+        "dict_type",
+        "model_type",
+        "model_attributes_type",
+        "float_type",
+        "int_type",
+        "string_type",
+        "bool_type",
+    }
+)
 
 
 _FIELD_NAME = re.compile(r"^[a-z_][a-z0-9_]*$")

@@ -1,0 +1,36 @@
+"""``drivebench preview``: prints points and time; an invalid sequence exits non-zero."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from service.cli import main
+
+
+def test_preview_of_a_library_sequence(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["preview", "efficiency_map"]) == 0
+    out = capsys.readouterr().out
+    assert "105 points" in out and "estimated bench time" in out and "2000 rpm 50 N m" in out
+
+
+def test_preview_json(capsys: pytest.CaptureFixture[str]) -> None:
+    path = Path(__file__).parents[2] / "sequences" / "library" / "step_speed.yaml"
+    assert main(["preview", str(path), "--json"]) == 0
+    body = json.loads(capsys.readouterr().out)
+    assert body["n_points"] == 6 and body["estimated_s"] > 0
+
+
+def test_invalid_sequence_exits_non_zero_with_the_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nversion: 1\nsteps:\n  - {type: set_point, speed_rpm: 2600}\n")
+    assert main(["preview", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "steps[0] (set_point): speed_rpm = 2600 rpm exceeds ratings.max_speed_rpm" in err
+    bad.write_text("name: bad\nversion: 1\nsteps:\n  - {type: hold, duration_s: .nan}\n")
+    assert main(["preview", str(bad)]) == 1
+    assert "finite" in capsys.readouterr().err
