@@ -17,7 +17,7 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy import ColumnElement, RowMapping, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -187,6 +187,30 @@ def _point(t: PointTable) -> PointRow:
         t_end_s=t.t_end_s,
         evidence=t.evidence,
         created_at=t.created_at,
+    )
+
+
+def _point_from_row(r: RowMapping) -> PointRow:
+    return PointRow(
+        id=r["id"],
+        run_id=r["run_id"],
+        index=r["point_index"],
+        kind=r["kind"],
+        label=r["label"],
+        speed_target_rpm=r["speed_target_rpm"],
+        torque_target_nm=r["torque_target_nm"],
+        quadrant=r["quadrant"],
+        stats=r["stats"],
+        p_mech_w=r["p_mech_w"],
+        p_elec_w=r["p_elec_w"],
+        efficiency=r["efficiency"],
+        steady=bool(r["steady"]),
+        settle_s=r["settle_s"],
+        measure_s=r["measure_s"],
+        t_start_s=r["t_start_s"],
+        t_end_s=r["t_end_s"],
+        evidence=r["evidence"],
+        created_at=r["created_at"],
     )
 
 
@@ -724,15 +748,18 @@ class Repository:
     def list_points(
         self, run_id: int, *, after_id: int | None = None, limit: int | None = None
     ) -> list[PointRow]:
-        """Points of the run in the order they were committed; ``after_id`` for streaming."""
-        stmt = select(PointTable).where(PointTable.run_id == run_id)
+        """Points of the run in the order they were committed; ``after_id`` for streaming.
+
+        Reads plain rows (no ORM objects): this is the query clients poll."""
+        table = PointTable.__table__
+        stmt = select(table).where(table.c.run_id == run_id)
         if after_id is not None:
-            stmt = stmt.where(PointTable.id > after_id)
-        stmt = stmt.order_by(PointTable.id)
+            stmt = stmt.where(table.c.id > after_id)
+        stmt = stmt.order_by(table.c.id)
         if limit is not None:
             stmt = stmt.limit(limit)
         with self._sessions() as s:
-            return [_point(r) for r in s.scalars(stmt)]
+            return [_point_from_row(r) for r in s.execute(stmt).mappings()]
 
     def add_trace(self, run_id: int, record: TraceRecord) -> TraceInfo:
         """Store a trace, decimated to at most ``MAX_TRACE_ROWS`` rows."""
