@@ -567,7 +567,8 @@ class Repository:
                 if row is None:
                     raise NotFound("run", run_id)
                 current = RunState(row.state)
-                check_transition(current, target)
+                if not (action == "pause" and current == RunState.PAUSED):  # pause is idempotent
+                    check_transition(current, target)
                 if current in (RunState.QUEUED, RunState.INTERRUPTED):
                     reason = f"aborted by {requested_by or 'operator'} before it ran"
                     if current == RunState.INTERRUPTED:
@@ -692,15 +693,16 @@ class Repository:
             where.append(RunTable.bench_id == bench_id)
         with self._sessions() as s:
             candidates = [
-                (r.id, RunState(r.state))
+                (r.id, RunState(r.state), r.requested_action)
                 for r in s.scalars(select(RunTable).where(*where).order_by(RunTable.id))
             ]
         changed: list[RunRow] = []
-        for run_id, state in candidates:
+        for run_id, state, pending in candidates:
+            why = reason if pending is None else f"{reason} (pending operator request: {pending})"
             with self._sessions.begin() as s:
-                if self._cas_state(s, run_id, state, RunState.INTERRUPTED, reason):
+                if self._cas_state(s, run_id, state, RunState.INTERRUPTED, why):
                     changed.append(_run(s.get_one(RunTable, run_id, populate_existing=True)))
-                    log.warning("run %d was %s: now interrupted (%s)", run_id, state.value, reason)
+                    log.warning("run %d was %s: now interrupted (%s)", run_id, state.value, why)
         return changed
 
     # --- results --------------------------------------------------------------------------

@@ -358,6 +358,7 @@ def test_requested_actions(repo: Repository) -> None:
     assert repo.requested_action(run_id) is None
     repo.request_action(run_id, "pause")
     repo.transition_run(run_id, "paused")
+    assert repo.request_action(run_id, "pause").requested_action == "pause"  # idempotent
     resumed = repo.resume_run(run_id)
     assert resumed.state == RunState.PAUSED and resumed.requested_action is None
     ended = repo.transition_run(run_id, "aborted", reason="aborted by operator")
@@ -372,12 +373,14 @@ def test_mark_interrupted_at_start_up_and_resume(repo: Repository) -> None:
         repo.claim_next_run("sim-1")  # the first three, in order
     repo.transition_run(paused, "paused")
     repo.transition_run(done, "completed")
+    repo.request_action(paused, "abort")  # requested, but the process died first
     repo.add_point(running, point(0))
     repo.add_point(running, point(1))
     reason = "the service stopped while the run was active (found at start-up)"
     changed = repo.mark_interrupted(reason)
     assert sorted(r.id for r in changed) == [running, paused]
-    assert all(r.state == RunState.INTERRUPTED and r.reason == reason for r in changed)
+    assert all(r.state == RunState.INTERRUPTED and r.requested_action is None for r in changed)
+    assert [r.reason for r in changed] == [reason, f"{reason} (pending operator request: abort)"]
     assert repo.get_run(done).state == RunState.COMPLETED
     assert repo.get_run(waiting).state == RunState.QUEUED
     assert repo.mark_interrupted(reason) == []  # nothing left to mark
