@@ -72,7 +72,7 @@ class ErrorDetail:
         }
 
 
-@dataclass
+@dataclass(eq=False)  # exceptions compare and hash by identity
 class SequenceError(Exception):
     """Base of everything the sequence language raises. ``details`` lists every problem found."""
 

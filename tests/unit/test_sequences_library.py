@@ -63,3 +63,17 @@ def test_temperature_rise_holds_1500_rpm_25_nm() -> None:
 
 def test_channel_names_match_the_bench_port() -> None:
     assert CHANNELS == port.CHANNELS
+
+
+def test_documents_round_trip_through_json() -> None:
+    """The service stores ``model_dump(mode="json")`` with each run and parses it again."""
+    import json
+
+    from sequences import parse_sequence
+
+    for seq in library().values():
+        for exclude_none in (False, True):
+            doc = json.loads(json.dumps(seq.model_dump(mode="json", exclude_none=exclude_none)))
+            again = parse_sequence(doc)
+            assert again == seq
+            assert list(expand(again, Ratings())) == list(expand(seq, Ratings()))
