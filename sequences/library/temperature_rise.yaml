@@ -23,5 +23,8 @@ steps:
     min_s: 1800
     max_s: 21600
     on_timeout: fail
+    # for the preview only: on the simulated bench (housing time constant c_h * r_ha = 40 min)
+    # the 2 K/h rule holds in both intervals after roughly 2.5 h
+    estimate_s: 9000
   - type: measure
     window_s: 2.0
