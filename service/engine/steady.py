@@ -311,12 +311,16 @@ class SteadyStatus:
 
     ``ready``: enough data for the method (the window is full; the R filters have warmed up).
     ``steady``: ready and every channel passed.
+    ``window_steady``: the window is full and every channel passed slope and band, whatever the
+    method. On the oracle (``source="truth"``) this is the physical question "were the true
+    signals steady?", free of the R-statistic's noise: use it to count false-steady decisions.
     """
 
     steady: bool
     ready: bool
     t_s: float
     channels: Mapping[str, ChannelVerdict]
+    window_steady: bool = False
 
 
 def _check_criteria(c: SteadyCriteria) -> None:
@@ -352,8 +356,9 @@ class SteadyDetector:
     """Decides when the channels of a ``wait_steady`` are steady; fed block by block.
 
     Make one per ``wait_steady`` (or call ``reset()``) and feed it every block read from the bench
-    from the start of the wait. ``update`` returns the verdict at the end of the block; the first
-    block at which it is steady is the decision (``evidence()["t_decision_s"]``).
+    from the start of the wait. ``update`` returns the verdict at the end of the block. Stop
+    feeding at the decision (the first steady block past the step's ``min_s``) and take
+    ``evidence()``: it describes the last update.
 
     ``source="truth"`` is the benchmark oracle: the same criteria applied to the noise-free
     ``block.truth`` arrays. Slope and band are judged on the true signals alone; the R-statistic,
@@ -389,7 +394,7 @@ class SteadyDetector:
         self._win_t: FloatArray = np.empty(0)
         self._win_y: FloatArray = np.empty((k, 0))
         self._t_first_s = math.nan
-        self._t_decision_s: float | None = None
+        self._t_first_steady_s: float | None = None
         self._status = SteadyStatus(False, False, math.nan, {})
 
     @property
@@ -397,9 +402,9 @@ class SteadyDetector:
         return self._status
 
     @property
-    def t_decision_s(self) -> float | None:
+    def t_first_steady_s(self) -> float | None:
         """Bench time of the first update that was steady (``None`` until then)."""
-        return self._t_decision_s
+        return self._t_first_steady_s
 
     def _arrays(self, block: SampleBlock) -> tuple[FloatArray, FloatArray | None]:
         src = block.channels if self.source == "channels" else block.truth
@@ -463,9 +468,15 @@ class SteadyDetector:
         }
         steady = bool(ready and passed.all())
         t_end = float(t[-1])
-        if steady and self._t_decision_s is None:
-            self._t_decision_s = t_end
-        self._status = SteadyStatus(steady=steady, ready=bool(ready), t_s=t_end, channels=verdicts)
+        if steady and self._t_first_steady_s is None:
+            self._t_first_steady_s = t_end
+        self._status = SteadyStatus(
+            steady=steady,
+            ready=bool(ready),
+            t_s=t_end,
+            channels=verdicts,
+            window_steady=bool(full and (passed_slope & passed_band).all()),
+        )
         return self._status
 
     def _update_r(self, t: FloatArray, y: FloatArray, measured: FloatArray | None) -> None:
@@ -526,11 +537,13 @@ class SteadyDetector:
         """What the decision rests on, JSON-serialisable (NaN and infinities become ``None``).
 
         The statistics are those of the last update: at the decision if the caller stops feeding
-        blocks once ``steady`` is true (as the engine does).
+        blocks once ``steady`` is true (as the engine does). ``t_decision_s`` is that update's
+        time if it was steady, else ``None``; ``t_first_steady_s`` the first steady update's
+        (earlier if the caller kept going, for example to honour a ``min_s``).
         """
         c = self.criteria
         st = self._status
-        t_dec = self._t_decision_s
+        t_dec = st.t_s if st.steady else None
         return {
             "method": c.method,
             "source": self.source,
@@ -543,6 +556,7 @@ class SteadyDetector:
             "t_start_s": _json_float(self._t_first_s),
             "t_s": _json_float(st.t_s),
             "t_decision_s": t_dec,
+            "t_first_steady_s": self._t_first_steady_s,
             "time_to_steady_s": (
                 _json_float(t_dec - self._t_first_s) if t_dec is not None else None
             ),

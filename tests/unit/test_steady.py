@@ -92,12 +92,12 @@ def test_steady_signals_are_declared_steady_soon_after_the_window_fills(
     for blk in blocks(flat(), 0.0, 5.0, rng):
         if det.update(blk).steady:
             break
-    assert det.t_decision_s is not None, det.evidence()
+    assert det.t_first_steady_s is not None, det.evidence()
     # The R filters need about 0.55 s of 50 ms means, the window 1 s: nothing should need longer
     # than a few blocks beyond that for a truly steady signal.
-    assert det.t_decision_s <= 1.6
+    assert det.t_first_steady_s <= 1.6
     if method != "r_test":
-        assert det.t_decision_s >= 1.0 - 1e-3  # never before the window is full
+        assert det.t_first_steady_s >= 1.0 - 1e-3  # never before the window is full
 
 
 # --- ramps and steps ----------------------------------------------------------------------------
@@ -121,7 +121,7 @@ def test_never_steady_during_a_ramp(method: SteadyMethod, channel: str, rate_per
     det = SteadyDetector(criteria(method))
     verdicts = [det.update(blk) for blk in blocks(signal, 0.0, 10.0, rng)]
     assert not any(v.steady for v in verdicts)
-    assert det.t_decision_s is None
+    assert det.t_first_steady_s is None
     assert verdicts[-1].ready  # not steady because of the ramp, not for want of data
     assert not verdicts[-1].channels[channel].passed
 
@@ -243,15 +243,15 @@ def test_slow_thermal_drift_is_caught_by_combined_but_passes_the_r_test_alone() 
 
     for seed in range(2):
         r_only = run("r_test", drifting, seed)
-        assert r_only.t_decision_s is not None  # the R-test alone calls the drift steady
-        assert r_only.t_decision_s < 2.0
+        assert r_only.t_first_steady_s is not None  # the R-test alone calls the drift steady
+        assert r_only.t_first_steady_s < 2.0
         combined = run("combined", drifting, seed)
-        assert combined.t_decision_s is None  # the default criteria do not
+        assert combined.t_first_steady_s is None  # the default criteria do not
         ev = combined.evidence()["channels"]["dc_current_a"]
         assert ev["passed_r"] and not ev["passed_slope"]
         assert ev["slope_per_s"] == pytest.approx(drift_a_per_s, abs=5 * se)
         # and the same criteria on a current that does not drift are met
-        assert run("combined", flat(), seed).t_decision_s is not None
+        assert run("combined", flat(), seed).t_first_steady_s is not None
 
 
 # --- the R-statistic ----------------------------------------------------------------------------
@@ -346,8 +346,8 @@ def test_oracle_judges_the_noise_free_signals() -> None:
     for blk in blocks(flat(), 0.0, 5.0, rng, noise=noisy):
         det.update(blk)
         oracle.update(blk)
-    assert det.t_decision_s is None
-    assert oracle.t_decision_s is not None and oracle.t_decision_s <= 1.3
+    assert det.t_first_steady_s is None
+    assert oracle.t_first_steady_s is not None and oracle.t_first_steady_s <= 1.3
     ev = oracle.evidence()
     assert ev["source"] == "truth"
     assert ev["channels"]["speed_rpm"]["residual_std"] == pytest.approx(0.0, abs=1e-9)
@@ -364,10 +364,10 @@ def test_oracle_is_not_steady_while_the_true_signal_settles() -> None:
     for blk in blocks(signal, 0.0, 12.0, rng):
         oracle.update(blk)
         det.update(blk)
-    assert oracle.t_decision_s is not None and det.t_decision_s is not None
+    assert oracle.t_first_steady_s is not None and det.t_first_steady_s is not None
     # 20 rpm e^(-t/1 s) reaches the 2 rpm/s slope limit at about 2.3 s (window-averaged later)
-    assert oracle.t_decision_s > 2.5
-    assert det.t_decision_s >= oracle.t_decision_s - 0.5
+    assert oracle.t_first_steady_s > 2.5
+    assert det.t_first_steady_s >= oracle.t_first_steady_s - 0.5
 
 
 def test_oracle_needs_truth() -> None:
@@ -385,14 +385,14 @@ def test_evidence_is_json_and_records_the_decision() -> None:
     det = SteadyDetector(criteria())
     assert json.loads(json.dumps(det.evidence(), allow_nan=False))["t_decision_s"] is None
     first_steady = None
-    for blk in blocks(flat(), 10.0, 13.0, rng):
-        st = det.update(blk)
-        if st.steady and first_steady is None:
-            first_steady = st.t_s
+    for blk in blocks(flat(), 10.0, 13.0, rng):  # as the engine does: stop at the decision
+        if det.update(blk).steady:
+            first_steady = blk.t_end_s
+            break
     ev = json.loads(json.dumps(det.evidence(), allow_nan=False))
     assert first_steady is not None
     assert ev["method"] == "combined" and ev["window_s"] == 1.0
-    assert ev["t_decision_s"] == first_steady
+    assert ev["steady"] and ev["t_decision_s"] == ev["t_first_steady_s"] == first_steady
     assert ev["t_start_s"] == 10.0
     assert ev["time_to_steady_s"] == pytest.approx(first_steady - 10.0)
     assert set(ev["channels"]) == {c.channel for c in CHANNELS}
@@ -445,3 +445,46 @@ def test_missing_channel_is_named() -> None:
     blk = SampleBlock(np.arange(10) / RATE_HZ, {"speed_rpm": np.zeros(10)})
     with pytest.raises(ValueError, match="torque_nm"):
         det.update(blk)
+
+
+# --- on the simulator ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("ramp_nm_per_s", [None, 50.0])
+def test_detector_on_a_simulator_torque_step(ramp_nm_per_s: float | None) -> None:
+    """A 10 -> 30 N m drive-torque step at 1000 rpm on the simulated bench (its own noise), with
+    the detector started when the command ramp has finished, as ``wait_steady`` after
+    ``set_point``. (A detector that sees the ramp itself remembers it for several seconds: the
+    R-statistic's variance filters have to forget a transient far larger than the noise.)"""
+    from sim import SimParams, Simulator
+
+    sim = Simulator(SimParams(), seed=4)
+    sim.settle(speed_rpm=1000.0, drive_torque_nm=10.0, decoupling="p12")
+    sim.set_inputs(drive_torque_cmd_nm=30.0, torque_ramp_nm_per_s=ramp_nm_per_s)
+    while not sim.commands_settled:
+        sim.advance(0.05)
+    crit = criteria(
+        channels=(
+            ChannelCriterion("speed_rpm", 2.0, 1.0),
+            ChannelCriterion("torque_nm", 0.2, 0.1),
+            ChannelCriterion("dc_current_a", 0.05, 0.05),
+        )
+    )
+    det = SteadyDetector(crit)
+    oracle = SteadyDetector(crit, source="truth")
+    t0 = sim.time_s
+    decided = None
+    for _ in range(100):
+        b = sim.advance(0.1)
+        blk = SampleBlock(b.t_s, b.channels, b.truth)
+        st, truth = det.update(blk), oracle.update(blk)
+        if st.steady:
+            # the true signals meet the slope and band criteria whenever the detector says so
+            assert truth.window_steady, oracle.evidence()
+            decided = decided or st.t_s
+    assert decided is not None and decided - t0 < 5.0
+    t_true = oracle.t_first_steady_s
+    assert t_true is not None
+    assert decided >= t_true - 0.5
+    ev = det.evidence()["channels"]["torque_nm"]
+    assert ev["mean"] == pytest.approx(float(b.truth["torque_nm"].mean()), abs=0.02)
