@@ -13,7 +13,7 @@ import logging
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event, text
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import ExceptionContext, make_url
 from sqlalchemy.exc import ArgumentError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -55,6 +55,20 @@ def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
         cursor.execute("PRAGMA synchronous=NORMAL")  # durable at each commit under WAL
     finally:
         cursor.close()
+
+
+def _unavailable(context: ExceptionContext) -> None:
+    """Turn "cannot reach the database" into ``DatabaseUnavailable`` wherever it happens (the API
+    answers 503); every other database error stays what it is."""
+    exc = context.sqlalchemy_exception
+    if not isinstance(exc, OperationalError):
+        return
+    cause = str(exc.orig).strip().splitlines()[0] if exc.orig is not None else str(exc)
+    connecting = context.connection is None  # the pool was opening a new connection
+    locked = "database is locked" in cause  # SQLite: another writer held it past busy_timeout
+    if connecting or context.is_disconnect or locked:
+        url = context.engine.url.render_as_string(hide_password=True) if context.engine else "?"
+        raise DatabaseUnavailable(url, cause) from exc
 
 
 def make_engine(url: str, *, echo: bool = False) -> Engine:
@@ -99,6 +113,7 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
     engine = create_engine(parsed, **kwargs)
     if backend == "sqlite":
         event.listen(engine, "connect", _sqlite_pragmas)
+    event.listen(engine, "handle_error", _unavailable)
     return engine
 
 
@@ -108,7 +123,7 @@ def check_connection(engine: Engine) -> None:
     try:
         with engine.connect() as conn:
             conn.execute(text("SELECT 1"))
-    except OperationalError as exc:
+    except OperationalError as exc:  # only if make_engine's handler did not convert it
         cause = str(exc.orig).strip().splitlines()[0] if exc.orig is not None else str(exc)
         raise DatabaseUnavailable(url, cause) from exc
 

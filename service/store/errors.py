@@ -15,9 +15,13 @@ class DatabaseUnavailable(StoreError):
     """The database cannot be reached (or opened). The message names the URL without password."""
 
     def __init__(self, url: str, cause: str) -> None:
+        if url.startswith("sqlite"):
+            hint = "Check that the file's directory exists and is writable"
+        else:
+            hint = "Check that the server is running"
         super().__init__(
-            f"cannot connect to the database at {url}: {cause}. Check that the server is running "
-            "and that DRIVEBENCH_DATABASE_URL (or --database-url) is right."
+            f"cannot use the database at {url}: {cause}. {hint}, and that "
+            "DRIVEBENCH_DATABASE_URL (or --database-url) is right."
         )
         self.url = url
         self.cause = cause

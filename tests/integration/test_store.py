@@ -25,6 +25,7 @@ from service.store import (
     Repository,
     connect,
     make_engine,
+    make_sessionmaker,
 )
 from service.store.migrations import current_revision, head_revision, migrate
 from service.store.repository import MAX_TRACE_ROWS
@@ -143,10 +144,17 @@ def test_unreachable_database_is_a_clear_error(tmp_path: Path) -> None:
     assert "secret" not in message
     with pytest.raises(DatabaseUnavailable):
         migrate(url)
+    # also while serving: the repository's queries raise it (the API answers 503)
+    engine = make_engine(url)
+    try:
+        with pytest.raises(DatabaseUnavailable, match="Connection refused"):
+            Repository(make_sessionmaker(engine)).get_run(1)
+    finally:
+        engine.dispose()
     with pytest.raises(DatabaseUnavailable, match="not supported"):
         connect("mysql://x@localhost/db")
     missing_dir = tmp_path / "no" / "such" / "dir" / "x.sqlite3"
-    with pytest.raises(DatabaseUnavailable, match="unable to open"):
+    with pytest.raises(DatabaseUnavailable, match=r"unable to open.*directory exists"):
         connect(f"sqlite:///{missing_dir}")
 
 
