@@ -20,7 +20,7 @@ class DatabaseUnavailable(StoreError):
         else:
             hint = "Check that the server is running"
         super().__init__(
-            f"cannot use the database at {url}: {cause}. {hint}, and that "
+            f"cannot connect to the database at {url}: {cause}. {hint}, and that "
             "DRIVEBENCH_DATABASE_URL (or --database-url) is right."
         )
         self.url = url
