@@ -65,6 +65,16 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {c: {"model": ErrorBody, "description": text.get(c, "error")} for c in codes}
 
 
+def example_response(
+    example: Any, media_type: str = "application/json", description: str | None = None
+) -> dict[str, Any]:
+    """A ``responses=`` entry showing ``example`` (Swagger UI displays it)."""
+    entry: dict[str, Any] = {"content": {media_type: {"example": example}}}
+    if description:
+        entry["description"] = description
+    return entry
+
+
 # --- benches ---------------------------------------------------------------------------------
 
 

@@ -30,6 +30,7 @@ from service.api.schemas import (
     RunPublic,
     TracePublic,
     error_responses,
+    example_response,
 )
 from service.api.sse import format_sse
 from service.engine.states import TERMINAL, InvalidTransition, RunState
@@ -141,7 +142,41 @@ def _audit(
         log.exception("audit of %s on run %s failed", action, run_id)
 
 
-RUN_EXAMPLE_RESPONSE = {"content": {"application/json": {"example": EXAMPLE_RUN}}}
+RUN_EXAMPLE_RESPONSE = example_response(EXAMPLE_RUN)
+EXAMPLE_POINT: dict[str, Any] = {
+    "index": 0,
+    "kind": "map",
+    "label": "200 rpm 5 N m",
+    "speed_target_rpm": 200.0,
+    "torque_target_nm": 5.0,
+    "quadrant": "motoring",
+    "stats": {
+        "speed_rpm": {"mean": 199.98, "std": 0.49, "min": 198.6, "max": 201.4, "n": 1000},
+        "torque_nm": {"mean": 4.93, "std": 0.05, "min": 4.78, "max": 5.09, "n": 1000},
+    },
+    "p_mech_w": 103.2,
+    "p_elec_w": 131.9,
+    "efficiency": 0.782,
+    "steady": True,
+    "settle_s": 2.6,
+    "measure_s": 1.0,
+    "t_start_s": 0.4,
+    "t_end_s": 4.0,
+    "evidence": {"steady": {"method": "combined", "time_to_steady_s": 2.6}},
+    "created_at": "2026-01-05T09:00:04Z",
+}
+EXAMPLE_EVENT: dict[str, Any] = {
+    "id": 7,
+    "t_s": 41.2,
+    "wall_at": "2026-01-05T09:00:05Z",
+    "kind": "limit_warning",
+    "message": "winding_temp_c 151.2 C above the warning level 150 C",
+    "data": {"limit": "winding_temp_c", "value": 151.2, "threshold": 150.0, "t_s": 41.2},
+}
+EXAMPLE_CSV = (
+    "point_index,label,speed_rpm,torque_nm,p_mech_w,p_elec_w,efficiency_pct\n"
+    "0,200 rpm 5 N m,199.98,4.93,103.2,131.9,78.2\n"
+)
 
 
 @router.post(
@@ -190,7 +225,10 @@ def create_run(
     "",
     summary="List runs, newest first (filter by state and bench)",
     response_model=Page[RunPublic],
-    responses=error_responses(401, 403, 422),
+    responses={
+        200: example_response({"items": [EXAMPLE_RUN], "total": 1, "offset": 0, "limit": 50}),
+        **error_responses(401, 403, 422),
+    },
 )
 def list_runs(
     services: ServicesDep,
@@ -326,7 +364,7 @@ def stop_run(
     "/{run_id}/points",
     summary="The measured points of a run, in the order they were committed",
     response_model=list[PointPublic],
-    responses=error_responses(401, 403, 404, 422),
+    responses={200: example_response([EXAMPLE_POINT]), **error_responses(401, 403, 404, 422)},
 )
 def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[PointPublic]:
     services.repo.get_run(run_id)
@@ -337,7 +375,7 @@ def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[P
     "/{run_id}/events",
     summary="Events of a run: state changes, limit warnings and alarms, steady decisions",
     response_model=list[EventPublic],
-    responses=error_responses(401, 403, 404, 422),
+    responses={200: example_response([EXAMPLE_EVENT]), **error_responses(401, 403, 404, 422)},
 )
 def list_events(
     run_id: RunId,
@@ -355,14 +393,27 @@ def list_events(
     "/{run_id}/traces",
     summary="The traces of a run (step responses, thermal curves), without their data",
     response_model=list[TracePublic],
-    responses=error_responses(401, 403, 404, 422),
+    responses={
+        200: example_response(
+            [
+                {
+                    "name": "torque_step_1000rpm",
+                    "point_index": 0,
+                    "n_rows": 1200,
+                    "column_names": ["t_s", "speed_rpm", "torque_nm"],
+                    "metrics": {"speed_dip_pp_rpm": 3.1, "regulation_time_s": 0.12},
+                }
+            ]
+        ),
+        **error_responses(401, 403, 404, 422),
+    },
 )
 def list_traces(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[TracePublic]:
     services.repo.get_run(run_id)
     return [TracePublic.model_validate(t) for t in services.repo.list_traces(run_id)]
 
 
-CSV = {"content": {"text/csv": {"schema": {"type": "string"}}}}
+CSV = {"content": {"text/csv": {"schema": {"type": "string"}, "example": EXAMPLE_CSV}}}
 
 
 @router.get(

@@ -17,6 +17,7 @@ from service.api.schemas import (
     SequencePublic,
     ValidationReport,
     error_responses,
+    example_response,
 )
 from service.bench.port import Ratings
 
@@ -37,6 +38,14 @@ EXAMPLE_SEQUENCE: dict[str, Any] = {
 }
 
 EXAMPLE_CHECK: dict[str, Any] = {"bench": "sim-1", "library": "efficiency_map"}
+EXAMPLE_STORED: dict[str, Any] = {
+    "id": 1,
+    "name": "small-map",
+    "version": 1,
+    "content_hash": "5f1c0e3a9b7d4c2e8f6a1b3c5d7e9f0a2b4c6d8e0f1a3b5c7d9e1f3a5b7c9d1e",
+    "body": EXAMPLE_SEQUENCE,
+    "created_at": "2026-01-05T09:00:00Z",
+}
 
 
 def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str, Any], int | None]:
@@ -67,7 +76,7 @@ def _where(check: SequenceCheck) -> tuple[str, ...]:
     summary="Store a sequence (content-hashed: the same body is the same sequence)",
     status_code=status.HTTP_201_CREATED,
     response_model=SequencePublic,
-    responses=error_responses(401, 403, 413, 422),
+    responses={201: example_response(EXAMPLE_STORED), **error_responses(401, 403, 413, 422)},
 )
 def create_sequence(
     services: ServicesDep,
@@ -89,7 +98,10 @@ def create_sequence(
     "",
     summary="List stored sequences",
     response_model=Page[SequencePublic],
-    responses=error_responses(401, 403, 422),
+    responses={
+        200: example_response({"items": [EXAMPLE_STORED], "total": 1, "offset": 0, "limit": 50}),
+        **error_responses(401, 403, 422),
+    },
 )
 def list_sequences(
     services: ServicesDep,
@@ -111,7 +123,7 @@ def list_sequences(
     "/{sequence_id}",
     summary="One stored sequence",
     response_model=SequencePublic,
-    responses=error_responses(401, 403, 404, 422),
+    responses={200: example_response(EXAMPLE_STORED), **error_responses(401, 403, 404, 422)},
 )
 def get_sequence(sequence_id: int, services: ServicesDep, _caller: Viewer) -> SequencePublic:
     return SequencePublic.model_validate(services.repo.get_sequence(sequence_id))
@@ -121,7 +133,12 @@ def get_sequence(sequence_id: int, services: ServicesDep, _caller: Viewer) -> Se
     "/validate",
     summary="Check a sequence against a bench's ratings (422 lists every problem)",
     response_model=ValidationReport,
-    responses=error_responses(401, 403, 404, 413, 422),
+    responses={
+        200: example_response(
+            {"valid": True, "name": "efficiency_map", "bench": "sim-1", "points": 105, "steps": 890}
+        ),
+        **error_responses(401, 403, 404, 413, 422),
+    },
 )
 def validate_sequence(
     services: ServicesDep,
