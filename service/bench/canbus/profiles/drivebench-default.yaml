@@ -40,13 +40,13 @@ transmit:
     period_s: 0.005
 
 receive:
-  DB_XDCR: {period_s: 0.005, timeout_s: 0.015}
-  DB_DRIVE_STAT: {period_s: 0.010, timeout_s: 0.020}
-  DB_DRIVE_TEMP: {period_s: 0.100, timeout_s: 0.250}
+  DB_XDCR: {period_s: 0.005, timeout_s: 0.040}
+  DB_DRIVE_STAT: {period_s: 0.020, timeout_s: 0.050}
+  DB_DRIVE_TEMP: {period_s: 0.100, timeout_s: 0.300}
 
 safe_stop:
   torque_ramp_nm_per_s: 200.0
   speed_ramp_rpm_per_s: 2000.0
 
 emulator:
-  command_timeout_s: 0.05
+  command_timeout_s: 0.1

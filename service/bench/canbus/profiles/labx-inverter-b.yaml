@@ -47,8 +47,8 @@ transmit:
     counter: DynoCtr
 
 receive:
-  TQS_DATA: {period_s: 0.004, timeout_s: 0.012, counter: TqsCtr}
-  INVB_STAT: {period_s: 0.010, timeout_s: 0.020, counter: StatCtr}
+  TQS_DATA: {period_s: 0.005, timeout_s: 0.040, counter: TqsCtr}
+  INVB_STAT: {period_s: 0.020, timeout_s: 0.050, counter: StatCtr}
   INVB_TEMP: {period_s: 0.050, timeout_s: 0.150}
 
 safe_stop:
@@ -56,4 +56,4 @@ safe_stop:
   speed_ramp_rpm_per_s: 2000.0
 
 emulator:
-  command_timeout_s: 0.05
+  command_timeout_s: 0.1

@@ -1,0 +1,801 @@
+"""The Bench port over a CAN bus: a bench profile, python-can and cantools.
+
+Threads (one bench, one bus):
+
+* **transmit** (ours, not ``send_periodic``): on a monotonic schedule it builds every command
+  frame from the *current* setpoints (ramped here, clamped to the ratings and signal ranges) and
+  sends it. If the process stalls, the bus falls silent and the drive's own command timeout
+  trips; python-can's ``send_periodic`` would stop silently on the first send error, and on
+  SocketCAN the kernel would keep repeating the last torque frame. The same thread supervises:
+  receive timeouts, bus state, the receive thread's liveness (every ``check_period_s``, so a dead
+  receive thread is found well within 0.5 s) and runs the safe-stop ramp.
+* **receive**: one ``can.Notifier`` with :class:`_Listener` (which implements ``on_error``);
+  frames are decoded with ``decode_choices=False`` and kept, time-stamped on arrival with the
+  monotonic clock, until ``read`` resamples them.
+
+Bench time is monotonic time since the bench was opened (after the first frame of every
+receive message arrived, or their timeouts passed). ``read(duration_s)`` waits until that span of
+bench time has passed and returns a block on a regular grid (``sample_period_s``, 1 kHz in the
+shipped profiles), each channel sample-and-hold from the frames received, so the engine sees the
+same shape of block as from the simulator.
+
+Faults are *latched*: until :meth:`CanBench.reset` every ``read`` raises the fault.
+
+=================  ===========================================  =================================
+limit              cause                                        commands
+=================  ===========================================  =================================
+``stale_data``     a receive message older than its timeout     ramp to zero (safe stop), safe
+``drive_fault``    the drive's fault signal is non-zero         ramp to zero (safe stop), safe
+``receive_error``  the interface raised while receiving         ramp to zero (safe stop), safe
+``receive_thread`` the receive thread died                      ramp to zero (safe stop), safe
+``bus_off``        bus state ERROR or a bus-off error frame     stop: nothing more is sent
+``bus_error``      an error frame                               stop: nothing more is sent
+``send_error``     ``max_consecutive_send_errors`` in a row     stop: nothing more is sent
+``transmit_stall`` the transmit loop missed its schedule        stop: nothing more is sent
+=================  ===========================================  =================================
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from service.bench.canbus.codec import MessageCodec, ProfileCodec, rated_limits
+from service.bench.canbus.profile import Profile
+from service.bench.canbus.rawlog import RawLog
+from service.bench.port import (
+    CHANNELS,
+    BenchClosed,
+    BenchError,
+    BenchFault,
+    Commands,
+    DecouplingMode,
+    Ratings,
+    SampleBlock,
+    StaleData,
+)
+
+if TYPE_CHECKING:
+    from service.bench.canbus.emulator import Emulator
+
+log = logging.getLogger(__name__)
+
+#: below this measured speed the shaft counts as stopped and the drives may be disabled
+STOPPED_RPM = 5.0
+#: longest wait for the shaft to stop after the speed command reached zero
+STOP_SETTLE_MAX_S = 1.0
+#: how long received frames are kept for ``read`` (the engine reads every 50-200 ms)
+HISTORY_S = 60.0
+#: the transmit loop counts as stalled when it has not run for this many of its periods
+#: (and at least TX_STALL_MIN_S)
+TX_STALL_PERIODS = 10.0
+TX_STALL_MIN_S = 0.1
+#: ``read`` waits this long past the end of its span so frames still in flight arrive
+RX_LATENCY_S = 0.002
+#: error-frame id bit for bus-off (Linux SocketCAN ``CAN_ERR_BUSOFF``)
+CAN_ERR_BUSOFF = 0x40
+
+#: faults after which nothing more is sent (the bus itself is the problem)
+_SILENCING = frozenset({"bus_off", "bus_error", "send_error", "transmit_stall"})
+
+
+class Mode(enum.Enum):
+    RUN = "run"  # setpoints follow set_commands
+    STOPPING = "stopping"  # safe-stop ramp: torque to zero, then speed, then disable
+    STOPPED = "stopped"  # safe values sent (drives disabled)
+    SILENT = "silent"  # nothing is sent
+
+
+class _Series:
+    """Time-stamped values of one channel, appended by the receive thread."""
+
+    __slots__ = ("t", "v")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.v: list[float] = []
+
+    def hold(self, grid: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Sample and hold onto ``grid``: the last value at or before each grid time."""
+        if not self.t:
+            return np.full(grid.shape, np.nan)
+        t = np.asarray(self.t)
+        v = np.asarray(self.v)
+        idx = np.searchsorted(t, grid, side="right") - 1
+        out = v[np.maximum(idx, 0)]
+        out[idx < 0] = np.nan
+        return out
+
+    def trim_before(self, t_s: float) -> None:
+        """Drop values no longer needed to hold at ``t_s`` and later."""
+        k = int(np.searchsorted(np.asarray(self.t), t_s, side="right")) - 1
+        if k > 0:
+            del self.t[:k]
+            del self.v[:k]
+
+
+class CanBench:
+    """A Bench on a CAN bus, described by a resolved :class:`Profile`.
+
+    ``bus`` is any python-can bus (``virtual`` in tests and with the emulator). The bench owns
+    it (``shutdown`` on close) unless ``owns_bus=False``. ``on_close`` callbacks run after the
+    bus is released (the factory stops the in-process emulator there).
+    """
+
+    kind = "can"
+
+    def __init__(
+        self,
+        profile: Profile,
+        bus: can.BusABC,
+        *,
+        name: str | None = None,
+        owns_bus: bool = True,
+        on_close: list[Callable[[], None]] | None = None,
+    ) -> None:
+        self.profile = profile
+        self.name = name or profile.name
+        self.bus = bus
+        self._owns_bus = owns_bus
+        self._on_close = list(on_close or [])
+        #: the in-process emulator when opened with ``open_can_bench(..., emulate=True)``
+        self.emulator: Emulator | None = None
+        self.codec = ProfileCodec(profile)
+        self._limits = rated_limits(profile.ratings)
+        self._dt_s = profile.model.sample_period_s
+        self._sup = profile.model.supervision
+        self._stop_cfg = profile.model.safe_stop
+
+        self._lock = threading.RLock()
+        self._fault_event = threading.Event()
+        self._stopped_event = threading.Event()
+        self._wake_tx = threading.Event()
+        self._closing = False
+        self._closed = False
+
+        # setpoints and ramp state (channel units, as sent)
+        self._commands = Commands()
+        self._mode = Mode.STOPPED
+        self._torque_now = 0.0
+        self._speed_now = 0.0
+        self._ramp_t: float | None = None
+        self._settle_since: float | None = None
+        self._fault: BenchFault | None = None
+        self._warned_full = False
+        self._tx_now = False
+
+        # received data
+        self._series: dict[str, _Series] = {ch: _Series() for ch in profile.measurements}
+        self._cmd_series = {"drive_torque_cmd_nm": _Series(), "speed_cmd_rpm": _Series()}
+        self._last_rx: dict[str, float | None] = {n: None for n in profile.rx}
+        self._last_counter: dict[str, int] = {}
+        self._rx_names = {c.frame_id: n for n, c in self.codec.rx.items()}
+        self._last_speed_rpm = math.nan
+        self._history_start_s = 0.0
+        self.stats: dict[str, int] = {
+            "frames_received": 0,
+            "frames_sent": 0,
+            "malformed_frames": 0,
+            "unknown_frames": 0,
+            "error_frames": 0,
+            "lost_frames": 0,
+            "send_errors": 0,
+            "receive_errors": 0,
+            "tx_overruns": 0,
+        }
+        self._consecutive_send_errors = 0
+        self._raw_log: RawLog | None = None
+        self._raw_log_path: Path | None = None
+
+        self._t_open = time.monotonic()
+        self._origin = self._t_open
+        self._t_read_s = 0.0
+        self._last_sample: dict[str, float] = {}
+        self._tx_heartbeat = self._t_open
+        self._listener = _Listener(self)
+        self._notifier = can.Notifier(bus, [self._listener], timeout=0.1)
+        self._tx_thread = self._start_tx()
+        self._wait_first_frames()
+
+    # --- Bench port ---------------------------------------------------------------------------
+
+    @property
+    def ratings(self) -> Ratings:
+        return self.profile.ratings
+
+    @property
+    def time_s(self) -> float:
+        return self._t_read_s
+
+    @property
+    def commands(self) -> Commands:
+        return self._commands
+
+    @property
+    def fault(self) -> BenchFault | None:
+        """The latched fault, if any (cleared only by :meth:`reset`)."""
+        return self._fault
+
+    @property
+    def mode(self) -> Mode:
+        return self._mode
+
+    @property
+    def last_sample(self) -> dict[str, float]:
+        with self._lock:
+            return dict(self._last_sample)
+
+    def set_commands(
+        self,
+        *,
+        drive_torque_nm: float | None = None,
+        speed_rpm: float | None = None,
+        torque_ramp_nm_per_s: float | None = None,
+        speed_ramp_rpm_per_s: float | None = None,
+        decoupling: DecouplingMode | None = None,
+        enabled: bool | None = None,
+    ) -> None:
+        self._check_open()
+        for label, value in (("drive_torque_nm", drive_torque_nm), ("speed_rpm", speed_rpm)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{label} must be finite, not {value}")
+        for label, rate in (
+            ("torque_ramp_nm_per_s", torque_ramp_nm_per_s),
+            ("speed_ramp_rpm_per_s", speed_ramp_rpm_per_s),
+        ):
+            if rate is not None and not rate > 0:
+                raise ValueError(f"{label} must be > 0 (or None for a step), not {rate}")
+        if decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
+            raise BenchError(
+                f"bench {self.name}: decoupling {decoupling!r} needs the dynamometer torque "
+                f"feed-forward, and profile {self.profile.path} maps no "
+                "commands.dyno_torque_ff_nm"
+            )
+        if decoupling == "full" and not self._warned_full:
+            self._warned_full = True
+            log.warning(
+                "%s: 'full' decoupling over CAN realises P12 only (the dynamometer torque "
+                "feed-forward); P21 acts inside the dynamometer's speed regulator",
+                self.name,
+            )
+        with self._lock:
+            c = self._commands
+            self._commands = replace(
+                c,
+                drive_torque_nm=c.drive_torque_nm if drive_torque_nm is None else drive_torque_nm,
+                speed_rpm=c.speed_rpm if speed_rpm is None else speed_rpm,
+                torque_ramp_nm_per_s=torque_ramp_nm_per_s,
+                speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
+                decoupling=c.decoupling if decoupling is None else decoupling,
+                enabled=c.enabled if enabled is None else enabled,
+            )
+            if self._mode is Mode.STOPPED and self._fault is None:
+                self._mode = Mode.RUN
+                self._stopped_event.clear()
+
+    def read(self, duration_s: float) -> SampleBlock:
+        self._check_open()
+        if not (duration_s > 0 and math.isfinite(duration_s)):
+            raise ValueError(f"duration_s must be a positive finite number, not {duration_s}")
+        n = max(1, round(duration_s / self._dt_s))
+        t0 = self._t_read_s
+        t_end = t0 + n * self._dt_s
+        self._raise_fault()
+        while True:
+            remaining = self._origin + t_end + RX_LATENCY_S - time.monotonic()
+            if remaining <= 0:
+                break
+            self._fault_event.wait(min(remaining, 0.02))
+            self._check_transmit_alive()
+            self._raise_fault()
+        self._check_transmit_alive()
+        self._raise_fault()
+        grid = t0 + self._dt_s * np.arange(1, n + 1, dtype=np.float64)
+        with self._lock:
+            if t0 < self._history_start_s:
+                raise BenchFault(
+                    "read_overrun",
+                    f"bench {self.name}: read() resumed at bench time {t0:.3f} s but only "
+                    f"{HISTORY_S:.0f} s of frames are kept (oldest {self._history_start_s:.3f} s)",
+                    t_s=t0,
+                )
+            channels = {ch: s.hold(grid) for ch, s in self._series.items()}
+            channels.update({ch: s.hold(grid) for ch, s in self._cmd_series.items()})
+            for s in (*self._series.values(), *self._cmd_series.values()):
+                s.trim_before(t_end)
+            self._t_read_s = t_end
+            self._last_sample = {k: float(v[-1]) for k, v in channels.items()}
+        ordered = {ch: channels[ch] for ch in CHANNELS}
+        ordered.update({k: v for k, v in channels.items() if k not in ordered})
+        return SampleBlock(grid, ordered)
+
+    def safe_stop(self) -> None:
+        """Torque ramps to zero, then speed, then the drives are disabled; the transmit thread
+        executes the ramp and this waits for it. Idempotent, never raises."""
+        try:
+            if self._closed:
+                return
+            with self._lock:
+                if self._mode in (Mode.RUN, Mode.STOPPING):
+                    if self._mode is Mode.RUN:
+                        self._begin_stop_locked()
+                    bound = (
+                        abs(self._torque_now) / self._stop_cfg.torque_ramp_nm_per_s
+                        + abs(self._speed_now) / self._stop_cfg.speed_ramp_rpm_per_s
+                        + STOP_SETTLE_MAX_S
+                        + 1.0
+                    )
+                else:
+                    bound = 0.0
+            if bound and not self._stopped_event.wait(bound):
+                log.error(
+                    "%s: safe-stop ramp did not finish within %.1f s; stop transmitting",
+                    self.name,
+                    bound,
+                )
+                with self._lock:
+                    self._mode = Mode.SILENT
+            with self._lock:
+                self._commands = Commands()
+                if bound:  # the ramp took bench time, as on the simulator: skip past it
+                    k = math.floor(self.bench_now_s() / self._dt_s)
+                    self._t_read_s = max(self._t_read_s, k * self._dt_s)
+        except Exception:  # safe_stop must never raise
+            log.exception("%s: safe stop failed; stop transmitting", self.name)
+            try:
+                self._mode = Mode.SILENT
+                self._commands = Commands()
+            except Exception:
+                log.exception("%s: could not silence the transmitter", self.name)
+
+    def reset(self) -> None:
+        """Operator reset: clear a latched fault and start over from stopped (drives disabled,
+        setpoints zero, receive timeouts counted from now). A cause that persists faults
+        again within its timeout."""
+        self._check_open()
+        with self._lock:
+            if self._fault is not None:
+                log.warning("%s: operator reset clears fault %s", self.name, self._fault.limit)
+            self._fault = None
+            self._fault_event.clear()
+            self._commands = Commands()
+            self._torque_now = self._speed_now = 0.0
+            self._mode = Mode.STOPPED
+            self._stopped_event.set()
+            self._consecutive_send_errors = 0
+            now = time.monotonic()
+            self._last_rx = {n: now for n in self._last_rx}
+            self._tx_heartbeat = now
+        if not self._rx_alive():
+            self._notifier.stop(timeout=0.5)
+            self._notifier = can.Notifier(self.bus, [self._listener], timeout=0.1)
+        if not self._tx_thread.is_alive():
+            self._tx_thread = self._start_tx()
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "ratings": self.ratings.model_dump(),
+            "profile": self.profile.snapshot(),
+            "interface": type(self.bus).__name__,
+            "channel": str(getattr(self.bus, "channel_info", "")),
+        }
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        try:
+            self.safe_stop()
+        finally:
+            self._closed = True
+            self._closing = True
+            self._wake_tx.set()
+            self._tx_thread.join(timeout=2.0)
+            try:
+                self._notifier.stop(timeout=1.0)
+            except Exception:
+                log.exception("%s: stopping the receive thread failed", self.name)
+            self.stop_raw_log()
+            if self._owns_bus:
+                try:
+                    self.bus.shutdown()
+                except Exception:
+                    log.exception("%s: bus shutdown failed", self.name)
+            for cb in self._on_close:
+                try:
+                    cb()
+                except Exception:
+                    log.exception("%s: close callback failed", self.name)
+
+    def __enter__(self) -> CanBench:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- test and demo hooks ------------------------------------------------------------------
+
+    def inject_stale_data(self, after_s: float | None) -> None:
+        """From bench time ``after_s`` on the emulated devices stop sending (``None`` heals),
+        as a dead link would. Only with the in-process emulator (``emulate=True``)."""
+        if self.emulator is None:
+            raise BenchError(f"bench {self.name}: inject_stale_data needs the emulator")
+        emulator = self.emulator
+        if after_s is None:
+            emulator.unsilence()
+            return
+        delay = after_s - self.bench_now_s()
+        if delay <= 0:
+            emulator.silence()
+        else:
+            timer = threading.Timer(delay, emulator.silence)
+            timer.daemon = True
+            timer.start()
+
+    # --- raw log ------------------------------------------------------------------------------
+
+    @property
+    def raw_log_path(self) -> Path | None:
+        """The file of the current (or, after ``stop_raw_log``, the last) raw CAN log."""
+        return self._raw_log_path
+
+    def start_raw_log(self, path: Path | str) -> Path:
+        """Record every frame sent and received from now on to ``path`` (``.blf``/``.asc``)."""
+        new = RawLog(path)
+        with self._lock:
+            old, self._raw_log = self._raw_log, new
+            self._raw_log_path = new.path
+        if old is not None:
+            old.close()
+        return new.path
+
+    def stop_raw_log(self) -> Path | None:
+        with self._lock:
+            old, self._raw_log = self._raw_log, None
+        if old is not None:
+            old.close()
+        return self._raw_log_path
+
+    # --- internals: faults --------------------------------------------------------------------
+
+    def bench_now_s(self) -> float:
+        return time.monotonic() - self._origin
+
+    def _latch(self, fault: BenchFault) -> None:
+        with self._lock:
+            if self._fault is None:
+                self._fault = fault
+                log.error("%s: fault %s: %s", self.name, fault.limit, fault)
+            if fault.limit in _SILENCING:
+                self._mode = Mode.SILENT
+                self._stopped_event.set()
+            elif self._mode is Mode.RUN:
+                self._begin_stop_locked()
+                self._tx_now = True  # the first ramp frame goes out at once
+        self._fault_event.set()
+        self._wake_tx.set()
+
+    def _raise_fault(self) -> None:
+        fault = self._fault
+        if fault is not None:
+            raise fault
+
+    def _begin_stop_locked(self) -> None:
+        if self._commands.enabled:
+            self._mode = Mode.STOPPING
+            self._settle_since = None
+            self._stopped_event.clear()
+        else:
+            self._mode = Mode.STOPPED
+            self._stopped_event.set()
+
+    def _rx_alive(self) -> bool:
+        readers = getattr(self._notifier, "_readers", [])
+        threads = [r for r in readers if isinstance(r, threading.Thread)]
+        return all(t.is_alive() for t in threads) and not self._notifier.stopped
+
+    def _check_transmit_alive(self) -> None:
+        if self._fault is not None:
+            return
+        min_period = min(s.period_s for s in self.profile.tx.values())
+        stall_s = max(TX_STALL_PERIODS * min_period, TX_STALL_MIN_S)
+        age = time.monotonic() - self._tx_heartbeat
+        if not self._tx_thread.is_alive() or age > stall_s:
+            self._latch(
+                BenchFault(
+                    "transmit_stall",
+                    f"bench {self.name}: the transmit loop has not run for {age * 1e3:.0f} ms "
+                    f"(limit {stall_s * 1e3:.0f} ms); commands stopped",
+                    value=age,
+                    t_s=self.bench_now_s(),
+                )
+            )
+
+    def _supervise(self, now: float) -> None:
+        if self._fault is not None:
+            return  # the first fault is latched until reset()
+        if not self._rx_alive():
+            self._latch(
+                BenchFault(
+                    "receive_thread",
+                    f"bench {self.name}: the CAN receive thread died "
+                    f"({self._notifier.exception!r})",
+                    t_s=now - self._origin,
+                )
+            )
+        try:
+            state = self.bus.state
+        except NotImplementedError:
+            state = can.BusState.ACTIVE
+        if state is can.BusState.ERROR:
+            self._latch(
+                BenchFault(
+                    "bus_off",
+                    f"bench {self.name}: bus state is ERROR (bus-off)",
+                    t_s=now - self._origin,
+                )
+            )
+        for name, spec in self.profile.rx.items():
+            last = self._last_rx[name]
+            age = now - (self._t_open if last is None else last)
+            if age > spec.timeout_s:
+                what = "no frame yet" if last is None else "no frame"
+                self._latch(
+                    StaleData(
+                        f"bench {self.name}: receive message {name}: {what} for "
+                        f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                        value=age,
+                        t_s=now - self._origin,
+                    )
+                )
+                break
+
+    # --- internals: transmit ------------------------------------------------------------------
+
+    def _start_tx(self) -> threading.Thread:
+        t = threading.Thread(target=self._tx_loop, name=f"can-tx-{self.name}", daemon=True)
+        t.start()
+        return t
+
+    def _tx_loop(self) -> None:
+        specs = list(self.profile.tx.items())
+        start = time.monotonic()
+        next_due = {name: start for name, _ in specs}
+        check = self._sup.check_period_s
+        next_check = start
+        while not self._closing:
+            now = time.monotonic()
+            self._tx_heartbeat = now
+            if self._tx_now:
+                self._tx_now = False
+                next_due = dict.fromkeys(next_due, now)
+            if now >= next_check:
+                self._supervise(now)
+                next_check = max(next_check + check, now)
+            due = [(n, s) for n, s in specs if next_due[n] <= now]
+            if due:
+                frames = self._build_frames(now, [n for n, _ in due])
+                for (name, spec), msg in zip(due, frames, strict=True):
+                    if msg is not None:
+                        self._send(msg)
+                    nd = next_due[name] + spec.period_s
+                    if nd <= now:  # fell a whole period behind: skip, do not burst
+                        self.stats["tx_overruns"] += 1
+                        nd = now + spec.period_s
+                    next_due[name] = nd
+            wake = min(next_check, *next_due.values())
+            delay = wake - time.monotonic()
+            if delay > 0:
+                self._wake_tx.wait(delay)
+                self._wake_tx.clear()
+
+    def _build_frames(self, now: float, names: list[str]) -> list[can.Message | None]:
+        with self._lock:
+            if self._mode is Mode.SILENT:
+                return [None] * len(names)
+            self._advance_ramps(now)
+            mode, c = self._mode, self._commands
+            torque, speed = self._torque_now, self._speed_now
+            enabled = (mode is Mode.RUN and c.enabled) or mode is Mode.STOPPING
+            safe = mode is Mode.STOPPED
+            ff = -torque if c.decoupling in ("p12", "full") else 0.0  # eq. (9): P12 = -1
+            t_b = now - self._origin
+            for ch, v in (("drive_torque_cmd_nm", torque), ("speed_cmd_rpm", speed)):
+                s = self._cmd_series[ch]
+                s.t.append(t_b)
+                s.v.append(0.0 if safe else v)
+        values = {"drive_torque_nm": torque, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
+        out: list[can.Message | None] = []
+        for name in names:
+            codec: MessageCodec = self.codec.tx[name]
+            out.append(codec.frame(values, enabled=enabled, safe=safe))
+        return out
+
+    def _advance_ramps(self, now: float) -> None:
+        """Move the sent setpoints towards their targets (caller holds the lock)."""
+        dt = 0.0 if self._ramp_t is None else max(0.0, now - self._ramp_t)
+        self._ramp_t = now
+        if self._mode is Mode.RUN:
+            c = self._commands
+            tq = self.codec.clamp_command("drive_torque_nm", c.drive_torque_nm)
+            sp = self.codec.clamp_command("speed_rpm", c.speed_rpm)
+            self._torque_now = _toward(self._torque_now, tq, c.torque_ramp_nm_per_s, dt)
+            self._speed_now = _toward(self._speed_now, sp, c.speed_ramp_rpm_per_s, dt)
+        elif self._mode is Mode.STOPPING:
+            cfg = self._stop_cfg
+            if self._torque_now != 0.0:
+                self._torque_now = _toward(self._torque_now, 0.0, cfg.torque_ramp_nm_per_s, dt)
+            elif self._speed_now != 0.0:
+                self._speed_now = _toward(self._speed_now, 0.0, cfg.speed_ramp_rpm_per_s, dt)
+            else:
+                if self._settle_since is None:
+                    self._settle_since = now
+                spinning = abs(self._last_speed_rpm) > STOPPED_RPM
+                if not spinning or now - self._settle_since > STOP_SETTLE_MAX_S:
+                    self._mode = Mode.STOPPED
+                    self._stopped_event.set()
+                    log.info("%s: safe stop complete; drives disabled", self.name)
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0.01)
+        except (can.CanError, OSError) as exc:
+            self.stats["send_errors"] += 1
+            self._consecutive_send_errors += 1
+            log.warning("%s: send of 0x%X failed: %s", self.name, msg.arbitration_id, exc)
+            limit = self._sup.max_consecutive_send_errors
+            if self._consecutive_send_errors >= limit:
+                self._latch(
+                    BenchFault(
+                        "send_error",
+                        f"bench {self.name}: {self._consecutive_send_errors} send errors in a "
+                        f"row (max_consecutive_send_errors {limit}); last: {exc}",
+                        value=float(self._consecutive_send_errors),
+                        t_s=self.bench_now_s(),
+                    )
+                )
+            return
+        self._consecutive_send_errors = 0
+        self.stats["frames_sent"] += 1
+        raw = self._raw_log
+        if raw is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            raw.write(msg)
+
+    # --- internals: receive -------------------------------------------------------------------
+
+    def _on_frame(self, msg: can.Message) -> None:
+        now = time.monotonic()
+        raw = self._raw_log
+        if raw is not None:
+            raw.write(msg)
+        if msg.is_error_frame:
+            self.stats["error_frames"] += 1
+            bus_off = bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+            self._latch(
+                BenchFault(
+                    "bus_off" if bus_off else "bus_error",
+                    f"bench {self.name}: error frame 0x{msg.arbitration_id:X} "
+                    f"data {bytes(msg.data).hex() or '-'}" + (" (bus-off)" if bus_off else ""),
+                    value=float(msg.arbitration_id),
+                    t_s=now - self._origin,
+                )
+            )
+            return
+        if msg.is_remote_frame:
+            return
+        name = self._rx_names.get(msg.arbitration_id)
+        if name is None:
+            self.stats["unknown_frames"] += 1
+            return
+        codec = self.codec.rx[name]
+        try:
+            if bool(msg.is_extended_id) != bool(codec.message.is_extended_frame):
+                raise ValueError("id format differs from the DBC")
+            frame = codec.decode(msg.data)
+        except ValueError as exc:
+            self.stats["malformed_frames"] += 1
+            log.debug("%s: malformed frame ignored: %s", self.name, exc)
+            return
+        self.stats["frames_received"] += 1
+        fault_code = 0.0
+        with self._lock:
+            t_b = now - self._origin
+            for ch, v in frame.channels.items():
+                s = self._series[ch]
+                s.t.append(t_b)
+                s.v.append(v)
+            self._last_rx[name] = now
+            if frame.counter is not None:
+                last = self._last_counter.get(name)
+                if last is not None:
+                    self.stats["lost_frames"] += (frame.counter - last - 1) % codec.counter_modulo
+                self._last_counter[name] = frame.counter
+            if "speed_rpm" in frame.channels:
+                self._last_speed_rpm = frame.channels["speed_rpm"]
+            fault_code = frame.channels.get("fault_code", 0.0)
+            if self.stats["frames_received"] % 1024 == 0:
+                first = next(iter(self._series.values())).t
+                if first and first[-1] - first[0] > 1.5 * HISTORY_S:
+                    self._drop_history_locked(t_b - HISTORY_S)
+        if fault_code:
+            self._latch(
+                BenchFault(
+                    "drive_fault",
+                    f"bench {self.name}: {name} reports fault code {fault_code:g}",
+                    value=fault_code,
+                    t_s=t_b,
+                )
+            )
+
+    def _drop_history_locked(self, before_s: float) -> None:
+        for s in (*self._series.values(), *self._cmd_series.values()):
+            s.trim_before(before_s)
+        self._history_start_s = max(self._history_start_s, before_s)
+
+    def _on_rx_error(self, exc: Exception) -> None:
+        self.stats["receive_errors"] += 1
+        self._latch(
+            BenchFault(
+                "receive_error",
+                f"bench {self.name}: receiving failed: {exc!r}",
+                t_s=self.bench_now_s(),
+            )
+        )
+        if not isinstance(exc, can.CanError):
+            raise exc  # not an interface error: let the receive thread die (liveness check)
+
+    def _wait_first_frames(self) -> None:
+        """Bench time starts once every receive message has been seen (or timed out)."""
+        deadline = self._t_open + max(s.timeout_s for s in self.profile.rx.values())
+        while time.monotonic() < deadline:
+            if all(t is not None for t in self._last_rx.values()) or self._fault is not None:
+                break
+            self._fault_event.wait(0.001)
+        with self._lock:
+            shift = time.monotonic() - self._t_open
+            self._origin = self._t_open + shift
+            for s in (*self._series.values(), *self._cmd_series.values()):
+                s.t = [t - shift for t in s.t]
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BenchClosed(f"bench {self.name} is closed")
+
+
+class _Listener(can.Listener):
+    """The Notifier's one listener: decode, store, supervise (``on_error``)."""
+
+    def __init__(self, bench: CanBench) -> None:
+        self.bench = bench
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.bench._on_frame(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.bench._on_rx_error(exc)
+
+    def stop(self) -> None:
+        pass
+
+
+def _toward(cur: float, target: float, rate_per_s: float | None, dt_s: float) -> float:
+    if rate_per_s is None:
+        return target
+    step = rate_per_s * dt_s
+    if abs(target - cur) <= step:
+        return target
+    return cur + math.copysign(step, target - cur)

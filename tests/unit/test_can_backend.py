@@ -1,0 +1,101 @@
+"""The CAN backend with the emulator on python-can's virtual bus: end to end."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.bench.canbus import CanBench, Mode, load_profile, open_can_bench
+from service.bench.canbus.codec import ProfileCodec
+from service.bench.canbus.rawlog import read_log
+from service.bench.port import CHANNELS, Bench
+from tests.unit.can_helpers import Sniffer
+
+PROFILES = ("drivebench-default", "labx-inverter-b")
+
+
+@pytest.fixture(params=PROFILES)
+def rig(request: pytest.FixtureRequest) -> Iterator[tuple[CanBench, Sniffer, ProfileCodec]]:
+    channel = f"test-{uuid.uuid4().hex[:8]}"
+    sniffer = Sniffer(channel)
+    bench = open_can_bench(request.param, channel=channel, seed=1)
+    try:
+        yield bench, sniffer, ProfileCodec(load_profile(request.param))
+    finally:
+        bench.close()
+        sniffer.close()
+
+
+def _torque_cmds(sniffer: Sniffer, codec: ProfileCodec, since: float = 0.0) -> list[float]:
+    c = codec.tx[codec.profile.commands["drive_torque_nm"].message.name]
+    return [c.decode(m.data).channels["drive_torque_nm"] for _, m in sniffer.of(c.frame_id, since)]
+
+
+def test_runs_a_point_and_stops(rig: tuple[CanBench, Sniffer, ProfileCodec]) -> None:
+    bench, sniffer, codec = rig
+    assert isinstance(bench, Bench)
+    bench.set_commands(speed_rpm=600.0, speed_ramp_rpm_per_s=6000.0, enabled=True)
+    bench.set_commands(drive_torque_nm=10.0, torque_ramp_nm_per_s=500.0, decoupling="p12")
+    a = bench.read(0.6)
+    b = bench.read(0.1)
+    # regular 1 kHz grid, continuing without gap or overlap, every channel present and finite
+    assert len(a) == 600 and len(b) == 100
+    assert np.allclose(np.diff(np.concatenate([a.t_s, b.t_s])), 1e-3)
+    assert b.t_s[0] == pytest.approx(a.t_s[-1] + 1e-3) and bench.time_s == pytest.approx(b.t_end_s)
+    assert set(CHANNELS) <= set(b.channels)
+    assert all(np.isfinite(b[ch]).all() for ch in CHANNELS)
+    # the emulated bed follows: speed held by the dynamometer, shaft torque = T_M - B_M*omega
+    assert np.mean(b["speed_rpm"]) == pytest.approx(600.0, abs=15.0)
+    assert np.mean(b["torque_nm"]) == pytest.approx(10.0 - 0.003 * 600 * np.pi / 30, abs=0.5)
+    assert b["drive_torque_cmd_nm"][-1] == pytest.approx(10.0, abs=0.02)
+    p_elec = np.mean(b["dc_voltage_v"] * b["dc_current_a"])
+    # 628 W shaft power + copper 22 W + hysteresis 19 W + eddy 8 W + P_0 30 W (issue 2 losses)
+    assert p_elec == pytest.approx(707.0, abs=25.0)
+    bench.safe_stop()
+    assert bench.mode is Mode.STOPPED and not bench.commands.enabled
+    bench.safe_stop()  # idempotent
+    stopped_at = time.monotonic()
+    bench.read(0.03)
+    # frames after the stop carry the safe values: torque 0, drives disabled
+    c = codec.tx[codec.profile.commands["drive_torque_nm"].message.name]
+    after = [c.decode(m.data) for _, m in sniffer.of(c.frame_id, since=stopped_at)]
+    assert after and all(f.channels["drive_torque_nm"] == 0.0 for f in after)
+    assert all(f.enabled is False for f in after)
+
+
+def test_torque_on_the_bus_never_exceeds_the_rating(
+    rig: tuple[CanBench, Sniffer, ProfileCodec],
+) -> None:
+    bench, sniffer, codec = rig
+    bench.set_commands(speed_rpm=300.0, enabled=True)
+    bench.set_commands(drive_torque_nm=80.0)  # rating: 52 N m
+    blk = bench.read(0.1)
+    assert blk["drive_torque_cmd_nm"].max() == pytest.approx(52.0, abs=0.05)
+    sent = _torque_cmds(sniffer, codec)
+    assert sent and max(sent) <= 52.0 + 1e-9 and max(sent) == pytest.approx(52.0, abs=0.05)
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc"])
+def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str) -> None:
+    channel = f"test-{uuid.uuid4().hex[:8]}"
+    with open_can_bench("drivebench-default", channel=channel) as bench:
+        path = bench.start_raw_log(tmp_path / f"run{suffix}")
+        sent0, recv0 = bench.stats["frames_sent"], bench.stats["frames_received"]
+        bench.set_commands(speed_rpm=200.0, enabled=True)
+        bench.read(0.2)
+        assert bench.stop_raw_log() == path
+        sent = bench.stats["frames_sent"] - sent0
+        received = bench.stats["frames_received"] - recv0
+        assert bench.raw_log_path == path
+    frames = read_log(path)
+    ids = {m.arbitration_id for m in frames}
+    assert {0x100, 0x101, 0x200, 0x201, 0x210} <= ids
+    tx = [m for m in frames if m.arbitration_id in (0x100, 0x101)]
+    assert len(tx) == pytest.approx(sent, abs=2)
+    assert len(frames) - len(tx) == pytest.approx(received, abs=2)
+    assert sent > 70  # 2 messages every 5 ms for 0.2 s (and the bench's opening)
