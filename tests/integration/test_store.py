@@ -11,9 +11,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import Column, Engine, Integer, MetaData, Table, text
+from sqlalchemy import Column, Engine, Integer, MetaData, Table, inspect, text
 
 from service.engine.records import ChannelStats, EventRecord, PointRecord, Progress, TraceRecord
 from service.engine.states import InvalidTransition, RunState
@@ -27,7 +28,7 @@ from service.store import (
     make_engine,
     make_sessionmaker,
 )
-from service.store.migrations import current_revision, head_revision, migrate
+from service.store.migrations import alembic_config, current_revision, head_revision, migrate
 from service.store.repository import MAX_TRACE_ROWS
 from service.store.tables import Base
 from service.store.testing import fresh_database
@@ -120,6 +121,16 @@ def test_models_and_migrations_agree(db_url: str, engines: list[Engine]) -> None
 def test_migrate_is_idempotent(db_url: str) -> None:
     assert migrate(db_url) == head_revision()
     assert migrate(db_url) == head_revision()
+
+
+def test_downgrade_to_base_and_up_again(db_url: str, engines: list[Engine]) -> None:
+    cfg = alembic_config(db_url)
+    command.downgrade(cfg, "base")
+    engine = make_engine(db_url)
+    engines.append(engine)
+    assert set(inspect(engine).get_table_names()) <= {"alembic_version"}
+    assert migrate(db_url) == head_revision()
+    assert set(Base.metadata.tables) <= set(inspect(engine).get_table_names())
 
 
 def test_migrate_creates_a_new_sqlite_file_with_wal(tmp_path: Path) -> None:
