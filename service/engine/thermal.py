@@ -186,14 +186,18 @@ def _fit_model(
         return None
     f, jac = (_one_tau, _one_tau_jac) if model == "one_tau" else (_two_tau, _two_tau_jac)
     try:
-        with warnings.catch_warnings():
+        # Trial steps may overflow exp() far from the optimum: harmless, the step is rejected.
+        with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
             warnings.simplefilter("ignore", OptimizeWarning)
             popt, pcov = curve_fit(f, t, y, p0=p0, jac=jac, method="lm", maxfev=400)
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
         log.debug("%s fit failed: %s", model, exc)
         return None
-    resid = y - f(t, *popt)
+    with np.errstate(over="ignore", invalid="ignore"):
+        resid = y - f(t, *popt)
     rss = float(resid @ resid)
+    if not math.isfinite(rss):
+        return None
     var_final = float(pcov[0, 0]) if np.all(np.isfinite(pcov)) else math.inf
     sigma = math.sqrt(var_final) if var_final >= 0 else math.inf
     return _Fit(model, np.asarray(popt, dtype=np.float64), sigma, rss, int(t.size))
