@@ -24,6 +24,8 @@ log = logging.getLogger(__name__)
 #: how long a SQLite connection waits for another writer before giving up
 SQLITE_BUSY_TIMEOUT_MS = 10_000
 DEFAULT_SQLITE_URL = "sqlite:///drivebench.sqlite3"
+POOL_SIZE = 10
+POOL_MAX_OVERFLOW = 20
 
 
 def _json_serializer(value: Any) -> str:
@@ -82,7 +84,14 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
         raise DatabaseUnavailable(
             "<unparseable database URL>", f"not a database URL ({exc})"
         ) from exc
-    kwargs: dict[str, Any] = {"echo": echo, "json_serializer": _json_serializer}
+    kwargs: dict[str, Any] = {
+        "echo": echo,
+        "json_serializer": _json_serializer,
+        # the API serves requests from a thread pool (dozens of pollers): enough connections
+        # that they do not queue for one, few enough for PostgreSQL's default 100
+        "pool_size": POOL_SIZE,
+        "max_overflow": POOL_MAX_OVERFLOW,
+    }
     backend = parsed.get_backend_name()
     if backend == "sqlite":
         if parsed.database in (None, "", ":memory:"):
