@@ -19,36 +19,36 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="DRIVEBENCH_", extra="ignore")
 
     database_url: str = Field(
-        DEFAULT_DATABASE_URL,
+        default=DEFAULT_DATABASE_URL,
         description="SQLAlchemy URL; postgresql+psycopg://user@host:5432/db for a shared lab",
     )
-    host: str = Field("127.0.0.1", description="address uvicorn listens on")
-    port: int = Field(8000, ge=0, le=65535, description="TCP port (0: any free port)")
+    host: str = Field(default="127.0.0.1", description="address uvicorn listens on")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port (0: any free port)")
     benches: list[str] = Field(
         default_factory=lambda: ["sim"],
         description="one entry per bench: 'sim' (simulated, Table 1 parameters) or a CAN "
         'profile path; JSON list in the environment, e.g. \'["sim", "sim"]\'',
     )
     pace: float | None = Field(
-        None,
+        default=None,
         gt=0,
         description="simulated benches run at this multiple of real time; None: as fast as "
         "possible",
     )
     emulate: bool = Field(
-        False, description="CAN benches talk to the in-process emulator on a virtual bus"
+        default=False, description="CAN benches talk to the in-process emulator on a virtual bus"
     )
     max_body_bytes: int = Field(
-        1_000_000, gt=0, description="largest accepted request body; larger bodies get 413"
+        default=1_000_000, gt=0, description="largest accepted request body; larger bodies get 413"
     )
     worker_poll_s: float = Field(
-        0.5,
+        default=0.5,
         gt=0,
         description="how often an idle worker looks for queued runs in the database (it is "
         "also woken at once when this process queues a run)",
     )
     start_workers: bool = Field(
-        True, description="run one worker thread per bench inside the API process"
+        default=True, description="run one worker thread per bench inside the API process"
     )
 
     @field_validator("benches")

@@ -16,6 +16,11 @@ from service.engine.states import RunState
 
 T = TypeVar("T")
 
+#: a bench id as the service names them (sim-1, or a CAN profile's name)
+BENCH_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
+#: database ids are 32-bit on every backend
+MAX_ID = 2**31 - 1
+
 #: the shipped efficiency map, as an inline document example (a library name also works)
 EXAMPLE_RUN_CREATE: dict[str, Any] = {
     "bench": "sim-1",
@@ -132,11 +137,12 @@ class SequenceCheck(Strict):
         None,
         description="bench whose ratings apply (default: the first bench)",
         examples=["sim-1"],
+        pattern=BENCH_ID_PATTERN,
     )
     sequence: dict[str, Any] | None = Field(None, description="inline sequence document")
-    sequence_id: int | None = Field(None, ge=1, description="a stored sequence")
+    sequence_id: int | None = Field(None, ge=1, le=MAX_ID, description="a stored sequence")
     library: str | None = Field(
-        None, description="a shipped sequence by name", examples=["efficiency_map"]
+        None, max_length=100, description="a shipped sequence by name", examples=["efficiency_map"]
     )
 
     @model_validator(mode="after")
@@ -177,7 +183,7 @@ class LibraryEntry(BaseModel):
 class RunCreate(SequenceCheck):
     """Start a run: a bench and one of an inline sequence, a stored sequence id, a library name."""
 
-    bench: str = Field(description="bench id", examples=["sim-1"])
+    bench: str = Field(description="bench id", examples=["sim-1"], pattern=BENCH_ID_PATTERN)
     start: Literal["queue", "now"] = Field(
         "queue",
         description="'queue': wait behind the bench's other runs; 'now': 409 if the bench is busy",

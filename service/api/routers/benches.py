@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Path
 
 from service.api.app import Services
 from service.api.deps import ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
-from service.api.schemas import BenchPublic, RatingsPublic, error_responses
+from service.api.schemas import BENCH_ID_PATTERN, BenchPublic, RatingsPublic, error_responses
 from service.engine.states import RunState
 from service.store import NotFound
 
@@ -100,5 +100,9 @@ def list_benches(services: ServicesDep, _caller: Viewer) -> list[BenchPublic]:
         **error_responses(401, 403, 404),
     },
 )
-def get_bench(bench_id: str, services: ServicesDep, _caller: Viewer) -> BenchPublic:
+def get_bench(
+    bench_id: Annotated[str, Path(pattern=BENCH_ID_PATTERN, examples=["sim-1"])],
+    services: ServicesDep,
+    _caller: Viewer,
+) -> BenchPublic:
     return bench_public(services, bench_id)

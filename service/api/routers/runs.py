@@ -21,6 +21,8 @@ from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import BenchBusy, StrictJSONRoute, UnknownBench
 from service.api.routers.sequences import resolve_document
 from service.api.schemas import (
+    BENCH_ID_PATTERN,
+    MAX_ID,
     ActionRequest,
     EventPublic,
     Page,
@@ -33,6 +35,7 @@ from service.api.schemas import (
     example_response,
 )
 from service.api.sse import format_sse
+from service.engine.records import EventKind
 from service.engine.states import TERMINAL, InvalidTransition, RunState
 from service.store import exports
 from service.store.rows import RunRow
@@ -40,9 +43,10 @@ from service.worker import run_message
 
 log = logging.getLogger(__name__)
 
+
 router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
 
-RunId = Annotated[int, Path(ge=1, le=2**31 - 1, description="run id", examples=[1])]
+RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])]
 ACTIVE = (RunState.QUEUED, RunState.RUNNING, RunState.PAUSED)
 #: how often an open stream re-reads the run from the database (a worker in another process)
 STREAM_POLL_S = 1.0
@@ -234,7 +238,9 @@ def list_runs(
     services: ServicesDep,
     _caller: Viewer,
     state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
-    bench: Annotated[str | None, Query(max_length=64, description="only this bench")] = None,
+    bench: Annotated[
+        str | None, Query(pattern=BENCH_ID_PATTERN, description="only this bench")
+    ] = None,
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> Page[RunPublic]:
@@ -381,8 +387,10 @@ def list_events(
     run_id: RunId,
     services: ServicesDep,
     _caller: Viewer,
-    kind: Annotated[list[str] | None, Query(description="only these kinds")] = None,
-    after_id: Annotated[int | None, Query(ge=0, description="only events after this id")] = None,
+    kind: Annotated[list[EventKind] | None, Query(description="only these kinds")] = None,
+    after_id: Annotated[
+        int | None, Query(ge=0, le=MAX_ID, description="only events after this id")
+    ] = None,
 ) -> list[EventPublic]:
     services.repo.get_run(run_id)
     rows = services.repo.list_events(run_id, after_id=after_id, kinds=kind)
@@ -467,7 +475,9 @@ def efficiency_map_png(run_id: RunId, services: ServicesDep, _caller: Viewer) ->
 )
 def trace_csv(
     run_id: RunId,
-    name: Annotated[str, Path(max_length=200, examples=["torque_step_1000rpm"])],
+    name: Annotated[
+        str, Path(pattern=r"^[A-Za-z0-9_.\- ]{1,200}$", examples=["torque_step_1000rpm"])
+    ],
     services: ServicesDep,
     _caller: Viewer,
 ) -> Response:

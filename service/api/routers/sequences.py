@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Query, status
+from fastapi import APIRouter, Body, Path, Query, status
 
 from service import sequencing
 from service.api.app import Services
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute, UnknownBench
 from service.api.schemas import (
+    MAX_ID,
     Page,
     PreviewPublic,
     SequenceCheck,
@@ -125,7 +126,11 @@ def list_sequences(
     response_model=SequencePublic,
     responses={200: example_response(EXAMPLE_STORED), **error_responses(401, 403, 404, 422)},
 )
-def get_sequence(sequence_id: int, services: ServicesDep, _caller: Viewer) -> SequencePublic:
+def get_sequence(
+    sequence_id: Annotated[int, Path(ge=1, le=MAX_ID, examples=[1])],
+    services: ServicesDep,
+    _caller: Viewer,
+) -> SequencePublic:
     return SequencePublic.model_validate(services.repo.get_sequence(sequence_id))
 
 
