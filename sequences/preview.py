@@ -234,7 +234,7 @@ def format_duration(seconds: float) -> str:
 
 def format_preview(p: Preview) -> str:
     """The preview as text: one line per point, the clipped points, the time estimate."""
-    lines = [f"{p.name} v{p.version}: {p.n_points} points ({p.n_measured} measured)"]
+    lines = [f"{p.name} v{p.version}: {_n(p.n_points, 'point')} ({p.n_measured} measured)"]
     if p.description:
         lines.append(p.description.strip())
     lines.append("")
@@ -251,7 +251,7 @@ def format_preview(p: Preview) -> str:
             f"{pt.decoupling:<10} {format_duration(pt.start_s):>9}  {pt.label}"
         )
     if p.clipped:
-        lines += ["", f"clipped to the envelope: {len(p.clipped)} points"]
+        lines += ["", f"clipped to the envelope: {_n(len(p.clipped), 'point')}"]
         for c in p.clipped:
             why = "; ".join(r.msg for r in c.reasons)
             lines.append(f"  steps[{c.step}] {c.speed_rpm:g} rpm {c.torque_nm:g} N m: {why}")
@@ -267,3 +267,7 @@ def format_preview(p: Preview) -> str:
         f"{format_duration(b.step_s)}",
     ]
     return "\n".join(lines)
+
+
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}{'' if count == 1 else 's'}"

@@ -77,3 +77,17 @@ def test_documents_round_trip_through_json() -> None:
             again = parse_sequence(doc)
             assert again == seq
             assert list(expand(again, Ratings())) == list(expand(seq, Ratings()))
+
+
+def test_the_examples_in_the_language_reference_are_valid() -> None:
+    import re
+    from pathlib import Path
+
+    from sequences import load_sequence
+
+    doc = Path(__file__).parents[2] / "docs" / "sequences.md"
+    blocks = re.findall(r"```yaml\n(.*?)```", doc.read_text(), flags=re.S)
+    assert len(blocks) >= 4
+    for block in blocks:
+        text = block if block.startswith("name:") else f"name: doc\nversion: 1\nsteps:\n{block}"
+        validate(load_sequence(text), Ratings())
