@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -47,6 +48,13 @@ def test_json_nan_and_infinity_are_rejected_everywhere() -> None:
                     "type": "efficiency_map",
                     "speeds_rpm": {"start": 100, "stop": float("inf"), "step": 100},
                     "torques_nm": [5, float("nan")],
+                    "reference": {"speed_rpm": 500, "torque_nm": -math.inf, "every_n_points": 5},
+                    "cooldown": {"above_c": math.nan, "below_c": 80},
+                    "steady": {
+                        "channels": [
+                            {"channel": "speed_rpm", "max_slope_per_s": 1, "band": math.inf}
+                        ]
+                    },
                 },
             ],
         }
@@ -59,6 +67,9 @@ def test_json_nan_and_infinity_are_rejected_everywhere() -> None:
         (0, "duration_s"),
         (1, "speeds_rpm.stop"),
         (1, "torques_nm.1"),
+        (1, "reference.torque_nm"),
+        (1, "cooldown.above_c"),
+        (1, "steady.channels.0.band"),
     }
     # the structured details survive strict JSON (NaN shown as text)
     json.dumps(info.value.to_dict(), allow_nan=False)
