@@ -34,3 +34,14 @@ def test_invalid_sequence_exits_non_zero_with_the_message(
     bad.write_text("name: bad\nversion: 1\nsteps:\n  - {type: hold, duration_s: .nan}\n")
     assert main(["preview", str(bad)]) == 1
     assert "finite" in capsys.readouterr().err
+
+
+def test_params_give_the_simulated_bench_ratings(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    params = tmp_path / "sim.yaml"
+    params.write_text("t_max_nm: 25.0\n")  # a drive motor limited to 25 N m
+    assert main(["preview", "step_torque", "--params", str(params)]) == 1
+    err = capsys.readouterr().err
+    assert "torque_to_nm = 30 N m exceeds ratings.max_torque_nm = 25 N m" in err
+    assert main(["preview", "temperature_rise", "--params", str(params)]) == 0
