@@ -121,7 +121,7 @@ def test_extrapolation_within_1_k_by_two_and_a_half_time_constants(three_hours: 
 
 
 def test_two_time_constant_data_picks_the_two_tau_model() -> None:
-    r = run(two_tau, 6000.0)
+    r = run(two_tau, 6000.0, block_s=2.0)
     # Early on only the fast mode shows, and a one-time-constant fit of it is tight and about
     # 18 K low; the drift between fits keeps it from being called valid.
     for s in r.history:
@@ -173,14 +173,14 @@ def test_flat_temperature_is_at_equilibrium_once_two_intervals_are_covered() -> 
 
 def test_stop_on_prediction_is_opt_in() -> None:
     crit = ThermalCriteria(stop_on_prediction=True, prediction_tolerance_k=0.5)
-    r = run(first_order, 3000.0, crit, stop=True)
+    r = run(first_order, 3000.0, crit, stop=True, block_s=2.0)
     last = r.history[-1]
     assert last.stop and last.reason == "prediction" and not last.equilibrium
     assert last.t_s < 3000.0
     assert last.prediction.uncertainty_k < 0.5
     assert abs(last.prediction.final_c - (T0_C + RISE_K)) <= 1.0
     # the same data with the default criteria keeps going
-    assert not any(s.stop for s in run(first_order, 3000.0).history)
+    assert not any(s.stop for s in run(first_order, 3000.0, block_s=2.0).history)
 
 
 def test_fits_are_throttled_for_a_one_hour_hold_in_small_blocks() -> None:
