@@ -55,7 +55,8 @@ class SteadyCriteria:
 @dataclass(frozen=True)
 class ThermalCriteria:
     """Thermal equilibrium (IEC 60034-1 by default): the gradient of ``channel`` from straight-line
-    fits over two successive intervals of ``interval_s`` is at most ``max_gradient_k_per_h`` in both.
+    fits over two successive intervals of ``interval_s`` is at most ``max_gradient_k_per_h`` in
+    both.
 
     ``stop_on_prediction``: also stop when the exponential extrapolation of the final temperature
     has an uncertainty below ``prediction_tolerance_k`` (off by default: advisory only).
@@ -74,7 +75,8 @@ class ThermalCriteria:
 
 @dataclass(frozen=True)
 class BeginPoint:
-    """Marks the start of operating point ``index``; the steps up to the next marker belong to it."""
+    """Marks the start of operating point ``index``; the steps up to the next marker belong to
+    it."""
 
     index: int
     kind: PointKind
@@ -144,7 +146,8 @@ class ThermalHold:
 
 @dataclass(frozen=True)
 class Cooldown:
-    """If ``channel`` is above ``above_c``: zero torque (speed kept) until it is below ``below_c``."""
+    """If ``channel`` is above ``above_c``: zero torque (speed kept) until it is below
+    ``below_c``."""
 
     channel: str = "winding_temp_c"
     above_c: float = 120.0
