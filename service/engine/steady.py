@@ -440,7 +440,7 @@ class SteadyDetector:
 
         c = self.criteria
         r_ready = self._r_state is not None and self._r_state.n >= self._r_warmup
-        passed_r = r_ready & np.nan_to_num(self._r_last < c.r_critical, nan=False)
+        passed_r = r_ready & (self._r_last < c.r_critical)  # NaN (no value yet) fails
         with np.errstate(invalid="ignore"):
             passed_slope = full & (np.abs(slope) <= self._max_slope)
             passed_band = full & (resid_std <= self._band)
