@@ -61,6 +61,8 @@ class _Modal:
     v_c: NDArray[np.complex128]
     vinv_c: NDArray[np.complex128]
     vinv_g_c: NDArray[np.complex128]
+    vnorm_r: list[float]  # largest |component| of each eigenvector (for the rounding tolerance)
+    vnorm_c: list[float]
     f: Array
     g: Array
     diagonal: bool  # False: eigenvectors too ill-conditioned, step sample by sample
@@ -89,6 +91,8 @@ def _modal(p: SimParams, mode: plant.Mode, dt_s: float) -> _Modal:
         v_c=v[:, pair].astype(np.complex128),
         vinv_c=vinv[pair].astype(np.complex128),
         vinv_g_c=vinv_g[pair].astype(np.complex128),
+        vnorm_r=[max(1e-300, float(np.max(np.abs(v[:, i])))) for i in real],
+        vnorm_c=[max(1e-300, float(np.max(np.abs(v[:, i])))) for i in pair],
         f=d.f,
         g=d.g,
         diagonal=ok and len(real) + 2 * len(pair) == len(lam),
@@ -141,17 +145,17 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     out: Array | None = None
     y0r, qr = m.vinv_r @ z0, m.vinv_g_r @ wq
     for i, lam in enumerate(m.lam_r):
-        vnorm = max(1e-300, float(np.max(np.abs(m.v_r[:, i]))))
-        y = _mode_response(lam, y0r[i], qr[i], const, n, tol / vnorm, np.float64)
+        y = _mode_response(lam, y0r[i], qr[i], const, n, tol / m.vnorm_r[i], np.float64)
         if isinstance(y, complex):
             base += m.v_r[:, i] * y.real
         else:
             term = np.outer(m.v_r[:, i], np.asarray(y, dtype=np.float64))
             out = term if out is None else out + term
-    y0c, qc = m.vinv_c @ z0, m.vinv_g_c @ wq
+    # complex @ real matmul has no fast path in numpy: multiply real and imaginary parts
+    y0c = m.vinv_c.real @ z0 + 1j * (m.vinv_c.imag @ z0)
+    qc = m.vinv_g_c.real @ wq + 1j * (m.vinv_g_c.imag @ wq)
     for i, lam in enumerate(m.lam_c):
-        vnorm = max(1e-300, float(np.max(np.abs(m.v_c[:, i]))))
-        y = _mode_response(lam, y0c[i], qc[i], const, n, 0.5 * tol / vnorm, np.complex128)
+        y = _mode_response(lam, y0c[i], qc[i], const, n, 0.5 * tol / m.vnorm_c[i], np.complex128)
         if isinstance(y, complex):
             base += 2.0 * (m.v_c[:, i] * y).real
         else:
@@ -200,6 +204,10 @@ class Simulator:
         self._z = np.zeros(N_X + n_m + n_d)
         self._k = 0  # samples since start
         self._window = 256  # span tried at once in one limit mode (adapts to mode switches)
+        self._modals: dict[plant.Mode, _Modal] = {}
+        self._th_cache: dict[float, tuple[float, ...]] = {}
+        rows = plant.output_rows(self.params)
+        self._t_sh_x, self._t_sh_w = rows["t_sh"][:N_X].copy(), rows["t_sh"][N_X:].copy()
         self._torque_target = 0.0
         self._torque_now = 0.0
         self._speed_target = 0.0  # rad/s
@@ -341,8 +349,14 @@ class Simulator:
     def _mode_at(self, z: Array, w: Array) -> plant.Mode:
         if not self._enabled:
             return (self._decoupling, False, 0, 0, 0)
-        s = plant.limit_modes(self.params, self._decoupling, z[:, None], w[:, None])
-        return (self._decoupling, True, int(s[0][0]), int(s[1][0]), int(s[2][0]))
+        s_pi, s_m, s_d = plant.limit_mode(self.params, self._decoupling, z, w)
+        return (self._decoupling, True, s_pi, s_m, s_d)
+
+    def _modal(self, mode: plant.Mode) -> _Modal:
+        m = self._modals.get(mode)
+        if m is None:
+            m = self._modals[mode] = _modal(self.params, mode, self.dt_s)
+        return m
 
     def _mechanics(self, w: Array) -> Array:
         """States after each interval (columns 1..n; column 0 = the state at the start)."""
@@ -354,9 +368,7 @@ class Simulator:
         while k < n:
             mode = self._mode_at(z, w[:, k])
             span = min(n - k, window)
-            traj, flat = propagate(
-                _modal(self.params, mode, self.dt_s), z, w[:, k : k + span], const
-            )
+            traj, flat = propagate(self._modal(mode), z, w[:, k : k + span], const)
             accept = span
             if self._enabled and not flat:
                 s_pi, s_m, s_d = plant.limit_modes(
@@ -382,8 +394,7 @@ class Simulator:
         w = self._inputs(n) if n else np.empty((N_W, 0))
         z = self._mechanics(w)[:, 1:] if n else np.empty((self._z.shape[0], 0))
         omega, t_m, t_d = z[OMEGA], z[T_M], z[T_D]
-        rows = plant.output_rows(p)
-        t_sh = rows["t_sh"][:N_X] @ z[:N_X] + rows["t_sh"][N_X:] @ w
+        t_sh = self._t_sh_x @ z[:N_X] + self._t_sh_w @ w  # eq. (1): T'' = T_M - J_M w' - B_M w
         # heat: thermal steps of thermal_dt_s over the step-mean losses
         m = max(1, round(p.thermal_dt_s / self.dt_s))
         starts = np.arange(0, n, m)
@@ -392,7 +403,9 @@ class Simulator:
             counts = np.diff(np.append(starts, n))
             tm2_mean = np.add.reduceat(t_m * t_m, starts) / counts
             pfe_mean = np.add.reduceat(p_fe, starts) / counts + p.p_0_w
-            tw_b, th_b = run_thermal(p, self._tw, self._th, tm2_mean, pfe_mean, counts * self.dt_s)
+            tw_b, th_b = run_thermal(
+                p, self._tw, self._th, tm2_mean, pfe_mean, counts * self.dt_s, self._th_cache
+            )
             bounds = np.append(starts, n).astype(float)
             idx = np.arange(1, n + 1, dtype=float)
             tw = np.interp(idx, bounds, tw_b)

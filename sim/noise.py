@@ -50,23 +50,22 @@ class SensorNoise:
 
     def standard_normal(self, n: int) -> NDArray[np.float64]:
         """n standard normal deviates (table method, see the module doc)."""
-        idx = self._rng.integers(0, 65536, n, dtype=np.uint16)
+        idx = np.frombuffer(self._rng.bytes(2 * n), dtype=np.uint16)
         return gaussian_table()[idx]
 
     def apply(self, truth: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
+        """Noisy copies of ``truth``'s channels (channels without noise are copied unchanged)."""
+        noisy = [name for name in truth if name in self._tables]
+        n = next(iter(truth.values())).shape[0] if truth else 0
+        # one draw of 16-bit uniforms for the whole block: row i belongs to noisy[i]
+        idx = np.frombuffer(self._rng.bytes(2 * n * len(noisy)), dtype=np.uint16)
+        idx = idx.reshape(len(noisy), n)
+        row = {name: i for i, name in enumerate(noisy)}
         out: dict[str, NDArray[np.float64]] = {}
         for name, values in truth.items():
-            spec = self._spec.get(name)
-            if spec is None:
-                out[name] = values.copy()
-                continue
-            table = self._tables.get(name)
-            v = (
-                values.copy()
-                if table is None
-                else values + table[self._rng.integers(0, 65536, values.shape[0], dtype=np.uint16)]
-            )
-            q = spec[1]
+            i = row.get(name)
+            v = values.copy() if i is None else values + self._tables[name][idx[i]]
+            q = self._spec[name][1] if name in self._spec else 0.0
             if q > 0:
                 v = np.round(v / q) * q
             out[name] = v

@@ -226,3 +226,20 @@ def limit_modes(
     s_m = (mu1 > p.t_max_nm).astype(np.int8) - (mu1 < -p.t_max_nm).astype(np.int8)
     s_d = (mu2 > p.t_max_d_nm).astype(np.int8) - (mu2 < -p.t_max_d_nm).astype(np.int8)
     return s_pi, s_m, s_d
+
+
+def limit_mode(p: SimParams, decoupling: str, z: Array, w: Array) -> tuple[int, int, int]:
+    """``limit_modes`` for one sample, in plain floats (called once per span)."""
+    lim = p.pi_limit_nm
+    u_pi = p.kp * (float(w[OMEGA_REF]) - float(z[OMEGA])) + p.ki * float(z[XI_PI])
+    s_pi = 1 if u_pi > lim else -1 if u_pi < -lim else 0
+    mu_c2 = u_pi if s_pi == 0 else s_pi * lim
+    mu_c1 = float(w[MU_C1])
+    mu1 = mu_c1
+    if decoupling == "full":
+        jm, bm, jdn, bd = p.decoupler_estimates()
+        mu1 += (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * float(z[X_P21])
+    mu2 = mu_c2 - mu_c1 if decoupling in ("p12", "full") else mu_c2
+    s_m = 1 if mu1 > p.t_max_nm else -1 if mu1 < -p.t_max_nm else 0
+    s_d = 1 if mu2 > p.t_max_d_nm else -1 if mu2 < -p.t_max_d_nm else 0
+    return s_pi, s_m, s_d

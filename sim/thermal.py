@@ -43,17 +43,20 @@ def run_thermal(
     t_m_sq_mean: NDArray[np.float64],
     p_fe0_mean_w: NDArray[np.float64],
     steps_s: NDArray[np.float64],
+    cache: dict[float, tuple[float, ...]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Advance over consecutive thermal steps with per-step mean T_M^2 and P_fe + P_0.
 
     Returns winding and housing temperatures at the step boundaries (len(steps)+1 values each).
+    ``cache`` (step length -> ZOH coefficients) may be kept by the caller between calls.
     """
     n = len(steps_s)
     tw = np.empty(n + 1)
     th = np.empty(n + 1)
     tw[0], th[0] = winding_c, housing_c
     kcu, alpha, tamb = p.k_cu, p.alpha_cu, p.t_amb_c
-    cache: dict[float, tuple[float, ...]] = {}
+    if cache is None:
+        cache = {}
     w, h = winding_c, housing_c
     for i in range(n):
         hs = float(steps_s[i])
