@@ -38,8 +38,9 @@ from service.engine.thermal import ThermalEquilibrium
 
 log = logging.getLogger(__name__)
 
-#: a commanded ramp counts as finished when the command channel is this close to its target
-RAMP_DONE_TOL = 1e-6
+#: a commanded ramp counts as finished when the command channel is this close to its target, as a
+#: fraction of the rating (hardware reports the command as encoded: scaling quantises it)
+RAMP_DONE_FRACTION_OF_RATING = 0.002
 #: extra bench time allowed beyond the nominal ramp duration before a set point is a failure
 RAMP_MARGIN_S = 2.0
 
@@ -282,6 +283,7 @@ class Runner:
             speed_ramp_rpm_per_s=step.speed_ramp_rpm_per_s,
             torque_ramp_nm_per_s=step.torque_ramp_nm_per_s,
         )
+        ratings = self._bench.ratings
         targets = {
             "speed_cmd_rpm": (step.speed_rpm, before.speed_rpm, step.speed_ramp_rpm_per_s),
             "drive_torque_cmd_nm": (
@@ -289,6 +291,10 @@ class Runner:
                 before.drive_torque_nm,
                 step.torque_ramp_nm_per_s,
             ),
+        }
+        tolerance = {
+            "speed_cmd_rpm": RAMP_DONE_FRACTION_OF_RATING * ratings.max_speed_rpm,
+            "drive_torque_cmd_nm": RAMP_DONE_FRACTION_OF_RATING * ratings.max_torque_nm,
         }
         ramp_s = 0.0
         waiting: dict[str, float] = {}
@@ -304,9 +310,7 @@ class Runner:
             for channel, target in list(waiting.items()):
                 if channel not in block.channels:
                     del waiting[channel]  # this bench does not report the command: trust it
-                elif abs(block.channels[channel][-1] - target) <= RAMP_DONE_TOL * max(
-                    1.0, abs(target)
-                ):
+                elif abs(block.channels[channel][-1] - target) <= tolerance[channel]:
                     del waiting[channel]
             if waiting and self._bench.time_s > deadline:
                 raise StepFailed(
