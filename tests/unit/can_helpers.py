@@ -4,17 +4,22 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
 
 class Sniffer:
-    """Records every frame on a virtual channel, with its arrival (monotonic) time."""
+    """Records every frame on a virtual channel, with its arrival (monotonic) time.
+
+    ``wait_until`` blocks until a condition holds, re-checking on every frame that arrives (the
+    emulator sends every few milliseconds), so tests wait for events, not for wall-clock time.
+    """
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[tuple[float, can.Message]] = []
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -22,15 +27,26 @@ class Sniffer:
     def _run(self) -> None:
         while not self._stop.is_set():
             msg = self.bus.recv(0.05)
-            if msg is not None:
-                with self._lock:
+            with self._cond:
+                if msg is not None:
                     self.frames.append((time.monotonic(), msg))
+                self._cond.notify_all()
 
     def of(self, arbitration_id: int, since: float = 0.0) -> list[tuple[float, can.Message]]:
-        with self._lock:
+        with self._cond:
             return [
                 (t, m) for t, m in self.frames if m.arbitration_id == arbitration_id and t >= since
             ]
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(condition, timeout_s)
+
+    def wait_frames(self, arbitration_id: int, n: int, timeout_s: float = 2.0) -> float:
+        """Wait until ``n`` more frames with this id arrived; returns the time of the last."""
+        start = len(self.of(arbitration_id))
+        assert self.wait_until(lambda: len(self.of(arbitration_id)) >= start + n, timeout_s)
+        return self.of(arbitration_id)[-1][0]
 
     def send(self, msg: can.Message) -> None:
         self.bus.send(msg)

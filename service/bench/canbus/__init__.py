@@ -59,7 +59,8 @@ def open_can_bench(
     hear each other). ``sim_params`` (``SimParams``, a mapping or a file) and ``seed`` configure
     the emulated bed. ``bus_wrapper``/``emulator_bus_wrapper`` wrap the buses (for instance in
     :class:`~service.bench.canbus.faultbus.FaultInjectingBus`). The bench stops the emulator on
-    ``close()``. ``realtime_tuning`` applies :func:`tune_for_realtime` to this process.
+    ``close()``. ``realtime_tuning`` applies :func:`tune_for_realtime` to this process and
+    gives the transmit, receive and emulator threads SCHED_FIFO priority where permitted.
     """
     import can
 
@@ -79,14 +80,16 @@ def open_can_bench(
         ebus = can.Bus(interface=interface, channel=channel, **kwargs)
         if emulator_bus_wrapper is not None:
             ebus = emulator_bus_wrapper(ebus)
-        emulator = Emulator(profile, ebus, params=sim_params, seed=seed, noise=noise)
+        emulator = Emulator(
+            profile, ebus, params=sim_params, seed=seed, noise=noise, realtime=realtime_tuning
+        )
         emulator.start()
     try:
         bus = can.Bus(interface=interface, channel=channel, **kwargs)
         if bus_wrapper is not None:
             bus = bus_wrapper(bus)
         on_close = [emulator.stop] if emulator is not None else []
-        bench = CanBench(profile, bus, name=name, on_close=on_close)
+        bench = CanBench(profile, bus, name=name, on_close=on_close, realtime=realtime_tuning)
     except BaseException:
         if emulator is not None:
             emulator.stop()
@@ -95,22 +98,11 @@ def open_can_bench(
     return bench
 
 
-#: GIL switch interval for processes that drive a bus (CPython's default is 5 ms)
-SWITCH_INTERVAL_S = 0.0005
-
-
 def tune_for_realtime() -> None:
-    """Make this process fit to keep a CAN schedule: a 0.5 ms GIL switch interval (the default
-    5 ms lets one busy thread delay the transmit thread by that much) and single-threaded
-    OpenBLAS (see :func:`~service.bench.canbus.emulator.limit_blas_threads`). Process-wide;
-    idempotent."""
-    import sys
+    """See :func:`service.bench.canbus.realtime.tune_process`."""
+    from service.bench.canbus.realtime import tune_process
 
-    from service.bench.canbus.emulator import limit_blas_threads
-
-    if sys.getswitchinterval() > SWITCH_INTERVAL_S:
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
-    limit_blas_threads()
+    tune_process()
 
 
 def __getattr__(name: str) -> Any:

@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 from service.bench.canbus.codec import MessageCodec, ProfileCodec, rated_limits
 from service.bench.canbus.profile import Profile
 from service.bench.canbus.rawlog import RawLog
+from service.bench.canbus.realtime import promote_current_thread
 from service.bench.port import (
     CHANNELS,
     BenchClosed,
@@ -143,8 +144,10 @@ class CanBench:
         name: str | None = None,
         owns_bus: bool = True,
         on_close: list[Callable[[], None]] | None = None,
+        realtime: bool = False,
     ) -> None:
         self.profile = profile
+        self._realtime = realtime
         self.name = name or profile.name
         self.bus = bus
         self._owns_bus = owns_bus
@@ -364,6 +367,11 @@ class CanBench:
         setpoints zero, receive timeouts counted from now). A cause that persists faults
         again within its timeout."""
         self._check_open()
+        if not self._rx_alive():  # restart first: the supervisor must not see the dead one
+            self._notifier.stop(timeout=0.5)
+            self._notifier = can.Notifier(self.bus, [self._listener], timeout=0.1)
+        if not self._tx_thread.is_alive():
+            self._tx_thread = self._start_tx()
         with self._lock:
             if self._fault is not None:
                 log.warning("%s: operator reset clears fault %s", self.name, self._fault.limit)
@@ -377,11 +385,6 @@ class CanBench:
             now = time.monotonic()
             self._last_rx = {n: now for n in self._last_rx}
             self._tx_heartbeat = now
-        if not self._rx_alive():
-            self._notifier.stop(timeout=0.5)
-            self._notifier = can.Notifier(self.bus, [self._listener], timeout=0.1)
-        if not self._tx_thread.is_alive():
-            self._tx_thread = self._start_tx()
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -570,6 +573,8 @@ class CanBench:
         return t
 
     def _tx_loop(self) -> None:
+        if self._realtime:
+            promote_current_thread()
         specs = list(self.profile.tx.items())
         start = time.monotonic()
         next_due = {name: start for name, _ in specs}
@@ -781,8 +786,14 @@ class _Listener(can.Listener):
 
     def __init__(self, bench: CanBench) -> None:
         self.bench = bench
+        self._promoted: set[int] = set()
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self.bench._realtime:
+            ident = threading.get_ident()
+            if ident not in self._promoted:  # the Notifier's thread: promote it once
+                self._promoted.add(ident)
+                promote_current_thread()
         self.bench._on_frame(msg)
 
     def on_error(self, exc: Exception) -> None:

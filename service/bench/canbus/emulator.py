@@ -18,7 +18,6 @@ exactly the simulator's; any other feed-forward value is applied as the disturba
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import math
 import threading
@@ -31,6 +30,7 @@ import can
 
 from service.bench.canbus.codec import FrameError, MessageCodec, ProfileCodec
 from service.bench.canbus.profile import Profile
+from service.bench.canbus.realtime import limit_blas_threads, promote_current_thread
 from sim import SimParams, Simulator
 
 log = logging.getLogger(__name__)
@@ -39,39 +39,6 @@ log = logging.getLogger(__name__)
 DISABLED, ENABLED, COMMAND_TIMEOUT, FAULT = 0, 1, 2, 3
 
 SimParamsLike = SimParams | Mapping[str, Any] | str | Path | None
-
-
-def limit_blas_threads() -> int:
-    """Run OpenBLAS single-threaded in this process; returns how many libraries were set.
-
-    The simulator's small matrix products gain nothing from BLAS threads, but on a loaded
-    2-core machine OpenBLAS' thread hand-offs stall ``Simulator.advance`` for up to ~20 ms
-    (measured: p99 4.3 ms, max 19 ms per 2 ms step, against p99 0.4 ms, max 1.9 ms with one
-    thread), which trips 15 ms receive timeouts. Same effect as ``OPENBLAS_NUM_THREADS=1``.
-    """
-    count = 0
-    try:
-        with open("/proc/self/maps", encoding="ascii", errors="replace") as maps:
-            paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
-    except OSError:
-        return 0
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in (
-            "scipy_openblas_set_num_threads64_",
-            "scipy_openblas_set_num_threads",
-            "openblas_set_num_threads64_",
-            "openblas_set_num_threads",
-        ):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                fn(ctypes.c_int(1))
-                count += 1
-                break
-    return count
 
 
 def make_params(params: SimParamsLike) -> SimParams:
@@ -96,8 +63,10 @@ class Emulator:
         seed: int = 0,
         noise: bool = True,
         owns_bus: bool = True,
+        realtime: bool = True,
     ) -> None:
         self.profile = profile
+        self._realtime = realtime
         self.bus = bus
         self._owns_bus = owns_bus
         self.params = make_params(params)
@@ -188,6 +157,8 @@ class Emulator:
     # --- loop ---------------------------------------------------------------------------------
 
     def _loop(self) -> None:
+        if self._realtime:
+            promote_current_thread()
         dt = self.sim.dt_s
         tick = self._settings.tick_s
         t0 = time.monotonic()

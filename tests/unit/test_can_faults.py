@@ -1,0 +1,295 @@
+"""Faults injected on the virtual bus: silence, bus-off, error frames, send errors, a stalled
+transmit loop, a dead receive thread, malformed frames; recovery only after an operator reset.
+
+The fault-injecting bus (``service.bench.canbus.faultbus``) wraps the bench's or the emulator's
+real virtual bus; a sniffer on the same channel sees what actually went on the wire.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import pytest
+import yaml
+
+from service.bench.canbus import CanBench, Mode, open_can_bench
+from service.bench.canbus.codec import ProfileCodec
+from service.bench.canbus.emulator import Emulator
+from service.bench.canbus.faultbus import FaultInjectingBus
+from service.bench.canbus.profile import PROFILES_DIR
+from service.bench.port import BenchFault, StaleData
+from tests.unit.can_helpers import Sniffer
+
+DRIVE_CMD, DYNO_CMD, DRIVE_STAT, XDCR = 0x100, 0x101, 0x200, 0x210
+STAT_PERIOD_S = 0.020  # receive.DB_DRIVE_STAT.period_s of drivebench-default
+TX_PERIOD_S = 0.005
+
+
+@dataclass
+class Rig:
+    bench: CanBench
+    emulator: Emulator
+    sniffer: Sniffer
+    bench_bus: FaultInjectingBus
+    emulator_bus: FaultInjectingBus
+    codec: ProfileCodec
+
+    def torques(self, since: float = 0.0) -> list[tuple[float, float]]:
+        c = self.codec.tx["DB_DRIVE_CMD"]
+        return [
+            (t, c.decode(m.data).channels["drive_torque_nm"])
+            for t, m in self.sniffer.of(DRIVE_CMD, since)
+        ]
+
+    def read_until_fault(self, max_s: float = 2.0) -> BenchFault:
+        t_end = time.monotonic() + max_s
+        while time.monotonic() < t_end:
+            try:
+                self.bench.read(0.005)
+            except BenchFault as exc:
+                return exc
+        raise AssertionError(f"no fault within {max_s} s")
+
+    def running(self, torque_nm: float = 10.0) -> None:
+        self.bench.set_commands(speed_rpm=300.0, speed_ramp_rpm_per_s=6000.0, enabled=True)
+        self.bench.set_commands(drive_torque_nm=torque_nm)
+        self.bench.read(0.1)
+
+
+def relaxed_profile(directory: Path, timeout_s: float) -> Path:
+    """drivebench-default with every receive timeout set to ``timeout_s``: for tests whose
+    subject is not a timeout, so a loaded machine's scheduling gaps cannot trip one."""
+    data = yaml.safe_load((PROFILES_DIR / "drivebench-default.yaml").read_text())
+    data["dbc"] = str(PROFILES_DIR / data["dbc"])
+    for spec in data["receive"].values():
+        spec["timeout_s"] = timeout_s
+    path = directory / f"relaxed-{timeout_s:g}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _open(drop_all_at_start: bool = False, profile: Path | str = "drivebench-default") -> Rig:
+    channel = f"fault-{uuid.uuid4().hex[:8]}"
+    sniffer = Sniffer(channel)
+    wrapped: dict[str, FaultInjectingBus] = {}
+
+    def wrap(key: str) -> object:
+        def _wrap(bus: can.BusABC) -> FaultInjectingBus:
+            wrapped[key] = FaultInjectingBus(bus)
+            wrapped[key].drop_all = key == "emulator" and drop_all_at_start
+            return wrapped[key]
+
+        return _wrap
+
+    bench = open_can_bench(
+        profile,
+        channel=channel,
+        bus_wrapper=wrap("bench"),
+        emulator_bus_wrapper=wrap("emulator"),
+    )
+    assert bench.emulator is not None
+    return Rig(
+        bench,
+        bench.emulator,
+        sniffer,
+        wrapped["bench"],
+        wrapped["emulator"],
+        ProfileCodec(bench.profile),
+    )
+
+
+@pytest.fixture(scope="module")
+def relaxed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return relaxed_profile(tmp_path_factory.mktemp("profiles"), timeout_s=1.0)
+
+
+def _rig(profile: Path | str) -> Iterator[Rig]:
+    r = _open(profile=profile)
+    try:
+        yield r
+    finally:
+        r.bench_bus.release_sends()
+        r.bench.close()
+        r.sniffer.close()
+
+
+@pytest.fixture
+def rig(relaxed: Path) -> Iterator[Rig]:
+    """drivebench-default with relaxed (1 s) receive timeouts."""
+    yield from _rig(relaxed)
+
+
+@pytest.fixture
+def shipped_rig() -> Iterator[Rig]:
+    """drivebench-default as shipped, for the tests whose subject is a receive timeout."""
+    yield from _rig("drivebench-default")
+
+
+def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: Rig) -> None:
+    rig = shipped_rig
+    rig.running(torque_nm=10.0)
+    rig.emulator_bus.drop_ids = {DRIVE_STAT}  # the inverter falls silent, the rest talks
+    fault = rig.read_until_fault()
+    assert isinstance(fault, StaleData) and "DB_DRIVE_STAT" in str(fault)
+    rig.bench.safe_stop()
+    assert rig.bench.mode is Mode.STOPPED
+    rig.sniffer.wait_frames(DYNO_CMD, 2)  # frames sent after the stop completed
+    t_last = rig.sniffer.of(DRIVE_STAT)[-1][0]
+    after = rig.torques(since=t_last)
+    t_ramp = next(t for t, tq in after if tq < 10.0 - 1e-6)
+    t_zero = next(t for t, tq in after if tq == 0.0)
+    assert t_ramp - t_last <= 3 * STAT_PERIOD_S
+    ramp_s = 10.0 / rig.bench.profile.model.safe_stop.torque_ramp_nm_per_s
+    assert t_zero - t_last <= 3 * STAT_PERIOD_S + ramp_s + TX_PERIOD_S
+    # the speed ramps down after the torque, then the drives are disabled
+    dyno = rig.codec.tx["DB_DYNO_CMD"]
+    last = dyno.decode(rig.sniffer.of(DYNO_CMD)[-1][1].data)
+    assert last.channels["speed_rpm"] == 0.0 and last.enabled is False
+
+
+def test_no_frame_before_the_first_is_stale_data() -> None:
+    r = _open(drop_all_at_start=True)
+    try:
+        with pytest.raises(StaleData, match="no frame yet"):
+            r.bench.read(0.01)
+    finally:
+        r.bench.close()
+        r.sniffer.close()
+
+
+def test_bus_off_error_frame_latches_and_stops_commands(rig: Rig) -> None:
+    rig.running()
+    # SocketCAN reports bus-off as an error frame with CAN_ERR_BUSOFF (0x40) in its id
+    rig.sniffer.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
+    fault = rig.read_until_fault()
+    assert fault.limit == "bus_off"
+    t_fault = time.monotonic()
+    rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    assert rig.emulator.command_timed_out  # the drive's own timeout took over
+    assert len(rig.sniffer.of(DRIVE_CMD, since=t_fault + 0.002)) == 0
+    with pytest.raises(BenchFault, match="error frame 0x40"):
+        rig.bench.read(0.01)
+
+
+def test_bus_state_error_is_bus_off(rig: Rig) -> None:
+    rig.running()
+    rig.bench_bus.set_state(can.BusState.ERROR)
+    assert rig.read_until_fault().limit == "bus_off"
+    t_fault = time.monotonic()
+    rig.sniffer.wait_frames(XDCR, 10)
+    assert len(rig.sniffer.of(DRIVE_CMD, since=t_fault + 0.002)) == 0
+
+
+def test_error_frame_is_a_bus_error(rig: Rig) -> None:
+    rig.running()
+    rig.sniffer.send(can.Message(arbitration_id=0x04, is_error_frame=True, data=bytes(8)))
+    assert rig.read_until_fault().limit == "bus_error"
+
+
+def test_send_errors(rig: Rig) -> None:
+    rig.running()
+    rig.bench_bus.fail_sends = 1  # one transient error: counted, no fault
+    rig.bench.read(0.05)
+    assert rig.bench.stats["send_errors"] == 1 and rig.bench.fault is None
+    rig.bench_bus.fail_sends = -1  # every send fails from now on
+    fault = rig.read_until_fault()
+    assert fault.limit == "send_error" and "3 send errors in a row" in str(fault)
+    assert rig.bench.mode is Mode.SILENT
+
+
+def test_stalled_transmit_loop_trips_the_drives_command_timeout(rig: Rig) -> None:
+    rig.running(torque_nm=10.0)
+    assert rig.emulator.latest["drive_torque_cmd_nm"] == pytest.approx(10.0, abs=0.02)
+    rig.bench_bus.stall_sends()  # the transmit thread blocks inside send()
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    rig.sniffer.wait_frames(XDCR, 2)
+    assert rig.emulator.latest["drive_torque_cmd_nm"] == 0.0  # torque to zero by the drive
+    assert rig.read_until_fault().limit == "transmit_stall"
+    rig.bench_bus.release_sends()
+    t_release = time.monotonic()
+    rig.sniffer.wait_frames(XDCR, 10)
+    # at most the one frame that was stuck in send(); then the bench stays silent and the
+    # drive times out again
+    assert len(rig.sniffer.of(DRIVE_CMD, since=t_release)) <= 1
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    # operator reset: commands (safe values) flow again and the drive's timeout clears
+    rig.bench.reset()
+    assert rig.sniffer.wait_until(lambda: not rig.emulator.command_timed_out, 2.0)
+    rig.bench.read(0.02)
+
+
+def test_malformed_and_short_frames_are_counted_and_ignored(rig: Rig) -> None:
+    rig.running()
+    # payloads that would read as -2000 rpm (raw -20000 = 0xB1E0) if they were accepted
+    bad = [
+        can.Message(arbitration_id=XDCR, is_extended_id=False, data=bytes.fromhex("0000e0")),
+        can.Message(arbitration_id=XDCR, is_extended_id=False, data=bytes.fromhex("0000e0b1ffff")),
+        can.Message(arbitration_id=XDCR, is_extended_id=True, data=bytes.fromhex("0000e0b1")),
+        can.Message(arbitration_id=DRIVE_STAT, is_extended_id=False, data=b""),
+    ]
+    for msg in bad * 3:
+        rig.sniffer.send(msg)
+    rig.sniffer.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+    assert rig.sniffer.wait_until(lambda: rig.bench.stats["malformed_frames"] >= 12, 2.0)
+    blk = rig.bench.read(0.05)
+    assert rig.bench.stats["malformed_frames"] == 12
+    assert rig.bench.stats["unknown_frames"] >= 1
+    assert rig.bench.fault is None
+    assert blk["speed_rpm"].min() > 100.0  # nothing of the bad frames got through
+
+
+def test_recovery_only_after_an_operator_reset(shipped_rig: Rig) -> None:
+    rig = shipped_rig
+    rig.running()
+    rig.emulator.silence()
+    assert isinstance(rig.read_until_fault(), StaleData)
+    rig.emulator.unsilence()
+    rig.sniffer.wait_frames(XDCR, 10)
+    with pytest.raises(StaleData):  # the data is back, the fault stays latched
+        rig.bench.read(0.01)
+    rig.bench.set_commands(drive_torque_nm=5.0, enabled=True)
+    assert rig.bench.mode is not Mode.RUN  # no commands while latched
+    rig.bench.reset()
+    assert rig.bench.fault is None and not rig.bench.commands.enabled
+    rig.bench.read(0.05)
+    rig.bench.set_commands(speed_rpm=100.0, enabled=True)
+    assert rig.bench.mode is Mode.RUN
+    rig.bench.read(0.05)
+
+
+def test_drive_fault_signal(rig: Rig) -> None:
+    rig.running()
+    rig.emulator.inject_fault(5)
+    fault = rig.read_until_fault()
+    assert fault.limit == "drive_fault" and fault.value == 5.0
+
+
+def test_receive_error_is_latched(rig: Rig) -> None:
+    rig.running()
+    rig.bench_bus.raise_on_recv(can.CanOperationError("injected receive error"))
+    fault = rig.read_until_fault()
+    assert fault.limit == "receive_error"
+    assert rig.bench._rx_alive()  # an interface error is handled; the thread lives on
+
+
+class _ThreadKill(BaseException):
+    """Escapes the Notifier's ``except Exception``: the receive thread dies."""
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_dead_receive_thread_found_within_half_a_second(rig: Rig) -> None:
+    # receive timeouts are 1 s here: the 0.5 s can only be met by the liveness check
+    assert min(s.timeout_s for s in rig.bench.profile.rx.values()) == 1.0
+    rig.running()
+    t0 = time.monotonic()
+    rig.bench_bus.raise_on_recv(_ThreadKill())
+    fault = rig.read_until_fault(max_s=1.0)
+    assert fault.limit == "receive_thread"
+    assert time.monotonic() - t0 < 0.5
+    rig.bench.reset()  # restarts the receive thread
+    rig.bench.read(0.05)
