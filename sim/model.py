@@ -109,19 +109,30 @@ def _mode_response(
     dtype: type,
 ) -> NDArray[np.generic] | complex:
     """y[0..n] of ``y+ = lam*y + q[k]`` from y0; a scalar when it stays constant within tol."""
+    one: NDArray[Any] = np.ones(1, dtype=dtype)
+    den: NDArray[Any] = np.array([1.0, -lam], dtype=dtype)
     if const:
         qc = q[0]
         if abs(1.0 - lam) > 1e-300:
             yss = qc / (1.0 - lam)
-            if abs(y0 - yss) < tol:
+            dev = abs(y0 - yss)
+            if dev < tol:
                 return complex(yss)
+            mag = abs(lam)
+            if mag < 1.0:  # decaying: y = yss + (y0 - yss) lam^k is at yss within tol from k_end
+                k_end = int(math.log(tol / dev) / math.log(mag)) + 2 if mag > 0 else 1
+                if k_end < n:
+                    head: NDArray[Any] = np.full(k_end, qc, dtype=dtype)
+                    head[0] = y0
+                    y_part: NDArray[Any] = np.full(n + 1, yss, dtype=dtype)
+                    y_part[:k_end] = lfilter(one, den, head)
+                    return y_part
         src: NDArray[Any] = np.full(n + 1, qc, dtype=dtype)
     else:
         src = np.empty(n + 1, dtype=dtype)
         src[1:] = q
     src[0] = y0
-    one: NDArray[Any] = np.ones(1, dtype=dtype)
-    y: NDArray[Any] = lfilter(one, np.array([1.0, -lam], dtype=dtype), src)
+    y: NDArray[Any] = lfilter(one, den, src)
     return y
 
 
@@ -141,33 +152,34 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
         return seq, False
     tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
     wq = w[:, :1] if const else w
-    base = np.zeros(z0.shape[0])
-    out: Array | None = None
+    base = np.zeros(z0.shape[0])  # modes that stay at their fixed point
+    rows: list[NDArray[Any]] = []  # modal responses still moving ...
+    cols: list[Array] = []  # ... and their eigenvector columns: z = sum(cols[i] * rows[i])
     y0r, qr = m.vinv_r @ z0, m.vinv_g_r @ wq
     for i, lam in enumerate(m.lam_r):
         y = _mode_response(lam, y0r[i], qr[i], const, n, tol / m.vnorm_r[i], np.float64)
         if isinstance(y, complex):
             base += m.v_r[:, i] * y.real
         else:
-            term = np.outer(m.v_r[:, i], np.asarray(y, dtype=np.float64))
-            out = term if out is None else out + term
+            rows.append(y)
+            cols.append(m.v_r[:, i])
     # complex @ real matmul has no fast path in numpy: multiply real and imaginary parts
     y0c = m.vinv_c.real @ z0 + 1j * (m.vinv_c.imag @ z0)
     qc = m.vinv_g_c.real @ wq + 1j * (m.vinv_g_c.imag @ wq)
     for i, lam in enumerate(m.lam_c):
         y = _mode_response(lam, y0c[i], qc[i], const, n, 0.5 * tol / m.vnorm_c[i], np.complex128)
+        v = m.v_c[:, i]
         if isinstance(y, complex):
-            base += 2.0 * (m.v_c[:, i] * y).real
-        else:
-            v = m.v_c[:, i]
-            yc = np.asarray(y, dtype=np.complex128)
-            term = 2.0 * (np.outer(v.real, yc.real) - np.outer(v.imag, yc.imag))
-            out = term if out is None else out + term
-    if out is None:
+            base += 2.0 * (v * y).real
+        else:  # a conjugate pair: v y + conj(v y) = 2 Re(v) Re(y) - 2 Im(v) Im(y)
+            rows.extend((y.real, y.imag))
+            cols.extend((2.0 * v.real, -2.0 * v.imag))
+    if not rows:
         full = np.empty((z0.shape[0], n + 1))
         full[:] = base[:, None]
         full[:, 0] = z0
         return full, True
+    out: Array = np.column_stack(cols) @ np.vstack(rows)
     out += base[:, None]
     return out, False
 
@@ -361,8 +373,7 @@ class Simulator:
     def _mechanics(self, w: Array) -> Array:
         """States after each interval (columns 1..n; column 0 = the state at the start)."""
         n = w.shape[1]
-        out = np.empty((self._z.shape[0], n + 1))
-        out[:, 0] = self._z
+        out: Array | None = None
         k, window, z = 0, self._window, self._z
         const = bool(np.all(w == w[:, :1]))
         while k < n:
@@ -377,12 +388,21 @@ class Simulator:
                 bad = np.flatnonzero((s_pi != mode[2]) | (s_m != mode[3]) | (s_d != mode[4]))
                 if bad.size:
                     accept = int(bad[0])
-            out[:, k + 1 : k + accept + 1] = traj[:, 1 : accept + 1]
+            if k == 0 and accept == n:  # the whole block in one mode (the common case)
+                out = traj
+            else:
+                if out is None:
+                    out = np.empty((z.shape[0], n + 1))
+                    out[:, 0] = z
+                out[:, k + 1 : k + accept + 1] = traj[:, 1 : accept + 1]
             z = traj[:, accept]
             k += accept
             window = min(_MAX_WINDOW, window * 2 if accept == span else max(16, 2 * accept))
         self._z = z.copy()
         self._window = window
+        if out is None:
+            out = np.empty((z.shape[0], 1))
+            out[:, 0] = z
         return out
 
     def advance(self, duration_s: float) -> SimBlock:

@@ -50,16 +50,19 @@ class SensorNoise:
 
     def standard_normal(self, n: int) -> NDArray[np.float64]:
         """n standard normal deviates (table method, see the module doc)."""
-        idx = np.frombuffer(self._rng.bytes(2 * n), dtype=np.uint16)
-        return gaussian_table()[idx]
+        return gaussian_table()[self._uniform16(n)]
+
+    def _uniform16(self, n: int) -> NDArray[np.uint16]:
+        """n uniform 16-bit integers: four from each raw 64-bit output of the generator."""
+        raw = self._rng.bit_generator.random_raw((n + 3) // 4)
+        return raw.view(np.uint16)[:n]
 
     def apply(self, truth: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
         """Noisy copies of ``truth``'s channels (channels without noise are copied unchanged)."""
         noisy = [name for name in truth if name in self._tables]
         n = next(iter(truth.values())).shape[0] if truth else 0
         # one draw of 16-bit uniforms for the whole block: row i belongs to noisy[i]
-        idx = np.frombuffer(self._rng.bytes(2 * n * len(noisy)), dtype=np.uint16)
-        idx = idx.reshape(len(noisy), n)
+        idx = self._uniform16(n * len(noisy)).reshape(len(noisy), n)
         row = {name: i for i, name in enumerate(noisy)}
         out: dict[str, NDArray[np.float64]] = {}
         for name, values in truth.items():
