@@ -72,10 +72,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: below this measured speed the shaft counts as stopped and the drives may be disabled
-STOPPED_RPM = 5.0
-#: longest wait for the shaft to stop after the speed command reached zero
-STOP_SETTLE_MAX_S = 1.0
 #: how long received frames are kept for ``read`` (the engine reads every 50-200 ms)
 HISTORY_S = 60.0
 #: the transmit loop counts as stalled when it has not run for this many of its periods
@@ -174,6 +170,7 @@ class CanBench:
         self._speed_now = 0.0
         self._ramp_t: float | None = None
         self._settle_since: float | None = None
+        self._still_since: float | None = None
         self._fault: BenchFault | None = None
         self._warned_full = False
         self._tx_now = False
@@ -336,7 +333,7 @@ class CanBench:
                     bound = (
                         abs(self._torque_now) / self._stop_cfg.torque_ramp_nm_per_s
                         + abs(self._speed_now) / self._stop_cfg.speed_ramp_rpm_per_s
-                        + STOP_SETTLE_MAX_S
+                        + self._stop_cfg.max_settle_s
                         + 1.0
                     )
                 else:
@@ -499,6 +496,7 @@ class CanBench:
         if self._commands.enabled:
             self._mode = Mode.STOPPING
             self._settle_since = None
+            self._still_since = None
             self._stopped_event.clear()
         else:
             self._mode = Mode.STOPPED
@@ -647,8 +645,12 @@ class CanBench:
             else:
                 if self._settle_since is None:
                     self._settle_since = now
-                spinning = abs(self._last_speed_rpm) > STOPPED_RPM
-                if not spinning or now - self._settle_since > STOP_SETTLE_MAX_S:
+                if abs(self._last_speed_rpm) > cfg.stopped_rpm:
+                    self._still_since = None
+                elif self._still_since is None:
+                    self._still_since = now
+                still = self._still_since is not None and now - self._still_since >= cfg.settle_s
+                if still or now - self._settle_since > cfg.max_settle_s:
                     self._mode = Mode.STOPPED
                     self._stopped_event.set()
                     log.info("%s: safe stop complete; drives disabled", self.name)

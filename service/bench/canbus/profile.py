@@ -147,6 +147,11 @@ class ReceiveMessage(_Model):
 class SafeStop(_Model):
     torque_ramp_nm_per_s: float = Field(200.0, gt=0)
     speed_ramp_rpm_per_s: float = Field(2000.0, gt=0)
+    #: after the speed command reached zero, the drives are disabled once the measured speed
+    #: stayed within +-stopped_rpm for settle_s (or after max_settle_s in any case)
+    stopped_rpm: float = Field(2.0, gt=0)
+    settle_s: float = Field(0.1, ge=0)
+    max_settle_s: float = Field(2.0, gt=0)
 
 
 class Supervision(_Model):
@@ -308,7 +313,13 @@ def load_profile(path: Path | str) -> Profile:
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise ProfileError(path, "file", f"cannot read the profile: {exc}") from exc
+        shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))
+        raise ProfileError(
+            path,
+            "file",
+            f"cannot read the profile ({exc}); give a profile file or the name "
+            f"of a shipped profile: {', '.join(shipped)}",
+        ) from exc
     except yaml.YAMLError as exc:
         raise ProfileError(path, "file", f"not valid YAML: {exc}") from exc
     if not isinstance(raw, dict):

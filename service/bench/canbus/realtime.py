@@ -10,6 +10,7 @@ thread simply keeps normal scheduling.
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import os
 import sys
@@ -24,10 +25,15 @@ RT_PRIORITY = 10
 
 def tune_process() -> None:
     """A 0.5 ms GIL switch interval (so one busy thread cannot hold the transmit thread off for
-    5 ms) and single-threaded OpenBLAS. Process-wide; idempotent."""
+    5 ms), single-threaded OpenBLAS, and ``gc.freeze()`` so the cyclic garbage collector stops
+    rescanning everything imported so far (in a pytest process with the web stack loaded,
+    generation-2 collections were measured at up to 105 ms, all threads held). Process-wide;
+    idempotent."""
     if sys.getswitchinterval() > SWITCH_INTERVAL_S:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     limit_blas_threads()
+    gc.collect()  # what is garbage now goes; the survivors are frozen
+    gc.freeze()
 
 
 def promote_current_thread(priority: int = RT_PRIORITY) -> bool:
