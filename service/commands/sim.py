@@ -76,7 +76,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     sp.add_argument("--noise", choices=("on", "off"), default="off", help="default off")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--dt", type=float, default=1e-3, help="sample time, s (default 0.001)")
-    sp.add_argument("--band", type=float, help="regulation band (default 5%% of max deviation)")
+    sp.add_argument(
+        "--speed-band-rpm", type=float, help="speed regulation band (default 5%% of max deviation)"
+    )
+    sp.add_argument(
+        "--torque-band-nm", type=float, help="torque regulation band (default 5%% of max deviation)"
+    )
     sp.add_argument("--csv", type=Path, required=True)
     sp.add_argument("--png", type=Path)
     sp.set_defaults(func=cmd_step)
@@ -169,9 +174,11 @@ def cmd_step(args: argparse.Namespace) -> int:
     # pre-step value for a speed step (the coupling the decoupler should remove), and the
     # controlled variable itself
     speed_ref = args.speed_rpm if args.kind == "torque" else args.to
-    speed = step_metrics(t, ch["speed_rpm"], args.at, reference=speed_ref, band=args.band)
+    speed = step_metrics(t, ch["speed_rpm"], args.at, reference=speed_ref, band=args.speed_band_rpm)
     torque_ref = None if args.kind == "torque" else float(before.truth["torque_nm"][-1])
-    torque = step_metrics(t, ch["torque_nm"], args.at, reference=torque_ref, band=args.band)
+    torque = step_metrics(
+        t, ch["torque_nm"], args.at, reference=torque_ref, band=args.torque_band_nm
+    )
     print(f"{args.kind} step {args.from_} -> {args.to}, decoupling {args.decoupling}, dt {args.dt}")
     for name, m, unit in (("speed", speed, "rpm"), ("shaft torque", torque, "N m")):
         print(
