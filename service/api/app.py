@@ -2,17 +2,19 @@
 
 ``create_app(settings)`` connects the repository, builds the benches (``service.composition``),
 one worker per bench (started in the lifespan when ``settings.start_workers``), the SSE broker,
-the routers and the offline docs UI (Swagger UI assets served from the ``swagger-ui-bundle``
+the routers and the offline docs UI (Swagger UI 5 assets served from the ``swagger-ui-py``
 package, no CDN). Migrations and crash recovery are the caller's (``drivebench serve``): the
 factory assumes a migrated database.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
@@ -65,9 +67,22 @@ class Services:
 
 
 def _swagger_assets_dir() -> str:
-    import swagger_ui_bundle
+    """Swagger UI 5 (it reads OpenAPI 3.1, which FastAPI emits) from the ``swagger-ui-py``
+    package, found without importing it (its web-framework handlers are not needed).
 
-    return str(swagger_ui_bundle.swagger_ui_path)
+    ``swagger-ui-bundle`` ships Swagger UI 4, which refuses OpenAPI 3.1 ("Unable to render this
+    definition"), so it cannot serve these docs.
+    """
+    spec = importlib.util.find_spec("swagger_ui")
+    locations = list(spec.submodule_search_locations or []) if spec else []
+    for location in locations:
+        static = Path(location) / "static"
+        if (static / "swagger-ui-bundle.js").is_file():
+            return str(static)
+    raise RuntimeError(
+        "the Swagger UI assets were not found: install the swagger-ui-py package "
+        "(pip install swagger-ui-py); the docs UI serves them itself, never from a CDN"
+    )
 
 
 def _version() -> str:
@@ -134,7 +149,6 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
             swagger_ui_parameters={
                 "persistAuthorization": True,
                 "validatorUrl": None,  # no badge fetched from validator.swagger.io
-                "tryItOutEnabled": True,
             },
         )
 
