@@ -26,6 +26,7 @@ pytestmark = pytest.mark.browser
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 WAIT_S = 60
+OP = "#operations-runs-list_runs_runs_get"  # GET /runs in Swagger UI
 
 
 def closed_port() -> int:
@@ -133,7 +134,7 @@ def test_docs_render_offline_and_try_it_out_on_get_runs_answers_200(
         ec.visibility_of_element_located(
             (
                 By.CSS_SELECTOR,
-                "#operations-runs-list_runs_runs_get .live-responses-table tr.response .response-col_status",
+                f"{OP} .live-responses-table tr.response .response-col_status",
             )
         )
     )
