@@ -35,6 +35,7 @@ from sim.thermal import run_thermal
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 _MAX_WINDOW = 1 << 16
+_CHUNK = 16_384  # samples computed at once by advance()
 
 
 @dataclass(frozen=True)
@@ -410,6 +411,17 @@ class Simulator:
         if not (math.isfinite(duration_s) and duration_s >= 0):
             raise ValueError(f"duration_s = {duration_s!r} is invalid: must be finite and >= 0")
         n = round(duration_s / self.dt_s)
+        if n <= _CHUNK:
+            return self._advance(n)
+        # long spans in cache-sized pieces (the temporaries of a piece stay in cache), joined
+        parts = [self._advance(min(_CHUNK, n - k)) for k in range(0, n, _CHUNK)]
+        return SimBlock(
+            t_s=np.concatenate([b.t_s for b in parts]),
+            channels={k: np.concatenate([b.channels[k] for b in parts]) for k in parts[0].channels},
+            truth={k: np.concatenate([b.truth[k] for b in parts]) for k in parts[0].truth},
+        )
+
+    def _advance(self, n: int) -> SimBlock:
         p = self.params
         w = self._inputs(n) if n else np.empty((N_W, 0))
         z = self._mechanics(w)[:, 1:] if n else np.empty((self._z.shape[0], 0))
