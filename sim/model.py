@@ -145,12 +145,7 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     """
     n = w.shape[1]
     if not m.diagonal:
-        seq = np.empty((z0.shape[0], n + 1))
-        seq[:, 0] = z0
-        gw = m.g @ w
-        for k in range(n):  # fallback only for defective modes
-            seq[:, k + 1] = m.f @ seq[:, k] + gw[:, k]
-        return seq, False
+        return scan(m.f, m.g, z0, w), False
     tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
     wq = w[:, :1] if const else w
     base = np.zeros(z0.shape[0])  # modes that stay at their fixed point
@@ -183,6 +178,25 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     out: Array = np.column_stack(cols) @ np.vstack(rows)
     out += base[:, None]
     return out, False
+
+
+def scan(f: Array, g: Array, z0: Array, w: Array) -> Array:
+    """States z[0..n] of ``z+ = F z + G w`` by a parallel prefix scan (log2(n) matmuls).
+
+    For modes whose F cannot be diagonalised (transport-delay registers fed by inputs only form
+    nilpotent Jordan blocks). After the passes with d = 1, 2, 4, ...:
+    ``y[k] = F^k z0 + sum_i F^(k-1-i) G w[i]``, exact up to rounding.
+    """
+    n = w.shape[1]
+    y = np.empty((z0.shape[0], n + 1))
+    y[:, 0] = z0
+    y[:, 1:] = g @ w
+    power, d = f.copy(), 1
+    while d <= n:
+        y[:, d:] += power @ y[:, :-d]  # the product is formed before the in-place add
+        power = power @ power
+        d *= 2
+    return y
 
 
 def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> Array:
