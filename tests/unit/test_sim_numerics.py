@@ -117,3 +117,29 @@ def test_zero_length_advance_returns_an_empty_block() -> None:
     assert blk.t_s.shape == (0,) and blk.channels["speed_rpm"].shape == (0,)
     with pytest.raises(ValueError, match="duration_s"):
         sim.advance(-1.0)
+
+
+def test_delay_modes_use_the_scan_and_match_a_plain_recursion() -> None:
+    from sim import plant
+    from sim.model import scan
+
+    p = SimParams(delay_m_s=0.003, delay_d_s=0.002)
+    d = plant.discrete(p, ("none", True, 0, 0, 0), 1e-3)
+    rng = np.random.default_rng(0)
+    z0 = rng.normal(size=d.f.shape[0])
+    w = rng.normal(size=(4, 300))
+    z = np.empty((d.f.shape[0], 301))
+    z[:, 0] = z0
+    for k in range(300):
+        z[:, k + 1] = d.f @ z[:, k] + d.g @ w[:, k]
+    np.testing.assert_allclose(scan(d.f, d.g, z0, w), z, rtol=1e-9, atol=1e-9)
+
+
+def test_transport_delay_shifts_the_drive_torque_response() -> None:
+    def first_move(p: SimParams) -> int:
+        sim = Simulator(p, noise=False)
+        sim.settle(speed_rpm=1000.0, drive_torque_nm=0.0, decoupling="none")
+        sim.set_inputs(drive_torque_cmd_nm=10.0)
+        return int(np.flatnonzero(np.abs(sim.advance(0.05).truth["drive_torque_nm"]) > 1e-9)[0])
+
+    assert first_move(SimParams(delay_m_s=0.005)) - first_move(SimParams()) == 5

@@ -189,3 +189,13 @@ def test_noise_is_seeded_and_has_the_configured_spread() -> None:
     assert np.std(a["torque_nm"]) == pytest.approx(0.05, rel=0.05)
     assert np.mean(a["speed_rpm"]) == pytest.approx(1000.0, abs=0.05)
     np.testing.assert_array_equal(a["speed_cmd_rpm"], 1000.0)  # commands are exact
+
+
+def test_step_metrics_measure_peak_to_peak_and_regulation_time() -> None:
+    t = np.arange(0.0, 1.0, 0.001)
+    y = np.where(t < 0.2, 0.0, np.exp(-(t - 0.2) / 0.05) * np.sin(40.0 * (t - 0.2)))
+    m = step_metrics(t, y, 0.2, reference=0.0, band=0.01)
+    assert m.peak_to_peak == pytest.approx(np.ptp(y[t >= 0.2]))
+    outside = t[(t >= 0.2) & (np.abs(y) > 0.01)]
+    assert m.regulation_time_s == pytest.approx(outside[-1] + 0.001 - 0.2)
+    assert step_metrics(t, y + 1.0, 0.2, reference=0.0).regulation_time_s == float("inf")
