@@ -80,6 +80,8 @@ TX_STALL_PERIODS = 10.0
 TX_STALL_MIN_S = 0.1
 #: ``read`` waits this long past the end of its span so frames still in flight arrive
 RX_LATENCY_S = 0.002
+#: a transmit-loop wake-up this late means the whole process stalled (see _excuse_own_stall)
+STALL_EXCUSE_S = 0.010
 #: error-frame id bit for bus-off (Linux SocketCAN ``CAN_ERR_BUSOFF``)
 CAN_ERR_BUSOFF = 0x40
 
@@ -193,6 +195,7 @@ class CanBench:
             "send_errors": 0,
             "receive_errors": 0,
             "tx_overruns": 0,
+            "process_stalls": 0,
         }
         self._consecutive_send_errors = 0
         self._raw_log: RawLog | None = None
@@ -293,11 +296,14 @@ class CanBench:
         t_end = t0 + n * self._dt_s
         self._raise_fault()
         while True:
-            remaining = self._origin + t_end + RX_LATENCY_S - time.monotonic()
+            now = time.monotonic()
+            remaining = self._origin + t_end + RX_LATENCY_S - now
             if remaining <= 0:
                 break
-            self._fault_event.wait(min(remaining, 0.02))
-            self._check_transmit_alive()
+            wait_s = min(remaining, 0.02)
+            self._fault_event.wait(wait_s)
+            # if this thread woke late, the process stalled: the transmit thread gets as long
+            self._check_transmit_alive(excused_s=time.monotonic() - now - wait_s)
             self._raise_fault()
         self._check_transmit_alive()
         self._raise_fault()
@@ -507,13 +513,13 @@ class CanBench:
         threads = [r for r in readers if isinstance(r, threading.Thread)]
         return all(t.is_alive() for t in threads) and not self._notifier.stopped
 
-    def _check_transmit_alive(self) -> None:
+    def _check_transmit_alive(self, excused_s: float = 0.0) -> None:
         if self._fault is not None:
             return
         min_period = min(s.period_s for s in self.profile.tx.values())
         stall_s = max(TX_STALL_PERIODS * min_period, TX_STALL_MIN_S)
         age = time.monotonic() - self._tx_heartbeat
-        if not self._tx_thread.is_alive() or age > stall_s:
+        if not self._tx_thread.is_alive() or age > stall_s + max(excused_s, 0.0):
             self._latch(
                 BenchFault(
                     "transmit_stall",
@@ -603,6 +609,23 @@ class CanBench:
             if delay > 0:
                 self._wake_tx.wait(delay)
                 self._wake_tx.clear()
+            self._excuse_own_stall(time.monotonic() - max(wake, now))
+
+    def _excuse_own_stall(self, late_s: float) -> None:
+        """Time this process did not run (GIL held by a long C call, a garbage collection, the
+        machine overloaded) is not evidence against the devices: move the receive baselines
+        forward by it. A device that is really silent is still found, ``late_s`` later."""
+        if late_s <= STALL_EXCUSE_S:
+            return
+        with self._lock:
+            self.stats["process_stalls"] += 1
+            self._last_rx = {n: None if t is None else t + late_s for n, t in self._last_rx.items()}
+            self._t_open += late_s
+        log.warning(
+            "%s: this process stalled for %.0f ms; receive timeouts extended by it",
+            self.name,
+            late_s * 1e3,
+        )
 
     def _build_frames(self, now: float, names: list[str]) -> list[can.Message | None]:
         with self._lock:

@@ -35,6 +35,9 @@ from sim import SimParams, Simulator
 
 log = logging.getLogger(__name__)
 
+#: a loop wake-up this late means the process stalled; command frames could not come
+STALL_EXCUSE_S = 0.010
+
 #: drive_state codes the emulator reports (the shipped DBCs name them in VAL_ tables)
 DISABLED, ENABLED, COMMAND_TIMEOUT, FAULT = 0, 1, 2, 3
 
@@ -184,6 +187,10 @@ class Emulator:
             delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
+            late = time.monotonic() - max(wake, now)
+            if late > STALL_EXCUSE_S and self._last_fresh is not None:
+                # this process (which also runs the backend) stalled: not the drive's business
+                self._last_fresh += late
 
     def _drain(self) -> None:
         while True:
