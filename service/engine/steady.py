@@ -20,7 +20,13 @@ Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per cha
     most ``max_slope_per_s`` in magnitude and the standard deviation of the residuals about that
     line at most ``band``. This is what catches slow (thermal) drift, which the R-test misses.
 
-``combined`` (the default) requires both. A point is steady when every channel is.
+``combined`` (the default) requires both, and bounds the R-test's memory by the window: the R
+    filters are started afresh at the oldest mean of the moving window (at least the warm-up
+    count of means) on every update, so both tests judge the same span of data. The textbook
+    filters remember a transient of size ``J`` for about ``r_sample_s ln(J^2 / s_m^2) / l2``
+    (``s_m`` the noise of the means: 5 s for a 20 rpm dip at 0.07 rpm), long after the window
+    test has let it go and the true signal has settled; bounded, R forgets it as soon as it
+    leaves the window. A point is steady when every channel is.
 
 Work per block is whole-array numpy/scipy: the three filters run through
 ``scipy.signal.lfilter`` with their state carried across blocks, over all channels at once.
@@ -380,6 +386,13 @@ class SteadyDetector:
         self._lambdas = (criteria.r_lambda1, criteria.r_lambda2, criteria.r_lambda3)
         # R is judged once the slower of the variance filters has seen about one time constant.
         self._r_warmup = math.ceil(1.0 / min(criteria.r_lambda2, criteria.r_lambda3)) + 1
+        # combined: R runs over the means of the moving window only (at least the warm-up);
+        # r_test: the textbook filters, carried from block to block (unbounded memory)
+        self._r_span: int | None = (
+            max(self._r_warmup, round(criteria.window_s / criteria.r_sample_s))
+            if criteria.method == "combined"
+            else None
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -389,6 +402,8 @@ class SteadyDetector:
         self._bins = BinMeans(self.criteria.r_sample_s, rows)
         self._r_state: RState | None = None
         self._r_last = np.full(k, np.nan)
+        self._r_n = 0  # means the R filters have seen (in the window: combined)
+        self._r_buf: FloatArray = np.empty((k, 0))  # combined: the window's means
         self._noise_ss = np.zeros(k)  # oracle: sum of squared (measured - true) bin means
         self._noise_n = 0
         self._win_t: FloatArray = np.empty(0)
@@ -439,7 +454,7 @@ class SteadyDetector:
         mean, slope, resid_std, full = self._update_window(t, y)
 
         c = self.criteria
-        r_ready = self._r_state is not None and self._r_state.n >= self._r_warmup
+        r_ready = self._r_n >= self._r_warmup
         passed_r = r_ready & (self._r_last < c.r_critical)  # NaN (no value yet) fails
         with np.errstate(invalid="ignore"):
             passed_slope = full & (np.abs(slope) <= self._max_slope)
@@ -481,22 +496,26 @@ class SteadyDetector:
 
     def _update_r(self, t: FloatArray, y: FloatArray, measured: FloatArray | None) -> None:
         k = len(self._names)
-        if self.source == "truth":
-            rows = np.vstack((y, measured if measured is not None else y))
-            _, means = self._bins.push(t, rows)
-            if means.shape[1] == 0:
-                return
+        truth = self.source == "truth"
+        rows = np.vstack((y, measured if measured is not None else y)) if truth else y
+        _, means = self._bins.push(t, rows)
+        if means.shape[1] == 0:
+            return
+        if truth:
             true_means, meas_means = means[:k], means[k:]
             self._noise_ss += np.sum((meas_means - true_means) ** 2, axis=1)
             self._noise_n += means.shape[1]
-            _, self._r_state = r_statistic(true_means, self._lambdas, self._r_state)
-            self._r_last = self._oracle_r(self._r_state)
-            return
-        _, means = self._bins.push(t, y)
-        if means.shape[1] == 0:
-            return
-        r, self._r_state = r_statistic(means, self._lambdas, self._r_state)
-        self._r_last = r[:, -1]
+            means = true_means
+        if self._r_span is None:
+            # r_test: the textbook filters, carried from block to block, unbounded memory
+            r, self._r_state = r_statistic(means, self._lambdas, self._r_state)
+        else:
+            # combined: the filters start afresh at the oldest mean of the window
+            buf = np.concatenate((self._r_buf, means), axis=1)
+            self._r_buf = buf[:, -self._r_span :]
+            r, self._r_state = r_statistic(self._r_buf, self._lambdas)
+        self._r_n = self._r_state.n
+        self._r_last = self._oracle_r(self._r_state) if truth else r[:, -1]
 
     def _oracle_r(self, s: RState) -> FloatArray:
         l1, l2, l3 = self._lambdas
@@ -553,6 +572,8 @@ class SteadyDetector:
             "r_sample_s": c.r_sample_s,
             "r_lambdas": list(self._lambdas),
             "r_critical": c.r_critical,
+            "r_memory": "unbounded" if self._r_span is None else "window",
+            "r_means": self._r_n,
             "t_start_s": _json_float(self._t_first_s),
             "t_s": _json_float(st.t_s),
             "t_decision_s": t_dec,

@@ -6,6 +6,7 @@ temperature 0.1 K. Blocks of 50-200 ms, as the engine reads them.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable, Iterator
@@ -13,8 +14,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from sequences.steps import ChannelCriterion, SteadyCriteria, SteadyMethod
+from sequences import defaults
+from sequences.steps import ChannelCriterion, DecouplingMode, SteadyCriteria, SteadyMethod
 from service.bench.port import SampleBlock
+from service.bench.simulated import SimulatedBench
 from service.engine.steady import (
     BinMeans,
     SteadyDetector,
@@ -488,3 +491,105 @@ def test_detector_on_a_simulator_torque_step(ramp_nm_per_s: float | None) -> Non
     assert decided >= t_true - 0.5
     ev = det.evidence()["channels"]["torque_nm"]
     assert ev["mean"] == pytest.approx(float(b.truth["torque_nm"].mean()), abs=0.02)
+
+
+# --- on the simulator, with the shipped map criteria --------------------------------------------
+
+MAP_CRITERIA = defaults.wait_steady(defaults.DEFAULT_STEADY).criteria
+
+
+def textbook_combined(crit: SteadyCriteria) -> tuple[SteadyDetector, SteadyDetector]:
+    """What ``combined`` did before its R-test's memory was bounded: the textbook R filters
+    (``r_test``, unbounded memory) and the window test, both required."""
+    return (
+        SteadyDetector(dataclasses.replace(crit, method="r_test")),
+        SteadyDetector(dataclasses.replace(crit, method="slope")),
+    )
+
+
+def set_point_bench(
+    seed: int, start: tuple[float, float], decoupling: DecouplingMode = "p12"
+) -> SimulatedBench:
+    bench = SimulatedBench("sim-steady", seed=seed)
+    bench.sim.settle(speed_rpm=start[0], drive_torque_nm=start[1], decoupling=decoupling)
+    bench.set_commands(
+        enabled=True, speed_rpm=start[0], drive_torque_nm=start[1], decoupling=decoupling
+    )
+    return bench
+
+
+@pytest.mark.parametrize(
+    ("start", "end"),
+    [
+        ((300.0, 20.0), (1000.0, 20.0)),  # a 700 rpm speed set point at constant torque
+        ((1000.0, 20.0), (300.0, 20.0)),
+        ((1000.0, 30.0), (1200.0, 30.0)),
+        ((1000.0, 10.0), (1000.0, 40.0)),  # a torque set point at constant speed
+    ],
+)
+@pytest.mark.parametrize("seed", range(2))
+def test_after_a_set_point_the_detector_is_steady_soon_after_the_oracle(
+    start: tuple[float, float], end: tuple[float, float], seed: int
+) -> None:
+    """As ``wait_steady`` after ``set_point`` (500 rpm/s, 50 N m/s ramps): detector and oracle
+    start when the command ramps have finished. The combined detector decides within 0.5 s of
+    the oracle, and the true signals are steady whenever it says so. The textbook R filters
+    would have held a speed set point for another ~3 s: they remember the transient long after
+    the true speed settled (the R-test's memory, docs/steady-state.md)."""
+    bench = set_point_bench(seed, start)
+    bench.set_commands(
+        speed_rpm=end[0],
+        drive_torque_nm=end[1],
+        speed_ramp_rpm_per_s=500.0,
+        torque_ramp_nm_per_s=50.0,
+    )
+    while not bench.sim.commands_settled:
+        bench.read(0.1)
+    det = SteadyDetector(MAP_CRITERIA)
+    oracle = SteadyDetector(MAP_CRITERIA, source="truth")
+    old_r, old_window = textbook_combined(MAP_CRITERIA)
+    t0 = bench.time_s
+    t_old = None
+    for _ in range(60):  # 6 s in 0.1 s blocks
+        blk = bench.read(0.1)
+        st, truth = det.update(blk), oracle.update(blk)
+        old = old_r.update(blk).steady, old_window.update(blk).steady
+        if all(old) and t_old is None:
+            t_old = blk.t_end_s
+        if st.steady:
+            assert truth.window_steady, (st.t_s - t0, oracle.evidence())
+    assert det.t_first_steady_s is not None and oracle.t_first_steady_s is not None
+    t_det, t_oracle = det.t_first_steady_s - t0, oracle.t_first_steady_s - t0
+    assert t_det <= t_oracle + 0.5, (t_det, t_oracle)
+    assert t_det <= 2.0
+    if start[0] != end[0]:
+        assert t_old is None or t_old - t0 >= t_det + 2.0, (t_old, t_det)
+
+
+@pytest.mark.parametrize(
+    ("start", "command"),
+    [
+        ((300.0, 20.0), {"speed_rpm": 1500.0, "speed_ramp_rpm_per_s": 200.0}),
+        ((1000.0, 10.0), {"drive_torque_nm": 40.0, "torque_ramp_nm_per_s": 10.0}),
+        ((1000.0, 10.0), {"drive_torque_nm": 40.0}),  # a torque step
+        ((1000.0, 20.0), {"speed_rpm": 1100.0}),  # a speed step
+    ],
+)
+def test_never_steady_during_a_ramp_or_a_step_on_the_simulator(
+    start: tuple[float, float], command: dict[str, float]
+) -> None:
+    """Fed from the moment the command changes: never steady while a command ramp runs, and
+    only when the true signals are steady (the oracle's window test on the noise-free data)."""
+    for seed in range(2):
+        bench = set_point_bench(seed, start)
+        bench.set_commands(**command)  # type: ignore[arg-type]
+        det = SteadyDetector(MAP_CRITERIA)
+        oracle = SteadyDetector(MAP_CRITERIA, source="truth")
+        for _ in range(100):  # 10 s
+            blk = bench.read(0.1)
+            st, truth = det.update(blk), oracle.update(blk)
+            ramping = not bench.sim.commands_settled
+            assert not (st.steady and ramping), f"steady at {blk.t_end_s:.1f} s during the ramp"
+            if st.steady:
+                assert truth.window_steady, (blk.t_end_s, oracle.evidence())
+        assert det.status.steady  # and it does get there once the signals have settled
