@@ -20,3 +20,7 @@ steps:
     torque_ramp_nm_per_s: 50
     cooldown: {channel: winding_temp_c, above_c: 130, below_c: 100, max_s: 3600}
     reference: {speed_rpm: 1000, torque_nm: 25, every_n_points: 25}
+    # 4 s: at 200 rpm / 5 N m (0.37 A) the noise of the mean DC current (10 mA per sample) alone
+    # gives the efficiency a standard deviation of 0.064 percentage points over 1 s, 0.032 over 4 s
+    # (benchmarks/steady_state.py, docs/benchmarks.md)
+    measure: {window_s: 4}

@@ -21,3 +21,6 @@ steps:
     torque_ramp_nm_per_s: 50
     cooldown: {channel: winding_temp_c, above_c: 130, below_c: 100, max_s: 3600}
     reference: {speed_rpm: 1000, torque_nm: 25, every_n_points: 40}
+    # 4 s, as in efficiency_map.yaml: the noise of the mean DC current dominates the efficiency's
+    # error at low power (0.032 percentage points standard deviation at 200 rpm / 5 N m)
+    measure: {window_s: 4}

@@ -61,7 +61,7 @@ def test_library_estimates_are_finite_and_positive(name: str) -> None:
 
 def test_efficiency_map_estimate_is_minutes_not_hours() -> None:
     p = preview(library()["efficiency_map"], RATINGS)
-    # 105 points x (2 s typical settling + 1 s window) + ramps: a few minutes of bench time
-    assert 105 * 3.0 < p.estimated_s < 105 * 5.0
+    # 105 points x (2 s typical settling + 4 s measuring window) + ramps: about ten minutes
+    assert 105 * 6.0 < p.estimated_s < 105 * 7.0
     text = format_preview(p)
     assert "105 points" in text and "estimated bench time" in text
