@@ -45,8 +45,9 @@ class SensorNoise:
     def __init__(self, p: SimParams, seed: int | None) -> None:
         self._spec = channel_noise(p)
         self._rng = np.random.Generator(np.random.SFC64(seed))
-        table = gaussian_table()
-        self._tables = {name: sigma * table for name, (sigma, _) in self._spec.items() if sigma}
+        self._noisy = tuple(name for name, (sigma, _) in self._spec.items() if sigma > 0)
+        # one shared float32 table (256 KB, stays in cache), scaled per channel after the lookup
+        self._table32 = gaussian_table().astype(np.float32)
 
     def standard_normal(self, n: int) -> NDArray[np.float64]:
         """n standard normal deviates (table method, see the module doc)."""
@@ -59,17 +60,18 @@ class SensorNoise:
 
     def apply(self, truth: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
         """Noisy copies of ``truth``'s channels (channels without noise are copied unchanged)."""
-        noisy = [name for name in truth if name in self._tables]
-        n = next(iter(truth.values())).shape[0] if truth else 0
-        # one draw of 16-bit uniforms for the whole block: row i belongs to noisy[i]
-        idx = self._uniform16(n * len(noisy)).reshape(len(noisy), n)
-        row = {name: i for i, name in enumerate(noisy)}
-        out: dict[str, NDArray[np.float64]] = {}
-        for name, values in truth.items():
-            i = row.get(name)
-            v = values.copy() if i is None else values + self._tables[name][idx[i]]
-            q = self._spec[name][1] if name in self._spec else 0.0
-            if q > 0:
-                v = np.round(v / q) * q
-            out[name] = v
+        noisy = [name for name in self._noisy if name in truth]
+        out = {name: values.copy() for name, values in truth.items() if name not in noisy}
+        if not noisy:
+            return out
+        n = truth[noisy[0]].shape[0]
+        k = len(noisy)
+        # one draw of 16-bit uniforms for the whole block (row i: channel noisy[i]), one lookup
+        noise = self._table32[self._uniform16(n * k).reshape(k, n)]
+        noise *= np.array([[self._spec[name][0]] for name in noisy], dtype=np.float32)
+        values = np.stack([truth[name] for name in noisy])
+        values += noise
+        for i, name in enumerate(noisy):
+            q = self._spec[name][1]
+            out[name] = np.round(values[i] / q) * q if q > 0 else values[i]
         return out
