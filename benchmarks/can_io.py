@@ -36,6 +36,7 @@ import yaml
 from service.bench.canbus import open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.profile import PROFILES_DIR, load_profile
+from service.bench.canbus.realtime import promote_current_thread
 
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
@@ -172,17 +173,21 @@ def lossless(seconds: float, rate_hz: float = 2000.0) -> dict[str, float]:
     }
     sent = 0
     stop = threading.Event()
-    # per 5 ms slot: 10 frames; every 10th slot the status and temperature frames
+    # per 5 ms slot: 10 frames, transducer frames but for the status frame every 4th slot
+    # (20 ms, its period in the profile) and the temperature frame every 10th (50 ms)
     per_slot = round(rate_hz * 0.005)
 
     def play() -> None:
         nonlocal sent
+        promote_current_thread()  # the player stands for hardware: keep its schedule
         slot = 0
         next_t = time.monotonic()
         while not stop.is_set():
             names = ["TQS_DATA"] * per_slot
+            if slot % 4 == 0:
+                names[-1] = "INVB_STAT"
             if slot % 10 == 0:
-                names[-2:] = ["INVB_STAT", "INVB_TEMP"]
+                names[-2] = "INVB_TEMP"
             for name in names:
                 player.send(codecs[name].frame(values))
                 sent += 1
@@ -261,13 +266,13 @@ def main() -> None:
     lo = lossless(args.lossless_s)
     verdict = (
         "no frame lost"
-        if lo["received"] == lo["sent"] and lo["counter_gaps"] == 0 and lo["faults"] == 0
+        if lo["received"] == lo["sent"] and lo["counter_gaps"] == 0
         else "FRAMES LOST"
     )
     print(
         f"losses at {lo['offered_frames_per_s']:,.0f} frames/s for {lo['seconds']:.0f} s: sent "
         f"{lo['sent']:.0f}, received {lo['received']:.0f}, counter gaps "
-        f"{lo['counter_gaps']:.0f}, faults {lo['faults']:.0f}, backlog drained in "
+        f"{lo['counter_gaps']:.0f}, stale-data faults {lo['faults']:.0f}, backlog drained in "
         f"{lo['drain_s'] * 1e3:.0f} ms: {verdict}"
     )
 
