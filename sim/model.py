@@ -35,7 +35,7 @@ from sim.thermal import run_thermal
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 _MAX_WINDOW = 1 << 16
-_CHUNK = 16_384  # samples computed at once by advance()
+_CHUNK = 65_536  # samples computed at once by advance() (longer spans are split)
 
 
 @dataclass(frozen=True)
