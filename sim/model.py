@@ -1,12 +1,17 @@
 """The fast block simulator: exact ZOH per sample, whole spans at once, no Python call per sample.
 
 Within one limit mode the sampled closed loop is linear, ``z[k+1] = F z[k] + G w[k]``
-(``sim.plant``). F is diagonalised once per mode (``F = V diag(lam) V^-1``) and every mode of the
-span is one first-order complex IIR filter (``scipy.signal.lfilter``) driven by the per-sample
-inputs (steps, ramps). After a span is computed, the limits are checked on the whole trajectory
-(``plant.limit_modes``); at the first sample whose active limits differ, the span is cut and the
-simulation continues from that sample in the new mode. This is the same sample-by-sample hybrid
-system the reference loop (``sim.reference``) steps through, so both agree to rounding.
+(``sim.plant``, exact ZOH). F is diagonalised once per mode (``F = V diag(lam) V^-1``) and every
+eigenmode of the span is a first-order IIR filter (``scipy.signal.lfilter``; real, or complex
+for a conjugate pair) driven by the per-sample inputs (steps, ramps); the states are one matmul
+of the eigenvectors with the modal responses. Under constant inputs a mode that has decayed to
+its fixed point within rounding is not filtered any further, so a settled hold costs next to
+nothing. Modes that cannot be diagonalised (transport-delay registers) use a parallel prefix scan.
+
+After a span is computed, the limits are checked on the whole trajectory (``plant.limit_modes``);
+at the first sample whose active limits differ, the span is cut and the simulation continues from
+that sample in the new mode. This is the same sample-by-sample hybrid system the reference loop
+(``sim.reference``) steps through, so both agree to rounding.
 
 Losses and heat follow the mechanics: the thermal network runs on ``thermal_dt_s`` steps on the
 step-mean losses (``sim.thermal``), temperatures are interpolated to the samples.
@@ -212,7 +217,12 @@ def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> 
 
 
 class Simulator:
-    """The simulated test bed; see ``/tmp/sim_api.md`` / ``sim/__init__.py`` for the contract."""
+    """The simulated test bed at sample time ``dt_s``.
+
+    Set commands with :meth:`set_inputs` (or jump to a steady state with :meth:`settle`), then
+    :meth:`advance` by a span and get its samples as a :class:`SimBlock`. Defaults: commands 0,
+    decoupling ``p12``, enabled, steps (no ramps), temperatures at ambient.
+    """
 
     def __init__(
         self,
