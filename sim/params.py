@@ -179,6 +179,13 @@ class SimParams:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
 
+    def to_yaml(self) -> str:
+        """The parameters as YAML, one ``name: value`` line each, in declaration order."""
+        import yaml  # PyYAML: a project dependency; only needed here and for YAML files
+
+        text: str = yaml.safe_dump(self.to_dict(), sort_keys=False)
+        return text
+
     @classmethod
     def describe(cls) -> dict[str, str]:
         """Field name -> 'doc (constraint)'."""

@@ -61,6 +61,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
     sp = cmds.add_parser("params", help="print the parameters as JSON")
     common(sp)
+    sp.add_argument("--yaml", action="store_true", help="print YAML instead of JSON")
     sp.set_defaults(func=cmd_params)
 
     sp = cmds.add_parser("step", help="step response from steady state")
@@ -135,7 +136,8 @@ def _guard(func: Any) -> Any:
 
 @_guard
 def cmd_params(args: argparse.Namespace) -> int:
-    print(_load(args).to_json())
+    params = _load(args)
+    print(params.to_yaml() if args.yaml else params.to_json(), end="" if args.yaml else "\n")
     return 0
 
 

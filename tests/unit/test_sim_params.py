@@ -25,6 +25,13 @@ def test_defaults_follow_table_1_and_round_trip_through_json(tmp_path: Path) -> 
     assert SimParams.load(f) == p
 
 
+def test_yaml_output_loads_back(tmp_path: Path) -> None:
+    p = SimParams.from_mapping({"kp": 3.0, "dec_j_m": 0.05})
+    f = tmp_path / "p.yaml"
+    f.write_text(p.to_yaml())
+    assert SimParams.load(f) == p
+
+
 def test_a_yaml_subset_overrides_only_its_keys(tmp_path: Path) -> None:
     f = tmp_path / "bench.yaml"
     f.write_text("# lighter motor\nj_m: 0.02\ntau_d_s: 0.002\n")
