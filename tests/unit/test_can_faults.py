@@ -293,3 +293,34 @@ def test_dead_receive_thread_found_within_half_a_second(rig: Rig) -> None:
     assert time.monotonic() - t0 < 0.5
     rig.bench.reset()  # restarts the receive thread
     rig.bench.read(0.05)
+
+
+def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
+    from sequences.steps import BeginPoint, ChannelCriterion, SetPoint, SteadyCriteria, WaitSteady
+    from service.engine.records import MemorySink
+    from service.engine.runner import Runner
+    from service.engine.states import RunState
+
+    rig = shipped_rig
+    criteria = SteadyCriteria(
+        channels=(ChannelCriterion("speed_rpm", max_slope_per_s=0.001, band=0.001),), window_s=0.5
+    )  # never steady: the run is still waiting when the drive falls silent
+    steps = [
+        BeginPoint(
+            index=0,
+            kind="setpoint",
+            label="500 rpm 10 N m",
+            speed_rpm=500.0,
+            torque_nm=10.0,
+            quadrant="motoring",
+        ),
+        SetPoint(
+            speed_rpm=500.0, torque_nm=10.0, speed_ramp_rpm_per_s=5000.0, torque_ramp_nm_per_s=200.0
+        ),
+        WaitSteady(criteria, min_s=0.1, max_s=30.0),
+    ]
+    rig.bench.inject_stale_data(after_s=rig.bench.time_s + 0.4)
+    outcome = Runner(rig.bench, steps, MemorySink(), block_s=0.05).run()
+    assert outcome.state is RunState.ABORTED
+    assert outcome.reason is not None and "stale_data" in outcome.reason
+    assert not rig.bench.commands.enabled and rig.bench.mode is Mode.STOPPED

@@ -668,7 +668,10 @@ class CanBench:
             else:
                 if self._settle_since is None:
                     self._settle_since = now
-                if abs(self._last_speed_rpm) > cfg.stopped_rpm:
+                if self._speed_is_stale(now):
+                    # no speed to judge by: give the dynamometer settle_s, as if it were still
+                    self._still_since = self._settle_since
+                elif abs(self._last_speed_rpm) > cfg.stopped_rpm:
                     self._still_since = None
                 elif self._still_since is None:
                     self._still_since = now
@@ -677,6 +680,11 @@ class CanBench:
                     self._mode = Mode.STOPPED
                     self._stopped_event.set()
                     log.info("%s: safe stop complete; drives disabled", self.name)
+
+    def _speed_is_stale(self, now: float) -> bool:
+        name = self.profile.measurements["speed_rpm"].message.name
+        last = self._last_rx[name]
+        return last is None or now - last > self.profile.rx[name].timeout_s
 
     def _send(self, msg: can.Message) -> None:
         try:
