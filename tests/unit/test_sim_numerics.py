@@ -143,3 +143,26 @@ def test_transport_delay_shifts_the_drive_torque_response() -> None:
         return int(np.flatnonzero(np.abs(sim.advance(0.05).truth["drive_torque_nm"]) > 1e-9)[0])
 
     assert first_move(SimParams(delay_m_s=0.005)) - first_move(SimParams()) == 5
+
+
+@pytest.mark.parametrize(("decoupling", "delays"), [("none", False), ("full", True)])
+def test_block_simulator_agrees_with_the_reference_when_every_limit_is_hit(
+    decoupling: str, delays: bool
+) -> None:
+    p = SimParams(delay_m_s=0.002, delay_d_s=0.001) if delays else SimParams()
+
+    def run(sim: Simulator) -> list[SimBlock]:
+        sim.settle(speed_rpm=500.0, drive_torque_nm=40.0, decoupling=decoupling)
+        sim.set_inputs(speed_cmd_rpm=2000.0, drive_torque_cmd_nm=50.0)  # PI and dyno saturate
+        blocks = [sim.advance(1.5)]
+        sim.set_inputs(speed_cmd_rpm=0.0, drive_torque_cmd_nm=-50.0)
+        blocks.append(sim.advance(1.5))
+        sim.set_inputs(drive_torque_cmd_nm=70.0)  # beyond the drive's 52 N m
+        blocks.append(sim.advance(0.5))
+        return blocks
+
+    fast, ref = run(Simulator(p, noise=False)), run(ReferenceSimulator(p, noise=False))
+    assert fast[2].truth["drive_torque_nm"].max() == pytest.approx(52.0)
+    for bf, br in zip(fast, ref, strict=True):
+        for name in MECH:
+            np.testing.assert_allclose(bf.truth[name], br.truth[name], rtol=0, atol=1e-6)
