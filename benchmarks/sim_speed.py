@@ -18,6 +18,7 @@ is the simulated span over its wall time. Prints real-time factors and ratios.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -90,6 +91,10 @@ def map_profile(sim: Simulator, block_s: float | None) -> float:
     return t
 
 
+def hold_fresh(new: Callable[[], Simulator], block_s: float) -> float:
+    return hold(new(), HOLD_S, block_s)
+
+
 def timed(run: Callable[[], float], repeat: int) -> tuple[float, float]:
     """(simulated seconds, best wall seconds) over ``repeat`` runs."""
     best = float("inf")
@@ -121,7 +126,7 @@ def main() -> None:
     print("(a) one-hour hold at 1500 rpm / 30 N m (ramped to from standstill)")
     hold_rtf = {}
     for block in (60.0, 10.0, 1.0, 0.2):
-        sim_s, wall = timed(lambda b=block: hold(new(), HOLD_S, b), args.repeat)
+        sim_s, wall = timed(functools.partial(hold_fresh, new, block), args.repeat)
         hold_rtf[block] = line(f"block simulator, advance({block:g} s)", sim_s, wall)
     sim_s, wall = timed(lambda: hold(new(ReferenceSimulator), args.ref_hold_s, 10.0), 1)
     ref_rtf = line(f"per-sample reference, first {args.ref_hold_s:g} s", sim_s, wall)
