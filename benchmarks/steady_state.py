@@ -1,21 +1,25 @@
 """Steady-state detection on the simulated bench: detector vs oracle vs a fixed dwell.
 
-Runs ``sequences/library/efficiency_map.yaml`` (105 points) on ``SimulatedBench`` three ways,
+Runs ``sequences/library/efficiency_map.yaml`` (105 points) on ``SimulatedBench`` four ways,
 each from a fresh bench with the same seed:
 
 (a) ``detector``: the engine as shipped (``Runner`` and its ``wait_steady`` handler, which uses
-    ``SteadyDetector(criteria)`` on the measured channels). An oracle fed the same blocks looks
-    over its shoulder: at each decision, were the *true* signals steady (the oracle's window test
-    on ``block.truth``, ``SteadyStatus.window_steady``)? A "no" is a false-steady point.
+    ``SteadyDetector(criteria)`` on the measured channels).
 (b) ``oracle``: the same expanded steps, but every ``wait_steady`` decides with
     ``SteadyDetector(criteria, source="truth")``: the same criteria on the noise-free signals.
 (c) ``fixed``: every ``wait_steady`` replaced by a 20 s ``hold``.
+(d) ``textbook``: for comparison, ``combined`` as it was before the R-test's memory was bounded
+    by the window (the textbook R filters, unbounded memory, and the window test, both required).
 
-All three then measure with the sequence's measuring window. Printed: total bench time (to the
-end of the last measurement), waiting time, the ratios detector/oracle and fixed/detector, the
-largest and mean error of the measured efficiency against ``sim.true_efficiency`` at the
-commanded speed and drive torque and the measured mean winding temperature, and the number of
-false-steady points, for each seed, then the worst over the seeds against the goals of issue 3.
+In (a), (b) and (d) an oracle fed the same blocks looks over the decider's shoulder: at each
+decision, were the *true* signals steady (the oracle's window test on ``block.truth``,
+``SteadyStatus.window_steady``)? A "no" is a false-steady point. All four then measure with the
+sequence's measuring window. Printed: total bench time (to the end of the last measurement),
+waiting time, the ratios detector/oracle and fixed/detector, the largest and mean error of the
+measured efficiency against ``sim.true_efficiency`` at the commanded speed and drive torque and
+the measured mean winding temperature (and the part of it left with the noise taken away, and
+the noise's expected standard deviation), and the number of false-steady points, for each seed,
+then the worst over the seeds against the goals of issue 3.
 
     .venv/bin/python benchmarks/steady_state.py [--seeds 0 1 2] [--fixed-dwell-s 20]
 """
@@ -23,11 +27,12 @@ false-steady points, for each seed, then the worst over the seeds against the go
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from sequences import expand, load_sequence
-from sequences.steps import BeginPoint, Hold, Measure, Step, WaitSteady
+from sequences.steps import BeginPoint, Hold, Measure, SteadyCriteria, Step, WaitSteady
 from service.bench.port import RPM_TO_RAD_S, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink, PointRecord
@@ -78,16 +83,36 @@ class CapturingRunner(Runner):
         self.windows[self._require_point(step).begin.index] = SampleBlock.concat(blocks)
 
 
+Judges = Callable[[SteadyCriteria], list[SteadyDetector]]
+
+
+def oracle_judges(criteria: SteadyCriteria) -> list[SteadyDetector]:
+    """The oracle: the same criteria on the noise-free signals."""
+    return [SteadyDetector(criteria, source="truth")]
+
+
+def textbook_judges(criteria: SteadyCriteria) -> list[SteadyDetector]:
+    """``combined`` as it was before its R-test's memory was bounded by the window: the textbook
+    R filters (``r_test``, unbounded memory) and the window test, both required."""
+    return [
+        SteadyDetector(dataclasses.replace(criteria, method="r_test")),
+        SteadyDetector(dataclasses.replace(criteria, method="slope")),
+    ]
+
+
 class ShadowedRunner(CapturingRunner):
     """The shipped runner; an oracle watches every block of every ``wait_steady``.
 
-    ``_wait_steady`` is the runner's own handler (``super()``); ``_read`` additionally feeds the
-    blocks of the wait to ``SteadyDetector(criteria, source="truth")``. After the decision the
-    oracle's ``window_steady`` says whether the true signals met the criteria at that moment.
+    With ``judges=None`` the decision is the runner's own handler (``super()._wait_steady``);
+    otherwise ``judges(criteria)`` decide, all of them steady, exactly as the handler does it (the
+    first block past ``min_s`` that is steady, or ``max_s``). Either way ``_read`` also feeds the
+    blocks of the wait to ``SteadyDetector(criteria, source="truth")``; after the decision its
+    ``window_steady`` says whether the true signals met the criteria at that moment.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, judges: Judges | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self._judges = judges
         self._shadow: SteadyDetector | None = None
         self.true_steady_at_decision: dict[int, bool] = {}
 
@@ -100,36 +125,34 @@ class ShadowedRunner(CapturingRunner):
     def _wait_steady(self, step: WaitSteady) -> None:
         shadow = self._shadow = SteadyDetector(step.criteria, source="truth")
         try:
-            super()._wait_steady(step)
+            if self._judges is None:
+                super()._wait_steady(step)
+            else:
+                self._judged_wait(step, self._judges(step.criteria))
         finally:
             self._shadow = None
         point = self._require_point(step)
         if point.steady:
             self.true_steady_at_decision[point.begin.index] = shadow.status.window_steady
 
-
-class OracleRunner(CapturingRunner):
-    """Every ``wait_steady`` decided by the oracle (``source="truth"``), as the runner's handler
-    does it otherwise: the first block past ``min_s`` that is steady, or ``max_s``."""
-
-    def _wait_steady(self, step: WaitSteady) -> None:
+    def _judged_wait(self, step: WaitSteady, judges: list[SteadyDetector]) -> None:
         point = self._require_point(step)
-        oracle = SteadyDetector(step.criteria, source="truth")
         t0 = self._bench.time_s
         steady = False
         while True:
-            status = oracle.update(self._read(self._block_s))
+            block = self._read(self._block_s)
+            verdicts = [j.update(block).steady for j in judges]
             elapsed = self._bench.time_s - t0
-            if elapsed >= step.min_s and status.steady:
+            if elapsed >= step.min_s and all(verdicts):
                 steady = True
                 break
             if elapsed >= step.max_s:
                 break
         point.steady = steady
         point.settle_s = self._bench.time_s - point.t_start_s
-        point.evidence.update({"steady": oracle.evidence()})
+        point.evidence.update({"steady": judges[0].evidence()})
         if not steady and step.on_timeout == "fail":
-            raise StepFailed(f"{point.begin.label}: oracle not steady within {step.max_s:g} s")
+            raise StepFailed(f"{point.begin.label}: not steady within {step.max_s:g} s")
 
 
 @dataclass(frozen=True)
@@ -224,16 +247,21 @@ def point_errors(
     return out
 
 
+JUDGES: dict[str, Judges | None] = {
+    "detector": None,  # the runner's own wait_steady handler, as shipped
+    "oracle": oracle_judges,
+    "textbook": textbook_judges,
+}
+
+
 def run(how: str, steps: list[Step], seed: int) -> RunResult:
     bench = SimulatedBench("sim-bench", seed=seed)
     sink = MemorySink()
     runner: CapturingRunner
-    if how == "detector":
-        runner = ShadowedRunner(bench, steps, sink)
-    elif how == "oracle":
-        runner = OracleRunner(bench, steps, sink)
-    else:
+    if how == "fixed":
         runner = CapturingRunner(bench, steps, sink)
+    else:
+        runner = ShadowedRunner(bench, steps, sink, judges=JUDGES[how])
     t0 = time.perf_counter()
     with bench:
         outcome = runner.run()
@@ -311,6 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         res = {
             "detector": run("detector", steps, seed),
             "oracle": run("oracle", steps, seed),
+            "textbook": run("textbook", steps, seed),
             "fixed": run("fixed", fixed_dwell(steps, args.fixed_dwell_s), seed),
         }
         for r in res.values():
@@ -323,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{r.max_pp('noise_sigma_pp'):6.3f} {r.not_steady:>7} {fs:>5}  "
                 f"{w.label} ({w.error_pp / w.noise_sigma_pp:.1f} sigma)"
             )
-        d, o, f = res["detector"], res["oracle"], res["fixed"]
+        d, o, f, tb = res["detector"], res["oracle"], res["fixed"], res["textbook"]
         ratios = {
             "det_over_oracle": d.bench_s / o.bench_s,
             "det_over_oracle_wait": d.wait_s / o.wait_s,
@@ -333,11 +362,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             "not_steady": float(d.not_steady),
         }
         summary.append(ratios)
+        p_exceed = d.p_noise_exceeds(GOAL_EFFICIENCY_ERROR_PP)
         print(
             f"{seed:>4} ratios   detector/oracle {ratios['det_over_oracle']:.3f} (waiting alone "
             f"{ratios['det_over_oracle_wait']:.3f}), fixed/detector {ratios['fixed_over_det']:.2f}"
-            f"; P(noise alone puts a point beyond {GOAL_EFFICIENCY_ERROR_PP:g} pp) "
-            f"{100 * d.p_noise_exceeds(GOAL_EFFICIENCY_ERROR_PP):.2f} %"
+            f", textbook/detector {tb.bench_s / d.bench_s:.3f} (waiting alone "
+            f"{tb.wait_s / d.wait_s:.2f}); P(noise alone puts a point beyond "
+            f"{GOAL_EFFICIENCY_ERROR_PP:g} pp) {100 * p_exceed:.2f} %"
         )
         print()
     checks = [
