@@ -20,8 +20,10 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import os
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -95,21 +97,38 @@ def hold_fresh(new: Callable[[], Simulator], block_s: float) -> float:
     return hold(new(), HOLD_S, block_s)
 
 
-def timed(run: Callable[[], float], repeat: int) -> tuple[float, float]:
-    """(simulated seconds, best wall seconds) over ``repeat`` runs."""
-    best = float("inf")
+class Timing(NamedTuple):
+    sim_s: float  # simulated seconds
+    wall_s: float  # best wall-clock time over the repeats
+    cpu_s: float  # best CPU time of this process over the repeats (one core, load-independent)
+
+
+def timed(run: Callable[[], float], repeat: int) -> Timing:
+    best_wall = best_cpu = float("inf")
     sim_s = 0.0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         sim_s = run()
-        best = min(best, time.perf_counter() - t0)
-    return sim_s, best
+        best_wall = min(best_wall, time.perf_counter() - w0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return Timing(sim_s, best_wall, best_cpu)
 
 
-def line(label: str, sim_s: float, wall_s: float) -> float:
-    rtf = sim_s / wall_s
-    print(f"    {label:<44} {sim_s:7.0f} s in {wall_s:8.3f} s wall = {rtf:9,.0f}x real time")
-    return rtf
+def line(label: str, t: Timing) -> tuple[float, float]:
+    """Print and return the real-time factors (wall, CPU)."""
+    rtf_wall, rtf_cpu = t.sim_s / t.wall_s, t.sim_s / t.cpu_s
+    print(
+        f"    {label:<44} {t.sim_s:6.0f} s in {t.wall_s:7.3f} s wall ({t.cpu_s:7.3f} s CPU)"
+        f" = {rtf_wall:8,.0f}x real time ({rtf_cpu:8,.0f}x on CPU time)"
+    )
+    return rtf_wall, rtf_cpu
+
+
+def ratio(label: str, fast: tuple[float, float], ref: tuple[float, float]) -> None:
+    print(
+        f"    ratio block/reference, {label}: {fast[0] / ref[0]:,.0f}x wall, "
+        f"{fast[1] / ref[1]:,.0f}x CPU"
+    )
 
 
 def main() -> None:
@@ -123,31 +142,31 @@ def main() -> None:
         return cls(p, seed=1, noise=True)
 
     print("simulated test bed, full model at 1 kHz (noise on, decoupling full)")
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print("(a) one-hour hold at 1500 rpm / 30 N m (ramped to from standstill)")
     hold_rtf = {}
     for block in (60.0, 10.0, 1.0, 0.2):
-        sim_s, wall = timed(functools.partial(hold_fresh, new, block), args.repeat)
-        hold_rtf[block] = line(f"block simulator, advance({block:g} s)", sim_s, wall)
-    sim_s, wall = timed(lambda: hold(new(ReferenceSimulator), args.ref_hold_s, 10.0), 1)
-    ref_rtf = line(f"per-sample reference, first {args.ref_hold_s:g} s", sim_s, wall)
-    best = max(hold_rtf.values())
-    print(
-        f"    ratio block/reference: {best / ref_rtf:,.0f}x (best block size), "
-        f"{hold_rtf[0.2] / ref_rtf:,.0f}x at advance(0.2 s)"
-    )
+        t = timed(functools.partial(hold_fresh, new, block), args.repeat)
+        hold_rtf[block] = line(f"block simulator, advance({block:g} s)", t)
+    t = timed(lambda: hold(new(ReferenceSimulator), args.ref_hold_s, 10.0), 1)
+    ref_rtf = line(f"per-sample reference, first {args.ref_hold_s:g} s", t)
+    ratio("advance(10 s)", hold_rtf[10.0], ref_rtf)
+    ratio("advance(0.2 s)", hold_rtf[0.2], ref_rtf)
 
     print(f"(b) 10 x 10 efficiency-map command profile (ramps + {DWELL_S:g} s dwell per point)")
-    sim_s, wall = timed(lambda: map_profile(new(), None), args.repeat)
-    map_seg = line("block simulator, one advance per segment", sim_s, wall)
-    sim_s, wall = timed(lambda: map_profile(new(), 0.2), args.repeat)
-    map_02 = line("block simulator, advance(0.2 s)", sim_s, wall)
-    ref = new(ReferenceSimulator)
-    sim_s, wall = timed(lambda: map_profile(ref, None), 1)
-    ref_rtf = line("per-sample reference, one advance per segment", sim_s, wall)
-    print(
-        f"    ratio block/reference: {map_seg / ref_rtf:,.0f}x per segment, "
-        f"{map_02 / ref_rtf:,.0f}x at advance(0.2 s)"
+    map_seg = line(
+        "block simulator, one advance per segment",
+        timed(lambda: map_profile(new(), None), args.repeat),
     )
+    map_02 = line(
+        "block simulator, advance(0.2 s)", timed(lambda: map_profile(new(), 0.2), args.repeat)
+    )
+    ref = new(ReferenceSimulator)
+    ref_rtf = line(
+        "per-sample reference, one advance per segment", timed(lambda: map_profile(ref, None), 1)
+    )
+    ratio("per segment", map_seg, ref_rtf)
+    ratio("advance(0.2 s)", map_02, ref_rtf)
     fast = new()
     map_profile(fast, None)
     print(
@@ -155,6 +174,7 @@ def main() -> None:
         f"{ref.state['omega']:.9f} rad/s, winding {fast.winding_temp_c:.4f} vs "
         f"{ref.winding_temp_c:.4f} C"
     )
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -30,7 +30,6 @@ from numpy.typing import NDArray
 from scipy.signal import lfilter
 
 from sim import plant
-from sim.losses import copper_loss_w, iron_loss_w
 from sim.noise import SensorNoise
 from sim.params import SimParams
 from sim.plant import MU_C1, N_W, N_X, OMEGA, OMEGA_REF, ONE, T_D, T_F, T_M, X_P21, XI_PI
@@ -454,10 +453,12 @@ class Simulator:
         # heat: thermal steps of thermal_dt_s over the step-mean losses
         m = max(1, round(p.thermal_dt_s / self.dt_s))
         starts = np.arange(0, n, m)
-        p_fe = iron_loss_w(p, omega)
+        tm2 = t_m * t_m
+        abs_omega = np.abs(omega)
+        p_fe = abs_omega * (p.k_e * abs_omega + p.k_h)  # = k_h |omega| + k_e omega^2 (P_fe)
         if n:
             counts = np.diff(np.append(starts, n))
-            tm2_mean = np.add.reduceat(t_m * t_m, starts) / counts
+            tm2_mean = np.add.reduceat(tm2, starts) / counts
             pfe_mean = np.add.reduceat(p_fe, starts) / counts + p.p_0_w
             tw_b, th_b = run_thermal(
                 p, self._tw, self._th, tm2_mean, pfe_mean, counts * self.dt_s, self._th_cache
@@ -469,8 +470,14 @@ class Simulator:
             self._tw, self._th = float(tw_b[-1]), float(th_b[-1])
         else:
             tw = th = np.empty(0)
-        p_cu = copper_loss_w(p, t_m, tw)
-        p_elec = t_m * omega + p_cu + p_fe + p.p_0_w  # = losses.electrical_power_w
+        # P_cu = k_cu (1 + alpha_cu (T_w - 20)) T_M^2, P_elec = T_M omega + P_cu + P_fe + P_0
+        p_cu = p.k_cu * p.alpha_cu * tw
+        p_cu += p.k_cu * (1.0 - 20.0 * p.alpha_cu)
+        p_cu *= tm2
+        p_elec = t_m * omega
+        p_elec += p_cu
+        p_elec += p_fe
+        p_elec += p.p_0_w
         truth = {
             "speed_rpm": omega / RPM_TO_RAD_S,
             "torque_nm": t_sh,
