@@ -8,10 +8,11 @@ of the eigenvectors with the modal responses. Under constant inputs a mode that 
 its fixed point within rounding is not filtered any further, so a settled hold costs next to
 nothing. Modes that cannot be diagonalised (transport-delay registers) use a parallel prefix scan.
 
-After a span is computed, the limits are checked on the whole trajectory (``plant.limit_modes``);
-at the first sample whose active limits differ, the span is cut and the simulation continues from
-that sample in the new mode. This is the same sample-by-sample hybrid system the reference loop
-(``sim.reference``) steps through, so both agree to rounding.
+After a span is computed, the limits are checked on the whole trajectory
+(``plant.first_mode_change``); at the first sample whose active limits differ, the span is
+cut and the simulation continues from that sample in the new mode. This is the same
+sample-by-sample hybrid system the reference loop (``sim.reference``) steps through, so both
+agree to rounding.
 
 Losses and heat follow the mechanics: the thermal network runs on ``thermal_dt_s`` steps on the
 step-mean losses (``sim.thermal``), temperatures are interpolated to the samples.
@@ -406,12 +407,11 @@ class Simulator:
             traj, flat = propagate(self._modal(mode), z, w[:, k : k + span], const)
             accept = span
             if self._enabled and not flat:
-                s_pi, s_m, s_d = plant.limit_modes(
-                    self.params, self._decoupling, traj[:, :span], w[:, k : k + span]
+                change = plant.first_mode_change(
+                    self.params, mode, traj[:, :span], w[:, k : k + span]
                 )
-                bad = np.flatnonzero((s_pi != mode[2]) | (s_m != mode[3]) | (s_d != mode[4]))
-                if bad.size:
-                    accept = int(bad[0])
+                if change >= 0:
+                    accept = change
             if k == 0 and accept == n:  # the whole block in one mode (the common case)
                 out = traj
             else:

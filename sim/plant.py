@@ -210,26 +210,37 @@ def output_rows(p: SimParams) -> dict[str, Array]:
     return {"domega": domega, "t_sh": t_sh}
 
 
-def limit_modes(
-    p: SimParams, decoupling: str, x: Array, w: Array
-) -> tuple[NDArray[np.int8], NDArray[np.int8], NDArray[np.int8]]:
-    """Active limits (s_pi, s_m, s_d) at each sample of states x (>= 5 rows), inputs w (4 rows)."""
+def _outside(v: Array | float, s: int, limit: float) -> NDArray[np.bool_]:
+    """Where v leaves limit state s's region (0: |v| <= limit, 1: v > limit, -1: v < -limit)."""
+    if s == 0:
+        return np.asarray(np.abs(v) > limit)
+    return np.asarray(v <= limit if s > 0 else v >= -limit)
+
+
+def first_mode_change(p: SimParams, mode: Mode, x: Array, w: Array) -> int:
+    """First sample of (x, w) whose active limits differ from ``mode``'s; -1 if none does.
+
+    The signals are computed with ``mode``'s own formulas: up to the first change they are the
+    true ones, which is all that is needed (same decisions as :func:`limit_mode`, per sample).
+    """
+    decoupling, _, s_pi, s_m, s_d = mode
     lim = p.pi_limit_nm
-    u_pi = p.kp * (w[OMEGA_REF] - x[OMEGA]) + p.ki * x[XI_PI]
-    s_pi = (u_pi > lim).astype(np.int8) - (u_pi < -lim).astype(np.int8)
-    mu_c2 = np.where(s_pi == 0, u_pi, s_pi * lim)
-    mu1 = w[MU_C1]
+    u_pi = p.kp * (w[OMEGA_REF] - x[OMEGA])
+    u_pi += p.ki * x[XI_PI]
+    bad = _outside(u_pi, s_pi, lim)
+    mu_c2: Array | float = u_pi if s_pi == 0 else s_pi * lim
+    mu1: Array | float = w[MU_C1]
     if decoupling == "full":
         jm, bm, jdn, bd = p.decoupler_estimates()
         mu1 = mu1 + (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * x[X_P21]
     mu2 = mu_c2 - w[MU_C1] if decoupling in ("p12", "full") else mu_c2
-    s_m = (mu1 > p.t_max_nm).astype(np.int8) - (mu1 < -p.t_max_nm).astype(np.int8)
-    s_d = (mu2 > p.t_max_d_nm).astype(np.int8) - (mu2 < -p.t_max_d_nm).astype(np.int8)
-    return s_pi, s_m, s_d
+    bad = bad | _outside(mu1, s_m, p.t_max_nm) | _outside(mu2, s_d, p.t_max_d_nm)
+    i = int(np.argmax(bad))
+    return i if bad[i] else -1
 
 
 def limit_mode(p: SimParams, decoupling: str, z: Array, w: Array) -> tuple[int, int, int]:
-    """``limit_modes`` for one sample, in plain floats (called once per span)."""
+    """Active limits (s_pi, s_m, s_d) at one sample, in plain floats (called once per span)."""
     lim = p.pi_limit_nm
     u_pi = p.kp * (float(w[OMEGA_REF]) - float(z[OMEGA])) + p.ki * float(z[XI_PI])
     s_pi = 1 if u_pi > lim else -1 if u_pi < -lim else 0
