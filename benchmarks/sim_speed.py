@@ -12,7 +12,7 @@ Both run with the block simulator (``sim.Simulator``) and with the straightforwa
 map profile whole but only the first ``--ref-hold-s`` seconds of the hold; its real-time factor
 is the simulated span over its wall time. Prints real-time factors and ratios.
 
-    .venv/bin/python benchmarks/sim_speed.py [--ref-hold-s 60] [--repeat 3]
+    .venv/bin/python benchmarks/sim_speed.py [--ref-hold-s 60] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def ratio(label: str, fast: tuple[float, float], ref: tuple[float, float]) -> No
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--ref-hold-s", type=float, default=60.0, help="hold span of the reference")
-    ap.add_argument("--repeat", type=int, default=3, help="best of N runs (block simulator)")
+    ap.add_argument("--repeat", type=int, default=5, help="best of N runs (block simulator)")
     args = ap.parse_args()
     p = SimParams()
 
