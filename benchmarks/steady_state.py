@@ -194,6 +194,31 @@ class RunResult:
         return 1.0 - p_ok
 
 
+def what_if(
+    steps: Sequence[Step],
+    *,
+    r_critical: float | None = None,
+    steady_window_s: float | None = None,
+    min_s: float | None = None,
+    measure_window_s: float | None = None,
+) -> list[Step]:
+    """The same steps with some of the sequence's settings overridden (``None``: as shipped)."""
+    out: list[Step] = []
+    for s in steps:
+        if isinstance(s, WaitSteady):
+            c = s.criteria
+            c = dataclasses.replace(
+                c,
+                r_critical=c.r_critical if r_critical is None else r_critical,
+                window_s=c.window_s if steady_window_s is None else steady_window_s,
+            )
+            s = dataclasses.replace(s, criteria=c, min_s=s.min_s if min_s is None else min_s)
+        elif isinstance(s, Measure) and measure_window_s is not None:
+            s = dataclasses.replace(s, window_s=measure_window_s)
+        out.append(s)
+    return out
+
+
 def fixed_dwell(steps: Sequence[Step], dwell_s: float) -> list[Step]:
     """The same steps with every ``wait_steady`` replaced by a ``hold`` of ``dwell_s``."""
     return [Hold(duration_s=dwell_s) if isinstance(s, WaitSteady) else s for s in steps]
@@ -300,10 +325,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--fixed-dwell-s", type=float, default=20.0)
+    what = ap.add_argument_group("what if (override the sequence's settings; default: as shipped)")
+    what.add_argument("--r-critical", type=float)
+    what.add_argument("--steady-window-s", type=float)
+    what.add_argument("--min-s", type=float)
+    what.add_argument("--measure-window-s", type=float)
     args = ap.parse_args(argv)
 
     sequence = load_sequence(SEQUENCE)
-    steps = list(expand(sequence, SimulatedBench("ratings").ratings))
+    steps = what_if(
+        list(expand(sequence, SimulatedBench("ratings").ratings)),
+        r_critical=args.r_critical,
+        steady_window_s=args.steady_window_s,
+        min_s=args.min_s,
+        measure_window_s=args.measure_window_s,
+    )
     n_points = sum(isinstance(s, BeginPoint) for s in steps)
     waits = [s for s in steps if isinstance(s, WaitSteady)]
     measures = [s for s in steps if isinstance(s, Measure)]

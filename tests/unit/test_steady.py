@@ -321,6 +321,18 @@ def test_default_critical_value_rejects_white_noise_rarely() -> None:
     assert float(np.median(r)) == pytest.approx(1.0, abs=0.03)
 
 
+def test_critical_value_on_the_window_of_the_combined_method() -> None:
+    """In ``combined`` mode R is computed afresh over the window's 20 means (1 s of 50 ms
+    means): a noisier estimate than the long-running filters, so a steady channel exceeds 2.0 in
+    about 1.3 % of the updates (documented in docs/steady-state.md), which only delays it."""
+    x = np.random.default_rng(0).standard_normal((100_000, 20))
+    r, _ = r_statistic(x, (0.2, 0.1, 0.1))
+    last = r[:, -1]
+    assert 0.010 < float(np.mean(last > 2.0)) < 0.016
+    assert float(np.percentile(last, 95)) == pytest.approx(1.65, abs=0.04)
+    assert float(np.median(last)) == pytest.approx(1.05, abs=0.03)
+
+
 def test_bin_means_carry_incomplete_bins_across_blocks() -> None:
     t = np.arange(1000) / RATE_HZ
     y = np.vstack((t * 2.0, -t))
