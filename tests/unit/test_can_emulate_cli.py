@@ -10,6 +10,7 @@ import pytest
 
 from service.bench.canbus import open_can_bench
 from service.cli import main
+from tests.unit.can_helpers import Sniffer
 
 
 def test_emulate_command_serves_a_backend(capsys: pytest.CaptureFixture[str]) -> None:
@@ -26,9 +27,11 @@ def test_emulate_command_serves_a_backend(capsys: pytest.CaptureFixture[str]) ->
         "--every",
         "0.4",
     ]
+    sniffer = Sniffer(channel)
     cli = threading.Thread(target=lambda: rc.append(main(argv)))
     cli.start()
     try:
+        sniffer.wait_frames(0x401, 1, timeout_s=10.0)  # the emulator is up: TQS_DATA arrives
         with open_can_bench("labx-inverter-b", channel=channel, emulate=False) as bench:
             bench.set_commands(speed_rpm=400.0, speed_ramp_rpm_per_s=8000.0, enabled=True)
             bench.read(0.5)
@@ -36,6 +39,7 @@ def test_emulate_command_serves_a_backend(capsys: pytest.CaptureFixture[str]) ->
             assert np.mean(blk["speed_rpm"]) == pytest.approx(400.0, abs=10.0)
     finally:
         cli.join(timeout=5.0)
+        sniffer.close()
     assert rc == [0]
     out = capsys.readouterr().out
     assert "emulating labx-inverter-b on virtual:" in out and "cmd_frames=" in out

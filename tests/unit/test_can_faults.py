@@ -137,7 +137,7 @@ def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: 
     fault = rig.read_until_fault()
     assert isinstance(fault, StaleData) and "DB_DRIVE_STAT" in str(fault)
     rig.bench.safe_stop()
-    assert rig.bench.mode is Mode.STOPPED
+    assert rig.bench.mode is Mode.STOPPED, (rig.bench.fault, rig.bench.stats)
     rig.sniffer.wait_frames(DYNO_CMD, 2)  # frames sent after the stop completed
     t_last = rig.sniffer.of(DRIVE_STAT)[-1][0]
     after = rig.torques(since=t_last)

@@ -206,6 +206,7 @@ class CanBench:
         self._t_read_s = 0.0
         self._last_sample: dict[str, float] = {}
         self._tx_heartbeat = self._t_open
+        self._rx_heartbeat = self._t_open
         self._listener = _Listener(self)
         self._notifier = can.Notifier(bus, [self._listener], timeout=0.1)
         self._tx_thread = self._start_tx()
@@ -518,8 +519,11 @@ class CanBench:
             return
         min_period = min(s.period_s for s in self.profile.tx.values())
         stall_s = max(TX_STALL_PERIODS * min_period, TX_STALL_MIN_S)
-        age = time.monotonic() - self._tx_heartbeat
-        if not self._tx_thread.is_alive() or age > stall_s + max(excused_s, 0.0):
+        now = time.monotonic()
+        age = now - self._tx_heartbeat
+        # the whole process stalled (the receive thread did not run either): not the loop's fault
+        others_ran = now - self._rx_heartbeat < stall_s / 2
+        if not self._tx_thread.is_alive() or (age > stall_s + max(excused_s, 0.0) and others_ran):
             self._latch(
                 BenchFault(
                     "transmit_stall",
@@ -717,6 +721,7 @@ class CanBench:
 
     def _on_frame(self, msg: can.Message) -> None:
         now = time.monotonic()
+        self._rx_heartbeat = now
         raw = self._raw_log
         if raw is not None:
             raw.write(msg)

@@ -50,3 +50,4 @@ safe_stop:
 
 emulator:
   command_timeout_s: 0.1
+  tick_s: 0.002                    # simulator steps of 2 ms between frame checks
