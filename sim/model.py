@@ -40,6 +40,7 @@ from sim.thermal import run_thermal
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 _MAX_WINDOW = 1 << 16
+_SCAN_MAX = 512  # spans up to this length use the prefix scan instead of the modal filters
 _CHUNK = 65_536  # samples computed at once by advance() (longer spans are split)
 
 
@@ -142,6 +143,24 @@ def _mode_response(
     return y
 
 
+def _at_fixed_point(m: _Modal, z0: Array, w0: Array, tol: float) -> bool:
+    """Every mode within rounding of its fixed point under the constant input w0."""
+    for lam, y0, q, vnorm in (
+        (m.lam_r, m.vinv_r @ z0, m.vinv_g_r @ w0, m.vnorm_r),
+        (m.lam_c, m.vinv_c @ z0, m.vinv_g_c @ w0, m.vnorm_c),
+    ):
+        if not len(lam):
+            continue
+        den = 1.0 - lam
+        moving = np.abs(den) <= 1e-300  # an integrator: at rest only without input
+        if np.any(moving & (np.abs(q) > 0)):
+            return False
+        yss = np.where(moving, y0, q / np.where(moving, 1.0, den))
+        if np.any(np.abs(y0 - yss) * np.asarray(vnorm) >= tol * 0.5):
+            return False
+    return True
+
+
 def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Array, bool]:
     """States z[0..n] (columns) from z0 under inputs w[:, 0..n-1] in one mode.
 
@@ -149,9 +168,13 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     is below rounding level are then not filtered. Returns (states, whether they are constant).
     """
     n = w.shape[1]
-    if not m.diagonal:
-        return scan(m.f, m.g, z0, w), False
     tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
+    if const and m.diagonal and _at_fixed_point(m, z0, w[:, 0], tol):
+        full = np.empty((z0.shape[0], n + 1))
+        full[:] = z0[:, None]
+        return full, True
+    if n <= _SCAN_MAX or not m.diagonal:  # short spans: the scan has less overhead
+        return scan(m.f, m.g, z0, w), False
     wq = w[:, :1] if const else w
     base = np.zeros(z0.shape[0])  # modes that stay at their fixed point
     rows: list[NDArray[Any]] = []  # modal responses still moving ...
