@@ -22,6 +22,7 @@ Goals (issue 5): p99 period error < 0.5 ms at 5 ms; decode >= 20,000 frames/s; n
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import tempfile
 import threading
@@ -39,6 +40,17 @@ from service.bench.canbus.profile import PROFILES_DIR, load_profile
 from service.bench.canbus.realtime import promote_current_thread
 
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+#: garbage-collection pauses (ms) seen during the runs: they hold every thread
+GC_PAUSES_MS: list[float] = []
+_gc_start = [0.0]
+
+
+def _gc_probe(phase: str, info: dict[str, int]) -> None:
+    if phase == "start":
+        _gc_start[0] = time.perf_counter()
+    else:
+        GC_PAUSES_MS.append((time.perf_counter() - _gc_start[0]) * 1e3)
 
 
 def thread_cpu_s(native_id: int | None) -> float:
@@ -89,6 +101,8 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
             "emulator": emulator._thread.native_id if emulator and emulator._thread else None,
         }
         cpu0 = {k: thread_cpu_s(v) for k, v in threads.items()}
+        GC_PAUSES_MS.clear()
+        gc.callbacks.append(_gc_probe)
         proc0, wall0 = time.process_time(), time.monotonic()
         t_end = wall0 + seconds
         faults = 0
@@ -103,6 +117,8 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
         cpu = {k: (thread_cpu_s(v) - cpu0[k]) / wall * 100 for k, v in threads.items()}
         proc = (time.process_time() - proc0) / wall * 100
         overruns = bench.stats["tx_overruns"]
+        stalls = bench.stats["process_stalls"]
+        gc.callbacks.remove(_gc_probe)
     finally:
         bench.close()
         stop.set()
@@ -115,7 +131,12 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
         "p50_ms": float(np.percentile(err_ms, 50)),
         "p99_ms": float(np.percentile(err_ms, 99)),
         "max_ms": float(err_ms.max()),
+        "max_at_s": float(ts[int(np.argmax(err_ms))] - ts[0]),
+        "span_s": float(ts[-1] - ts[0]),
         "overruns": float(overruns),
+        "process_stalls": float(stalls),
+        "gc_pauses": float(len(GC_PAUSES_MS)),
+        "gc_max_ms": max(GC_PAUSES_MS, default=0.0),
         "faults": float(faults),
         "cpu_process_pct": proc,
         **{f"cpu_{k}_pct": v for k, v in cpu.items()},
@@ -249,8 +270,13 @@ def main() -> None:
             print(
                 f"command period {period * 1e3:.0f} ms over {args.jitter_s:.0f} s "
                 f"({r['frames']:.0f} frames): period error p50 {r['p50_ms']:.3f} ms, "
-                f"p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms; overruns "
+                f"p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms (at {r['max_at_s']:.2f} s of "
+                f"{r['span_s']:.2f} s); overruns "
                 f"{r['overruns']:.0f}; faults {r['faults']:.0f}"
+            )
+            print(
+                f"  process stalls > 10 ms seen by the transmit loop: {r['process_stalls']:.0f}; "
+                f"garbage collections {r['gc_pauses']:.0f}, longest {r['gc_max_ms']:.1f} ms"
             )
             print(
                 f"  CPU (% of one core): process {r['cpu_process_pct']:.1f} (backend + "
