@@ -30,6 +30,7 @@ __all__ = [
     "ProfileError",
     "builtin_profile",
     "load_profile",
+    "open_bench",
     "open_can_bench",
     "tune_for_realtime",
 ]
@@ -96,6 +97,10 @@ def open_can_bench(
         raise
     bench.emulator = emulator
     return bench
+
+
+#: the name ``service.composition`` looks up
+open_bench = open_can_bench
 
 
 def tune_for_realtime() -> None:
