@@ -29,7 +29,9 @@ Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per cha
     leaves the window. A point is steady when every channel is.
 
 Work per block is whole-array numpy/scipy: the three filters run through
-``scipy.signal.lfilter`` with their state carried across blocks, over all channels at once.
+``scipy.signal.lfilter`` over all channels at once, with their state carried across blocks
+(``r_test``: the textbook statistic, whose memory of a transient decays as ``(1 - l2)^n``) or
+over the window's means afresh (``combined``: 20 means by default).
 See ``docs/steady-state.md`` for the defaults and the critical value.
 """
 
@@ -372,6 +374,9 @@ class SteadyDetector:
     for the true signal plus the measured noise (``block.channels - block.truth``, as variance of
     the ``r_sample_s`` means): ``R = (2 - l1)(v2_true + w2 2 s2 / (2 - l1)) / (d2_true + w3 2 s2)``
     with ``w2, w3`` the filters' start-up weights.
+
+    ``method="combined"`` runs the R filters over the moving window's means only (see the module
+    doc); ``method="r_test"`` keeps the textbook filters, carried from block to block.
     """
 
     def __init__(self, criteria: SteadyCriteria, *, source: Source = "channels") -> None:
