@@ -143,20 +143,24 @@ def _mode_response(
     return y
 
 
-def _at_fixed_point(m: _Modal, z0: Array, w0: Array, tol: float) -> bool:
-    """Every mode within rounding of its fixed point under the constant input w0."""
+def _at_fixed_point(m: _Modal, z0: Array, w0: Array, n: int, tol: float) -> bool:
+    """Every mode stays within rounding of where it is for n samples of the constant input w0."""
     for lam, y0, q, vnorm in (
         (m.lam_r, m.vinv_r @ z0, m.vinv_g_r @ w0, m.vnorm_r),
         (m.lam_c, m.vinv_c @ z0, m.vinv_g_c @ w0, m.vnorm_c),
     ):
         if not len(lam):
             continue
+        scale = np.asarray(vnorm)
         den = 1.0 - lam
-        moving = np.abs(den) <= 1e-300  # an integrator: at rest only without input
-        if np.any(moving & (np.abs(q) > 0)):
+        held = np.abs(den) <= 1e-12  # a held state (integrator): at rest only without input
+        if np.any(held & (n * np.abs(q) * scale >= 0.5 * tol)):
             return False
-        yss = np.where(moving, y0, q / np.where(moving, 1.0, den))
-        if np.any(np.abs(y0 - yss) * np.asarray(vnorm) >= tol * 0.5):
+        yss = np.where(held, y0, q / np.where(held, 1.0, den))
+        # rounding level: of the states (tol) or of the modal coordinates themselves (the
+        # eigenvector basis has its own rounding, ~cond(V) eps)
+        limit = np.maximum(0.5 * tol / scale, 1e-12 * np.maximum(np.abs(y0), np.abs(yss)))
+        if np.any(np.abs(y0 - yss) >= limit):
             return False
     return True
 
@@ -169,7 +173,7 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     """
     n = w.shape[1]
     tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
-    if const and m.diagonal and _at_fixed_point(m, z0, w[:, 0], tol):
+    if const and m.diagonal and _at_fixed_point(m, z0, w[:, 0], n, tol):
         full = np.empty((z0.shape[0], n + 1))
         full[:] = z0[:, None]
         return full, True
@@ -264,6 +268,7 @@ class Simulator:
         self._z = np.zeros(N_X + n_m + n_d)
         self._k = 0  # samples since start
         self._window = 256  # span tried at once in one limit mode (adapts to mode switches)
+        self._at_rest: tuple[plant.Mode, bytes, bytes] | None = None  # last fixed point found
         self._modals: dict[plant.Mode, _Modal] = {}
         self._th_cache: dict[float, tuple[float, ...]] = {}
         rows = plant.output_rows(self.params)
@@ -342,6 +347,8 @@ class Simulator:
                 raise ValueError(
                     f"decoupling = {decoupling!r} is invalid: must be none, p12 or full"
                 )
+            if decoupling == "full" and self._decoupling != "full":
+                self._start_p21()
             self._decoupling = decoupling
         if drive_torque_cmd_nm is not None:
             self._torque_target = float(drive_torque_cmd_nm)
@@ -361,6 +368,13 @@ class Simulator:
             self._torque_now = self._torque_target
         if not math.isfinite(self._speed_ramp):
             self._speed_now = self._speed_target
+
+    def _start_p21(self) -> None:
+        """Bumpless start of P21's lead-lag: its state at the steady state of the PI output."""
+        p = self.params
+        u_pi = p.kp * (self._speed_now - self._z[OMEGA]) + p.ki * self._z[XI_PI]
+        mu_c2 = max(-p.pi_limit_nm, min(p.pi_limit_nm, u_pi)) if self._enabled else 0.0
+        self._z[X_P21] = mu_c2 / p.decoupler_estimates()[3]
 
     def settle(
         self, speed_rpm: float, drive_torque_nm: float, decoupling: str | None = None
@@ -427,7 +441,12 @@ class Simulator:
         while k < n:
             mode = self._mode_at(z, w[:, k])
             span = min(n - k, window)
-            traj, flat = propagate(self._modal(mode), z, w[:, k : k + span], const)
+            key = (mode, w[:, k].tobytes(), z.tobytes()) if const else None
+            if key is not None and key == self._at_rest:  # still at the same fixed point
+                traj, flat = np.repeat(z[:, None], span + 1, axis=1), True
+            else:
+                traj, flat = propagate(self._modal(mode), z, w[:, k : k + span], const)
+                self._at_rest = key if flat else None
             accept = span
             if self._enabled and not flat:
                 change = plant.first_mode_change(
@@ -479,7 +498,21 @@ class Simulator:
         tm2 = t_m * t_m
         abs_omega = np.abs(omega)
         p_fe = abs_omega * (p.k_e * abs_omega + p.k_h)  # = k_h |omega| + k_e omega^2 (P_fe)
-        if n:
+        if 0 < n <= m:  # one thermal step (the usual engine block): no bookkeeping arrays
+            tw_b, th_b = run_thermal(
+                p,
+                self._tw,
+                self._th,
+                np.array([tm2.mean()]),
+                np.array([p_fe.mean() + p.p_0_w]),
+                np.array([n * self.dt_s]),
+                self._th_cache,
+            )
+            frac = np.arange(1, n + 1, dtype=float) / n
+            tw = tw_b[0] + (tw_b[1] - tw_b[0]) * frac
+            th = th_b[0] + (th_b[1] - th_b[0]) * frac
+            self._tw, self._th = float(tw_b[1]), float(th_b[1])
+        elif n:
             counts = np.diff(np.append(starts, n))
             tm2_mean = np.add.reduceat(tm2, starts) / counts
             pfe_mean = np.add.reduceat(p_fe, starts) / counts + p.p_0_w

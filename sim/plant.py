@@ -26,7 +26,7 @@ Dynamics::
     tau_d dt_d/dt = sat(mu2, t_max_d) - t_d
     dxi/dt        = e                                    (PI linear)
                   = e + (mu_c2 - u_pi)/(ki*t_aw)         (PI saturated: back-calculation)
-    J_DN dx_p21/dt = mu_c2 - B_D x_p21
+    J_DN dx_p21/dt = mu_c2 - B_D x_p21                   (full only; held in none/p12)
     T_sh = T_M - J_M domega/dt - B_M omega               eq. (1)/(4), the transducer's T''
 
 A *mode* fixes which limits are active: (decoupling, enabled, s_pi, s_m, s_d) with s = -1, 0, +1.
@@ -148,11 +148,13 @@ def continuous(p: SimParams, mode: Mode, n_m: int, n_d: int) -> tuple[Array, Arr
             dxi = dxi + (mu_c2 - sig_lin.u_pi) / (p.ki * p.t_aw_s)
         a[XI_PI] = dxi[:N_X]
         b[XI_PI, :N_W] = dxi[N_X:]
-    # P21's lead-lag state: J_DN dx/dt = mu_c2 - B_D x (decoupler's estimates)
-    _, _, jdn, bd = p.decoupler_estimates()
-    a[X_P21] += mu_c2[:N_X] / jdn
-    a[X_P21, X_P21] -= bd / jdn
-    b[X_P21, :N_W] += mu_c2[N_X:] / jdn
+    # P21's lead-lag state: J_DN dx/dt = mu_c2 - B_D x (decoupler's estimates), integrated only
+    # while full decoupling uses it (held otherwise; the simulator restarts it bumplessly)
+    if decoupling == "full":
+        _, _, jdn, bd = p.decoupler_estimates()
+        a[X_P21] += mu_c2[:N_X] / jdn
+        a[X_P21, X_P21] -= bd / jdn
+        b[X_P21, :N_W] += mu_c2[N_X:] / jdn
     return a, b, r_m, r_d
 
 

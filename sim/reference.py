@@ -77,7 +77,8 @@ def derivatives(
     if enabled:
         e = omega_ref - x[_OMEGA]
         dx[_XI] = e if s_pi == 0 else e + (mu_c2 - u_pi) / (p.ki * p.t_aw_s)  # back-calculation
-    dx[_XP] = (mu_c2 - bd * x[_XP]) / jdn  # J_DN dx/dt = mu_c2 - B_D x
+    if decoupling == "full":  # the lead-lag runs only while it is used
+        dx[_XP] = (mu_c2 - bd * x[_XP]) / jdn  # J_DN dx/dt = mu_c2 - B_D x
     return dx
 
 

@@ -199,3 +199,17 @@ def test_step_metrics_measure_peak_to_peak_and_regulation_time() -> None:
     outside = t[(t >= 0.2) & (np.abs(y) > 0.01)]
     assert m.regulation_time_s == pytest.approx(outside[-1] + 0.001 - 0.2)
     assert step_metrics(t, y + 1.0, 0.2, reference=0.0).regulation_time_s == float("inf")
+
+
+def test_switching_to_full_decoupling_mid_run_is_bumpless() -> None:
+    sim = Simulator(SimParams(), noise=False)
+    sim.settle(speed_rpm=1000.0, drive_torque_nm=10.0, decoupling="p12")
+    before = sim.advance(1.0).truth
+    sim.set_inputs(decoupling="full")
+    after = sim.advance(30.0).truth
+    # P21 starts at the steady state of the PI output: the drive command moves by
+    # P21(0)*mu_c2 = (B_M/B_D)*(B_M + B_D)*omega = 0.5 N m only, the speed by < 1 rpm
+    assert np.max(np.abs(after["speed_rpm"] - 1000.0)) < 1.0
+    assert abs(after["drive_torque_nm"][0] - before["drive_torque_nm"][-1]) < 0.7
+    ss = steady_state(sim.params, 1000.0, 10.0, "full", winding_temp_c=sim.winding_temp_c)
+    assert after["torque_nm"][-1] == pytest.approx(ss.t_sh_nm, abs=1e-3)
