@@ -206,7 +206,7 @@ def test_switching_to_full_decoupling_mid_run_is_bumpless() -> None:
     sim.settle(speed_rpm=1000.0, drive_torque_nm=10.0, decoupling="p12")
     before = sim.advance(1.0).truth
     sim.set_inputs(decoupling="full")
-    after = sim.advance(30.0).truth
+    after = sim.advance(100.0).truth  # P21 has a slow pole, J_DN/B_D = 11 s
     # P21 starts at the steady state of the PI output: the drive command moves by
     # P21(0)*mu_c2 = (B_M/B_D)*(B_M + B_D)*omega = 0.5 N m only, the speed by < 1 rpm
     assert np.max(np.abs(after["speed_rpm"] - 1000.0)) < 1.0
