@@ -12,7 +12,7 @@ import asyncio
 import logging
 import math
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +57,13 @@ class Broker:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._subs: dict[int, list[Subscription]] = {}
+        self._listeners: list[Callable[[Message], None]] = []
+
+    def add_listener(self, listener: Callable[[Message], None]) -> None:
+        """Call ``listener(message)`` for every message, in the publishing thread (keep it
+        short and non-blocking)."""
+        with self._lock:
+            self._listeners.append(listener)
 
     def subscribe(self, run_id: int) -> Subscription:
         """Call from the event loop that will read the subscription."""
@@ -78,6 +85,12 @@ class Broker:
         message = Message(run_id, type_, data)
         with self._lock:
             subs = list(self._subs.get(run_id, ()))
+            listeners = list(self._listeners)
+        for listener in listeners:
+            try:
+                listener(message)
+            except Exception:
+                log.exception("broker listener failed on %s for run %s", type_, run_id)
         for sub in subs:
             try:
                 sub.loop.call_soon_threadsafe(sub.offer, message)

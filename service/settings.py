@@ -47,6 +47,12 @@ class Settings(BaseSettings):
         description="how often an idle worker looks for queued runs in the database (it is "
         "also woken at once when this process queues a run)",
     )
+    token_cache_s: float = Field(
+        default=5.0,
+        ge=0,
+        description="a verified API token is remembered this long (a revoked one stops working "
+        "within it); 0: look every request up",
+    )
     start_workers: bool = Field(
         default=True, description="run one worker thread per bench inside the API process"
     )

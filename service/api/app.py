@@ -22,6 +22,8 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
+from service.api.auth import TokenCache
+from service.api.cache import PointsCache
 from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
 from service.composition import BenchSlot, build_benches
 from service.live import Broker
@@ -62,6 +64,8 @@ class Services:
     repo: Repository
     broker: Broker
     benches: dict[str, BenchSlot]
+    points: PointsCache
+    tokens: TokenCache
     workers: dict[str, Worker] = field(default_factory=dict)
     version: str = "unknown"
 
@@ -103,7 +107,16 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
         repo = Repository(sessions)
     slots = build_benches(settings)
     broker = Broker()
-    services = Services(settings, repo, broker, {s.id: s for s in slots}, version=_version())
+    services = Services(
+        settings,
+        repo,
+        broker,
+        {s.id: s for s in slots},
+        PointsCache(repo),
+        TokenCache(settings.token_cache_s),
+        version=_version(),
+    )
+    broker.add_listener(services.points.on_message)
     for slot in slots:
         repo.upsert_bench(slot.id, slot.kind, slot.snapshot)
         services.workers[slot.id] = Worker(slot, repo, broker, poll_s=settings.worker_poll_s)

@@ -3,18 +3,24 @@
 ``viewer`` reads, ``operator`` also starts, pauses, resumes, aborts and stops runs, ``admin``
 also manages tokens. A missing or unknown token is 401 (with ``WWW-Authenticate: Bearer``), a
 known token with too small a role is 403. Only the token's hash is stored; the repository
-verifies it.
+verifies it, and a verified token is remembered for a few seconds (``TokenCache``).
 """
 
 from __future__ import annotations
 
 import logging
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
+
+from service.store.tokens import hash_secret
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +57,38 @@ def _unauthorized(message: str) -> HTTPException:
     )
 
 
-def authenticate(
+class TokenCache:
+    """Recently verified tokens, by the SHA-256 of the secret, for ``ttl_s`` seconds.
+
+    Saves a database lookup per request for a client that polls. A revoked token stops working
+    within ``ttl_s``; an unknown token is never cached (each attempt is looked up).
+    """
+
+    def __init__(self, ttl_s: float = 5.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self._ttl_s = ttl_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._known: dict[str, tuple[Principal, float]] = {}
+
+    def get(self, secret: str) -> Principal | None:
+        key = hash_secret(secret)
+        with self._lock:
+            hit = self._known.get(key)
+            if hit is None:
+                return None
+            if hit[1] <= self._clock():
+                del self._known[key]
+                return None
+            return hit[0]
+
+    def put(self, secret: str, principal: Principal) -> None:
+        with self._lock:
+            if len(self._known) > 10_000:  # bounded: drop everything rather than grow
+                self._known.clear()
+            self._known[hash_secret(secret)] = (principal, self._clock() + self._ttl_s)
+
+
+async def authenticate(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
 ) -> Principal:
@@ -61,11 +98,17 @@ def authenticate(
             "missing bearer token: send 'Authorization: Bearer <token>' (create one with "
             "'drivebench token create --role viewer')"
         )
-    repo = request.app.state.services.repo
-    found = repo.verify_token(credentials.credentials)
+    services = request.app.state.services
+    secret = credentials.credentials
+    cached = services.tokens.get(secret)
+    if cached is not None:
+        return cached
+    found = await run_in_threadpool(services.repo.verify_token, secret)
     if found is None:
         raise _unauthorized("unknown or revoked API token")
-    return Principal(token_id=found.id, name=found.name, role=Role[found.role])
+    principal = Principal(token_id=found.id, name=found.name, role=Role[found.role])
+    services.tokens.put(secret, principal)
+    return principal
 
 
 def _audit_refusal(request: Request, principal: Principal, role: Role) -> None:
@@ -87,12 +130,12 @@ def _audit_refusal(request: Request, principal: Principal, role: Role) -> None:
 def require(role: Role) -> Any:
     """A dependency that lets through callers with at least ``role`` (403 otherwise)."""
 
-    def check(
+    async def check(
         request: Request, principal: Annotated[Principal, Depends(authenticate)]
     ) -> Principal:
         if principal.role < role:
             if role >= Role.operator:  # refused attempts to act are audited
-                _audit_refusal(request, principal, role)
+                await run_in_threadpool(_audit_refusal, request, principal, role)
             raise HTTPException(
                 status_code=status.HTTP_403_FORBIDDEN,
                 detail=f"token {principal.name!r} has role {principal.role.name}; this needs "

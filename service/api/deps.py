@@ -11,13 +11,14 @@ from service.api.auth import Admin, Caller, Operator, Principal, Viewer
 from service.store import Repository
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
     services: Services = request.app.state.services
     return services
 
 
-def get_repo(request: Request) -> Repository:
-    return get_services(request).repo
+async def get_repo(request: Request) -> Repository:
+    services: Services = request.app.state.services
+    return services.repo
 
 
 ServicesDep = Annotated[Services, Depends(get_services)]

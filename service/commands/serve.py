@@ -8,6 +8,7 @@ process owns its benches, so ``--reload`` and ``--workers`` > 1 are refused.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 from typing import Any
@@ -15,6 +16,7 @@ from typing import Any
 EXIT_USAGE = 2
 EXIT_DATABASE = 3
 EXIT_BENCH = 4
+SWITCH_INTERVAL_S = 0.0005
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -129,13 +131,19 @@ def run(args: argparse.Namespace) -> int:
 
     bench_ids = list(app.state.services.benches)
     for row in recover_interrupted(repo, bench_ids):
-        print(f"run {row.id} on {row.bench_id} was interrupted; resume it with "
-              f"POST /runs/{row.id}/resume", file=sys.stderr)
+        print(
+            f"run {row.id} on {row.bench_id} was interrupted; resume it with "
+            f"POST /runs/{row.id}/resume",
+            file=sys.stderr,
+        )
 
     url_db = safe_url(settings.database_url)
     print(f"drivebench: database {url_db} (revision {revision})", file=sys.stderr)
-    print(f"drivebench: benches {', '.join(bench_ids)}"
-          + (f", pace {settings.pace:g} x real time" if settings.pace else ""), file=sys.stderr)
+    print(
+        f"drivebench: benches {', '.join(bench_ids)}"
+        + (f", pace {settings.pace:g} x real time" if settings.pace else ""),
+        file=sys.stderr,
+    )
     print(f"drivebench: API docs at http://{settings.host}:{settings.port}/docs", file=sys.stderr)
     if repo.count_tokens() == 0:
         print("drivebench: no API token yet; create the first one with", file=sys.stderr)
@@ -144,6 +152,12 @@ def run(args: argparse.Namespace) -> int:
     db_opt = "" if args.database_url is None else f" --database-url '{url_db}'"
     print(f"    drivebench token create --role operator --name you{db_opt}", file=sys.stderr)
 
+    # the worker threads compute (simulator, steady-state tests) while the event loop serves:
+    # hand the GIL over every 0.5 ms instead of 5 ms so requests do not queue behind a block
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    # everything built so far lives as long as the process: keep it out of the collector's scans
+    gc.collect()
+    gc.freeze()
     config = uvicorn.Config(
         app,
         host=settings.host,

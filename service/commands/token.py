@@ -12,16 +12,22 @@ EXIT_DATABASE = 3
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "token", help="create, list or revoke API tokens",
+        "token",
+        help="create, list or revoke API tokens",
         description="API tokens for the HTTP service. The secret is printed once, never stored.",
     )
-    p.add_argument("--database-url", help="SQLAlchemy URL (default: DRIVEBENCH_DATABASE_URL or "
-                   "sqlite:///drivebench.db)")
+    p.add_argument(
+        "--database-url",
+        help="SQLAlchemy URL (default: DRIVEBENCH_DATABASE_URL or sqlite:///drivebench.db)",
+    )
     actions = p.add_subparsers(dest="token_action", metavar="ACTION", required=True)
     create = actions.add_parser("create", help="create a token and print it once")
-    create.add_argument("--role", required=True, choices=("viewer", "operator", "admin"),
-                        help="viewer: read; operator: also start/pause/resume/abort/stop; "
-                        "admin: also tokens")
+    create.add_argument(
+        "--role",
+        required=True,
+        choices=("viewer", "operator", "admin"),
+        help="viewer: read; operator: also start/pause/resume/abort/stop; admin: also tokens",
+    )
     create.add_argument("--name", help="a unique name for the token (default: role-random)")
     actions.add_parser("list", help="list tokens (names and roles, never secrets)")
     revoke = actions.add_parser("revoke", help="revoke a token by name")
@@ -61,8 +67,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"drivebench token: {exc}", file=sys.stderr)
             return 2
         print(secret)
-        print(f"token {row.name!r} (role {row.role}) created; it is shown only this once. "
-              f"Send it as 'Authorization: Bearer <token>'.", file=sys.stderr)
+        print(
+            f"token {row.name!r} (role {row.role}) created; it is shown only this once. "
+            f"Send it as 'Authorization: Bearer <token>'.",
+            file=sys.stderr,
+        )
         return 0
     if args.token_action == "list":
         for t in repo.list_tokens():

@@ -372,9 +372,10 @@ def stop_run(
     response_model=list[PointPublic],
     responses={200: example_response([EXAMPLE_POINT]), **error_responses(401, 403, 404, 422)},
 )
-def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> list[PointPublic]:
+def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
     services.repo.get_run(run_id)
-    return [PointPublic.model_validate(p) for p in services.repo.list_points(run_id)]
+    # points never change once committed: serialised once, then only new ones are read
+    return Response(services.points.points_json(run_id), media_type="application/json")
 
 
 @router.get(
