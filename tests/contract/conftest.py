@@ -21,7 +21,20 @@ def _sim() -> Bench:
     return SimulatedBench("sim-contract", seed=1)
 
 
-ADAPTERS: dict[str, BenchFactory] = {"sim": _sim}
+def _can(profile: str) -> BenchFactory:
+    def factory() -> Bench:
+        from service.bench.canbus import open_can_bench
+
+        return open_can_bench(profile, interface="virtual", emulate=True, seed=1)
+
+    return factory
+
+
+ADAPTERS: dict[str, BenchFactory] = {
+    "sim": _sim,
+    "can-default": _can("drivebench-default"),
+    "can-labx": _can("labx-inverter-b"),
+}
 
 
 @pytest.fixture(params=sorted(ADAPTERS))

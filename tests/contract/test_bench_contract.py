@@ -53,7 +53,7 @@ def test_follows_speed_and_torque_commands(bench: Bench) -> None:
     blk = bench.read(0.5)
     assert blk["speed_rpm"].mean() == pytest.approx(600.0, abs=3.0)
     assert blk["speed_cmd_rpm"][-1] == pytest.approx(600.0)
-    assert blk["drive_torque_cmd_nm"][-1] == pytest.approx(10.0)
+    assert blk["drive_torque_cmd_nm"][-1] == pytest.approx(10.0, abs=0.05)  # as encoded
     # shaft torque at steady speed: T_M - B_M * omega (eq. 1 with domega/dt = 0)
     assert blk["torque_nm"].mean() == pytest.approx(10.0, abs=0.3)
     p_mech = float(np.mean(blk["torque_nm"] * blk["speed_rpm"] * RPM_TO_RAD_S))
