@@ -51,8 +51,10 @@ def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
         probe.close()
 
 
-def _can_slot(profile_path: str, emulate: bool, taken: set[str]) -> BenchSlot:
-    path = Path(profile_path)
+def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSlot:
+    """A CAN bench from a profile file (or the name of a shipped profile). With ``emulate`` it
+    talks to the in-process emulator on a virtual bus, else to ``can_interface``/``can_channel``.
+    """
     try:
         canbus: Any = importlib.import_module("service.bench.canbus")
         opener = canbus.open_bench
@@ -61,21 +63,26 @@ def _can_slot(profile_path: str, emulate: bool, taken: set[str]) -> BenchSlot:
             f"bench {profile_path!r}: the CAN adapter (service.bench.canbus.open_bench) is not "
             f"available in this build ({exc})"
         ) from exc
+    path = Path(profile_path)
     if not path.exists():
-        builtin = getattr(canbus, "builtin_profile", None)
-        if builtin is not None:
-            try:
-                path = Path(builtin(profile_path))
-            except Exception as exc:
-                raise CompositionError(
-                    f"bench {profile_path!r}: no such profile file (and no built-in profile of "
-                    "that name)"
-                ) from exc
-        else:
-            raise CompositionError(f"bench {profile_path!r}: no such profile file")
+        try:
+            path = Path(canbus.builtin_profile(profile_path))
+        except Exception as exc:
+            raise CompositionError(
+                f"bench {profile_path!r}: no such profile file, and no shipped profile of that "
+                f"name ({exc})"
+            ) from exc
+    if settings.emulate:
+        bus: dict[str, Any] = {"interface": "virtual", "emulate": True}
+    else:
+        bus = {
+            "interface": settings.can_interface,
+            "channel": settings.can_channel,
+            "emulate": False,
+        }
 
     def open_bench() -> Bench:
-        bench: Bench = opener(path, emulate=emulate)
+        bench: Bench = opener(path, **bus)
         return bench
 
     try:
@@ -103,6 +110,6 @@ def build_benches(settings: Settings) -> list[BenchSlot]:
             n_sim += 1
             slots.append(_sim_slot(f"sim-{n_sim}", seed=n_sim - 1, pace=settings.pace))
         else:
-            slots.append(_can_slot(entry, settings.emulate, taken))
+            slots.append(_can_slot(entry, settings, taken))
     log.info("benches: %s", ", ".join(f"{s.id} ({s.kind})" for s in slots))
     return slots

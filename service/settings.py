@@ -6,6 +6,8 @@ Nothing here is read at import time: the app factory and the commands receive a 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
@@ -37,6 +39,15 @@ class Settings(BaseSettings):
     )
     emulate: bool = Field(
         default=False, description="CAN benches talk to the in-process emulator on a virtual bus"
+    )
+    can_interface: str = Field(
+        default="socketcan",
+        description="python-can interface of CAN benches without --emulate (socketcan, pcan, ...)",
+    )
+    can_channel: str = Field(default="can0", description="CAN channel of those benches")
+    data_dir: Path = Field(
+        default=Path("drivebench-data"),
+        description="where run artefacts are written (raw CAN logs: runs/<id>/can*.blf)",
     )
     max_body_bytes: int = Field(
         default=1_000_000, gt=0, description="largest accepted request body; larger bodies get 413"

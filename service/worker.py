@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from service.bench.port import Bench, Commands, Ratings, SampleBlock
@@ -252,8 +253,10 @@ class Worker:
         *,
         poll_s: float = 0.5,
         steps_for: StepsFor = default_steps_for,
+        data_dir: Path | None = None,
     ) -> None:
         self.slot = slot
+        self._data_dir = data_dir
         self._repo = repo
         self._broker = broker
         self._poll_s = poll_s
@@ -348,7 +351,8 @@ class Worker:
             try:
                 steps, sequence_limits = self._steps_for(run, self.slot.ratings)
                 skip = self._repo.committed_point_indices(run.id)
-                bench = _ObservedBench(self.slot.open(), self._observe)
+                raw_bench = self.slot.open()
+                bench = _ObservedBench(raw_bench, self._observe)
             except Exception as exc:
                 log.exception("run %d: could not start", run.id)
                 return self._finish(run.id, RunState.FAILED, f"could not start: {exc}")
@@ -362,6 +366,16 @@ class Worker:
                     )
                 )
             with bench:
+                raw_log = self._start_raw_log(raw_bench, run.id)
+                if raw_log is not None:
+                    sink.event(
+                        EventRecord(
+                            bench.time_s,
+                            "info",
+                            f"raw CAN log: {raw_log.name}",
+                            {"can_log": raw_log.name},
+                        )
+                    )
                 runner = Runner(
                     bench,
                     steps,
@@ -371,12 +385,26 @@ class Worker:
                     skip_points=skip,
                     run_label=f"run {run.id}",
                 )
-                outcome = runner.run()
+                try:
+                    outcome = runner.run()
+                finally:
+                    if raw_log is not None:
+                        raw_bench.stop_raw_log()  # type: ignore[attr-defined]
             return self._finish(run.id, outcome.state, outcome.reason)
         finally:
             with self._lock:
                 self._control = None
                 self._live.run_id = None
+
+    def _start_raw_log(self, bench: Bench, run_id: int) -> Path | None:
+        """A bench that can record its raw frames (CAN) records each run to its own file."""
+        start = getattr(bench, "start_raw_log", None)
+        if start is None or self._data_dir is None:
+            return None
+        path = next_can_log_path(self._data_dir, run_id)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        started: Path = start(path)
+        return started
 
     def _finish(self, run_id: int, state: RunState, reason: str | None) -> RunRow:
         current = self._repo.get_run(run_id)
@@ -399,6 +427,19 @@ class Worker:
 def _finite(value: Any) -> float | None:
     v = float(value)
     return v if math.isfinite(v) else None
+
+
+def can_logs(data_dir: Path, run_id: int) -> list[Path]:
+    """The raw CAN logs of a run, oldest first (a resumed run has one per attempt)."""
+    folder = data_dir / "runs" / str(run_id)
+    found = [p for p in folder.glob("can*.blf") if p.is_file()] if folder.is_dir() else []
+    return sorted(found, key=lambda p: (len(p.name), p.name))
+
+
+def next_can_log_path(data_dir: Path, run_id: int) -> Path:
+    existing = can_logs(data_dir, run_id)
+    name = "can.blf" if not existing else f"can-{len(existing) + 1}.blf"
+    return data_dir / "runs" / str(run_id) / name
 
 
 def recover_interrupted(repo: Repository, bench_ids: list[str]) -> list[RunRow]:

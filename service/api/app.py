@@ -119,7 +119,9 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     broker.add_listener(services.points.on_message)
     for slot in slots:
         repo.upsert_bench(slot.id, slot.kind, slot.snapshot)
-        services.workers[slot.id] = Worker(slot, repo, broker, poll_s=settings.worker_poll_s)
+        services.workers[slot.id] = Worker(
+            slot, repo, broker, poll_s=settings.worker_poll_s, data_dir=settings.data_dir
+        )
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

@@ -251,3 +251,18 @@ def test_serve_defaults_sqlite_in_working_directory_and_prints_first_token_hint(
         assert (tmp_path / "drivebench.db").exists()
         health = httpx.get(f"{server.url}/health", timeout=10).json()
         assert health == {**health, "status": "ok", "benches": {"sim-1": "idle"}}
+
+
+def test_unknown_bench_profile_is_a_clear_message_and_exit_code(tmp_path: Path) -> None:
+    done = drivebench(
+        "serve",
+        "--database-url",
+        f"sqlite:///{tmp_path / 'b.db'}",
+        "--bench",
+        str(tmp_path / "no-such-profile.yaml"),
+        "--emulate",
+        cwd=tmp_path,
+    )
+    assert done.returncode == 4, done.stderr
+    assert "no-such-profile.yaml" in done.stderr and "no such profile" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -11,8 +11,8 @@ import logging
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Path, Query, Request, status
-from fastapi.responses import JSONResponse, Response, StreamingResponse
+from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 
 from service import sequencing
 from service.api.app import Services
@@ -39,7 +39,7 @@ from service.engine.records import EventKind
 from service.engine.states import TERMINAL, InvalidTransition, RunState
 from service.store import exports
 from service.store.rows import RunRow
-from service.worker import run_message
+from service.worker import can_logs, run_message
 
 log = logging.getLogger(__name__)
 
@@ -485,6 +485,34 @@ def trace_csv(
     services.repo.get_run(run_id)
     text = exports.trace_csv(services.repo.get_trace(run_id, name))
     return Response(text, media_type="text/csv")
+
+
+@router.get(
+    "/{run_id}/can-log",
+    summary="The raw CAN log of a run on a CAN bench (Vector BLF; the latest attempt)",
+    response_class=FileResponse,
+    responses={
+        200: {
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+            "description": "every frame sent and received, readable with can.LogReader",
+        },
+        **error_responses(401, 403, 404, 422),
+    },
+)
+def can_log(run_id: RunId, services: ServicesDep, _caller: Viewer) -> FileResponse:
+    run = services.repo.get_run(run_id)
+    logs = can_logs(services.settings.data_dir, run_id)
+    if not logs:
+        raise HTTPException(
+            status_code=404,
+            detail=f"run {run_id} has no raw CAN log: bench {run.bench_id} did not write one "
+            "(only CAN benches do)",
+        )
+    return FileResponse(
+        logs[-1], media_type="application/octet-stream", filename=f"run-{run_id}-{logs[-1].name}"
+    )
 
 
 # --- live stream ---------------------------------------------------------------------------

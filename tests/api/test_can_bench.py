@@ -1,0 +1,48 @@
+"""The service driving a CAN bench (shipped profile, in-process emulator on a virtual bus): the
+same routes, and the run's raw CAN log. The emulated bench runs in real time: a short sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import can
+
+from tests.api.conftest import TINY_MAP, Api
+
+SHORT: dict[str, Any] = {
+    "name": "can-short",
+    "version": 1,
+    "steps": [
+        {"type": "set_point", "speed_rpm": 300, "torque_nm": 5},
+        {"type": "wait_steady", "max_s": 2.0},
+        {"type": "measure", "window_s": 0.5},
+    ],
+}
+
+
+def test_can_bench_runs_and_serves_its_raw_log(make_api: Any, tmp_path: Path) -> None:
+    api: Api = make_api(
+        benches=["sim", "drivebench-default"], emulate=True, data_dir=tmp_path / "data"
+    )
+    benches = {b["id"]: b for b in api.get("/benches").json()}
+    assert benches["drivebench-default"]["kind"] == "can"
+    assert benches["drivebench-default"]["ratings"]["max_torque_nm"] == 52.0
+
+    run = api.start(SHORT, bench="drivebench-default")
+    assert api.run_next("drivebench-default")
+    done = api.get(f"/runs/{run['id']}").json()
+    assert done["state"] == "completed", done
+    points = api.get(f"/runs/{run['id']}/points").json()
+    assert len(points) == 1 and abs(points[0]["stats"]["speed_rpm"]["mean"] - 300) < 5
+
+    log = api.get(f"/runs/{run['id']}/can-log")
+    assert log.status_code == 200
+    saved = tmp_path / "got.blf"
+    saved.write_bytes(log.content)
+    frames = list(can.LogReader(str(saved)))
+    assert frames, "the raw log holds the frames of the run"
+
+    sim_run = api.start(TINY_MAP, bench="sim-1")
+    r = api.get(f"/runs/{sim_run['id']}/can-log")
+    assert r.status_code == 404 and "only CAN benches" in r.json()["detail"]
