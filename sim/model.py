@@ -40,6 +40,9 @@ from sim.thermal import run_thermal
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 _MAX_WINDOW = 1 << 16
+# a state this close to its fixed point (relative to its largest entry) is held there: floating
+# point cannot resolve the last approach of a slow mode (P21's 11 s pole) from the state itself
+_FLAT_RTOL = 1e-11
 _SCAN_MAX = 512  # spans up to this length use the prefix scan instead of the modal filters
 _CHUNK = 65_536  # samples computed at once by advance() (longer spans are split)
 
@@ -172,8 +175,9 @@ def propagate(m: _Modal, z0: Array, w: Array, const: bool = False) -> tuple[Arra
     is below rounding level are then not filtered. Returns (states, whether they are constant).
     """
     n = w.shape[1]
-    tol = 1e-13 * (1.0 + float(np.max(np.abs(z0))))
-    if const and m.diagonal and _at_fixed_point(m, z0, w[:, 0], n, tol):
+    scale = 1.0 + float(np.max(np.abs(z0)))
+    tol = 1e-13 * scale  # a decaying mode below this is at its fixed point (filtering stops)
+    if const and m.diagonal and _at_fixed_point(m, z0, w[:, 0], n, _FLAT_RTOL * scale):
         full = np.empty((z0.shape[0], n + 1))
         full[:] = z0[:, None]
         return full, True
