@@ -9,7 +9,12 @@ Two shadows watch the same blocks of the ``thermal_hold``:
   extrapolation of the final temperature fit by fit;
 * ``ThermalEquilibrium(criteria)`` on the simulator's noise-free winding temperature
   (``block.truth``): when the 2 K/h rule holds on the true curve, with the same intervals on the
-  same clock.
+  same clock;
+* ``MarginRule``, a what-if that is not the engine's criterion: the same rule on the measured
+  channel with each gradient's uncertainty added (``|gradient| + 2 standard errors <= limit``).
+
+After the runner's decision (recorded as it was) the script keeps holding until the true rule
+and the what-if have held too, to say how early or late each decision was.
 
 Printed per seed: the bench time at which equilibrium was declared and when the rule first held
 on the true curve (the goal: never earlier), the true gradients at the declaration, the final
@@ -32,12 +37,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from sequences import expand, load_sequence
-from sequences.steps import BeginPoint, SetPoint, ThermalHold
+from sequences.steps import BeginPoint, SetPoint, ThermalCriteria, ThermalHold
 from service.bench.port import SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
+from service.engine.steady import BinMeans
 from service.engine.thermal import ThermalEquilibrium, ThermalStatus
 from sim import steady_state
 
@@ -50,6 +59,8 @@ GOAL_PREDICTION_K = 1.0
 GOAL_HOUSING_TAUS = 2.5
 #: at most this much bench time is held beyond an early declaration to find the true rule's time
 EXTRA_HOLD_MAX_S = 1800.0
+#: the what-if criterion: gradient plus this many standard errors at most the limit
+MARGIN_SE = 2.0
 
 
 @dataclass(frozen=True)
@@ -72,6 +83,51 @@ class Shadow:
     truth_at_decision: ThermalStatus | None = None
     extra_s: float = 0.0  # held beyond the runner's decision to find truth_rule_s
     measured_end_s: float = math.nan
+    margin: MarginRule | None = None
+
+
+class MarginRule:
+    """What-if, not the engine's criterion: the IEC rule with the gradients' uncertainty, at
+    most the limit after adding ``k`` standard errors of each line's slope (from its residuals).
+
+    Fed the same blocks of the measured channel, decimated to means over ``sample_s`` as
+    ``ThermalEquilibrium`` does, judged with the same two intervals at each block's end.
+    """
+
+    def __init__(self, criteria: ThermalCriteria, k: float = 2.0) -> None:
+        self.criteria = criteria
+        self.k = k
+        self._bins = BinMeans(criteria.sample_s, 1)
+        self._t: list[float] = []
+        self._y: list[float] = []
+        self._t0 = math.nan
+        self.t_rule_s: float | None = None
+
+    def update(self, block: SampleBlock) -> None:
+        if math.isnan(self._t0):
+            self._t0 = float(block.t_s[0])
+        tm, ym = self._bins.push(block.t_s, block.channels[self.criteria.channel][None, :])
+        self._t.extend(tm.tolist())
+        self._y.extend(ym[0].tolist())
+        c = self.criteria
+        t_end = float(block.t_s[-1])
+        if self.t_rule_s is not None or t_end - self._t0 < 2.0 * c.interval_s - c.sample_s:
+            return
+        t, y = np.asarray(self._t), np.asarray(self._y)
+        i0 = int(np.searchsorted(t, t_end - 2.0 * c.interval_s, side="right"))
+        i1 = int(np.searchsorted(t, t_end - c.interval_s, side="right"))
+        worst = max(self._bound(t[i0:i1], y[i0:i1]), self._bound(t[i1:], y[i1:]))
+        if worst <= c.max_gradient_k_per_h:
+            self.t_rule_s = t_end
+
+    def _bound(self, t: NDArray[np.float64], y: NDArray[np.float64]) -> float:
+        """|slope| + k standard errors, K/h."""
+        tc = t - t.mean()
+        s_tt = float(tc @ tc)
+        slope = float(tc @ (y - y.mean())) / s_tt
+        resid = y - y.mean() - slope * tc
+        se = math.sqrt(float(resid @ resid) / (t.size - 2) / s_tt)
+        return (abs(slope) + self.k * se) * 3600.0
 
 
 class ShadowedRunner(Runner):
@@ -95,6 +151,8 @@ class ShadowedRunner(Runner):
                     p = st.prediction
                     sh.fits.append(Fit(p.t_s - sh.t_start_s, p.final_c, p.uncertainty_k, p.valid))
                 sh.measured_end_s = block.t_end_s
+            if sh.margin is not None:
+                sh.margin.update(block)
             name = sh.truth.criteria.channel
             truth = sh.truth.update(SampleBlock(block.t_s, {name: block.truth[name]}))
             if sh.truth_at_decision is None and sh.measured.t_decision_s is not None:
@@ -108,13 +166,17 @@ class ShadowedRunner(Runner):
         sh = self._shadow = Shadow(
             ThermalEquilibrium(step.criteria),
             ThermalEquilibrium(step.criteria, fit_every_s=math.inf),
+            margin=MarginRule(step.criteria, k=MARGIN_SE),
         )
         try:
             super()._thermal_hold(step)
-            # Declared before the rule held on the true curve? Then keep holding (after the
-            # runner's decision, which is recorded) until it does, to say how early it was.
+            # Declared before the rule held on the true curve (or before the what-if rule)? Then
+            # keep holding (after the runner's decision, which is recorded) until it does, to
+            # say how early it was.
             t_end = self._bench.time_s + EXTRA_HOLD_MAX_S
-            while sh.truth_rule_s is None and self._bench.time_s < t_end:
+            while self._bench.time_s < t_end and (
+                sh.truth_rule_s is None or (sh.margin is not None and sh.margin.t_rule_s is None)
+            ):
                 self._read(self._hold_block_s)
                 sh.extra_s = self._bench.time_s - sh.measured_end_s
         finally:
@@ -179,12 +241,19 @@ def run(seed: int) -> dict[str, float]:
         print(
             f"  2 K/h rule on the true curve first held at {sh.truth_rule_s:.1f} s: declared "
             f"{abs(late):.1f} s {'after' if late >= 0 else 'BEFORE'} it"
-            + (f" (held {sh.extra_s:.0f} s beyond the declaration to find it)" if late < 0 else "")
+            f" (the script held on {sh.extra_s:.0f} s past the declaration for these checks)"
         )
     else:
         print(
             f"  2 K/h rule on the true curve did NOT hold within {EXTRA_HOLD_MAX_S:g} s of the "
             "declaration"
+        )
+    mr = sh.margin.t_rule_s if sh.margin is not None else None
+    if mr is not None:
+        rel = f"{mr - sh.truth_rule_s:+.1f} s" if sh.truth_rule_s is not None else "n/a"
+        print(
+            f"  what if |gradient| + {MARGIN_SE:g} standard errors <= the limit: {mr:.1f} s "
+            f"({mr - declared_s:+.1f} s against the declaration, {rel} against the true rule)"
         )
     print(
         f"  gradients at the declaration: measured {_fmt_grad(st.gradients_k_per_h)}, "
@@ -221,6 +290,10 @@ def run(seed: int) -> dict[str, float]:
         )
     at_goal_err = abs(at_goal.final_c - analytic) if at_goal is not None else math.inf
     return {
+        "margin_late_s": (mr - sh.truth_rule_s)
+        if mr is not None and sh.truth_rule_s is not None
+        else math.nan,
+        "margin_cost_s": (mr - declared_s) if mr is not None else math.nan,
         "never_early": float(never_early),
         "early_by_s": (sh.truth_rule_s - declared_s) if sh.truth_rule_s is not None else math.inf,
         "at_goal_err_k": at_goal_err if at_goal is not None and at_goal.valid else math.inf,
@@ -249,6 +322,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"  valid prediction within {GOAL_PREDICTION_K:g} K by {GOAL_HOUSING_TAUS:g} housing time "
         f"constants: worst {worst_err:.3f} K   {'met' if ok_pred else 'NOT MET'}"
+    )
+    print(
+        f"  what-if criterion (|gradient| + {MARGIN_SE:g} SE <= limit): after the true rule by "
+        f"{min(r['margin_late_s'] for r in results):+.1f} to "
+        f"{max(r['margin_late_s'] for r in results):+.1f} s, later than the shipped criterion by "
+        f"{min(r['margin_cost_s'] for r in results):+.1f} to "
+        f"{max(r['margin_cost_s'] for r in results):+.1f} s"
     )
     print(
         f"  first valid prediction: {min(r['first_valid_s'] for r in results):.0f}-"
