@@ -1,7 +1,8 @@
 """The one place concrete bench adapters are chosen (DESIGN: composition from configuration).
 
 ``build_benches(settings)`` turns the ``benches`` setting into ``BenchSlot`` values: ``"sim"``
--> a simulated bench with the paper's Table 1 parameters (``sim-1``, ``sim-2``, ... when repeated),
+-> a simulated bench with the paper's Table 1 parameters (``sim-1``, ``sim-2``, ... when repeated;
+``"sim:NAME"`` names it, so that hosts sharing one database do not both have a ``sim-1``),
 anything else -> a CAN profile path (``service.bench.canbus``), talking to the in-process
 emulator when ``emulate`` is set. A slot opens a fresh bench for each run, so every run starts
 from the same bench state (a simulated bench at ambient temperature).
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +22,10 @@ from service.bench.port import Bench, Ratings
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
+
+
+#: the name of a simulated bench given as ``sim:NAME`` (default names: sim-1, sim-2, ...)
+SIM_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 
 
 class CompositionError(Exception):
@@ -106,9 +112,15 @@ def build_benches(settings: Settings) -> list[BenchSlot]:
     n_sim = 0
     for entry in settings.benches:
         taken = {s.id for s in slots}
-        if entry == "sim":
+        if entry == "sim" or entry.startswith("sim:"):
             n_sim += 1
-            slots.append(_sim_slot(f"sim-{n_sim}", seed=n_sim - 1, pace=settings.pace))
+            name = entry[4:] or f"sim-{n_sim}"
+            if not SIM_NAME.fullmatch(name) or name in taken:
+                raise CompositionError(
+                    f"bench {entry!r}: name a simulated bench 'sim:NAME' with a NAME of letters, "
+                    "digits, '.', '_' or '-' that no other bench has"
+                )
+            slots.append(_sim_slot(name, seed=n_sim - 1, pace=settings.pace))
         else:
             slots.append(_can_slot(entry, settings, taken))
     log.info("benches: %s", ", ".join(f"{s.id} ({s.kind})" for s in slots))

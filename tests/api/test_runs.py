@@ -264,3 +264,23 @@ def test_bench_shows_ratings_parameters_and_last_sample(api: Api) -> None:
     assert bench["last_sample"]["speed_rpm"] is not None
     assert api.get("/benches/nope").status_code == 404
     assert [b["id"] for b in api.get("/benches").json()] == ["sim-1"]
+
+
+def test_revoked_token_is_refused(make_api: Any) -> None:
+    api = make_api(token_cache_s=0)
+    assert api.get("/runs", role="viewer").status_code == 200
+    api.repo.revoke_token(api.repo.list_tokens()[0].name)  # the viewer's
+    r = api.get("/runs", role="viewer")
+    assert r.status_code == 401 and "revoked" in r.json()["detail"]
+
+
+def test_token_cache_forgets_after_its_time() -> None:
+    from service.api.auth import Principal, Role, TokenCache
+
+    now = [100.0]
+    cache = TokenCache(ttl_s=5.0, clock=lambda: now[0])
+    alice = Principal(1, "alice", Role.operator)
+    cache.put("dbt_secret", alice)
+    assert cache.get("dbt_secret") == alice and cache.get("dbt_other") is None
+    now[0] += 5.0
+    assert cache.get("dbt_secret") is None

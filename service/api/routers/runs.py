@@ -18,8 +18,8 @@ from service import sequencing
 from service.api.app import Services
 from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
-from service.api.errors import BenchBusy, StrictJSONRoute, UnknownBench
-from service.api.routers.sequences import resolve_document
+from service.api.errors import BenchBusy, StrictJSONRoute
+from service.api.routers.sequences import ratings_for, resolve_document
 from service.api.schemas import (
     BENCH_ID_PATTERN,
     MAX_ID,
@@ -195,33 +195,35 @@ def create_run(
     caller: Operator,
     body: Annotated[RunCreate, Body(openapi_examples=RUN_CREATE_EXAMPLES)],
 ) -> RunPublic:
-    slot = services.benches.get(body.bench)
-    if slot is None:
-        raise UnknownBench(body.bench, list(services.benches))
     try:
+        # a bench of this process, or one a worker elsewhere registered in the database
+        bench_id, ratings = ratings_for(services, body.bench)
         document, sequence_id = resolve_document(services, body)
         checked = sequencing.check(
-            document, slot.ratings, loc=("sequence",) if body.sequence is not None else ()
+            document, ratings, loc=("sequence",) if body.sequence is not None else ()
         )
         if body.start == "now":
-            busy = services.repo.list_runs(state=ACTIVE, bench_id=slot.id, limit=1)
+            busy = services.repo.list_runs(state=ACTIVE, bench_id=bench_id, limit=1)
             if busy.total:
-                raise BenchBusy(slot.id, busy.items[0].id)
+                raise BenchBusy(bench_id, busy.items[0].id)
         if sequence_id is None:
             sequence_id = services.repo.put_sequence(checked.sequence.name, document).id
+        slot = services.benches.get(bench_id)
         row = services.repo.create_run(
-            bench_id=slot.id,
+            bench_id=bench_id,
             sequence_snapshot=document,
             sequence_id=sequence_id,
-            bench_snapshot=slot.snapshot,
+            bench_snapshot=slot.snapshot if slot is not None else None,  # None: as registered
             created_by=caller.name,
             points_total=checked.points_total,
         )
     except Exception as exc:
         _audit(services, caller, "start", None, "refused", f"bench {body.bench}: {exc}")
         raise
-    _audit(services, caller, "start", row.id, "allowed", f"bench {slot.id}")
-    services.workers[slot.id].wake()
+    _audit(services, caller, "start", row.id, "allowed", f"bench {bench_id}")
+    worker = services.workers.get(bench_id)
+    if worker is not None:
+        worker.wake()
     return run_public(row)
 
 

@@ -60,12 +60,19 @@ def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str
 
 
 def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]:
+    """The ratings of a bench of this process or, failing that, of a bench another process
+    (sharing the database) registered with its profile."""
     if bench_id is None:
         bench_id = next(iter(services.benches))
     slot = services.benches.get(bench_id)
-    if slot is None:
-        raise UnknownBench(bench_id, list(services.benches))
-    return bench_id, slot.ratings
+    if slot is not None:
+        return bench_id, slot.ratings
+    known = {b.id: b for b in services.repo.list_benches()}
+    row = known.get(bench_id)
+    ratings = row.profile.get("ratings") if row is not None else None
+    if not isinstance(ratings, dict):
+        raise UnknownBench(bench_id, sorted({*services.benches, *known}))
+    return bench_id, Ratings.model_validate(ratings)
 
 
 def _where(check: SequenceCheck) -> tuple[str, ...]:

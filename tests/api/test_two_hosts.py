@@ -1,0 +1,41 @@
+"""Two service processes sharing one database, each driving its own bench (a lab with benches
+on several hosts). Each app has its own engine, repository, broker and workers, as two processes
+would: a run started through one is executed by the other, and operator requests reach the
+executing worker through the database (``DbRunControl.poll``), not in memory."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from service.engine.states import RunState
+from tests.api.conftest import TINY_MAP
+
+
+def test_a_run_queued_on_one_host_runs_and_aborts_on_the_other(make_api: Any) -> None:
+    host_a = make_api(benches=["sim:rig-a"])
+    host_b = make_api(benches=["sim:rig-b"])
+
+    benches = {b["id"]: b["state"] for b in host_a.get("/benches").json()}
+    assert benches == {"rig-a": "idle", "rig-b": "offline"}  # rig-b is driven elsewhere
+
+    # validated against rig-b's registered ratings, queued, executed by host B's worker
+    over = {
+        **TINY_MAP,
+        "steps": [{"type": "set_point", "speed_rpm": 500, "torque_nm": 60}, {"type": "measure"}],
+    }
+    r = host_a.post("/runs", json={"bench": "rig-b", "sequence": over})
+    assert r.status_code == 422 and "52" in r.text
+    run = host_a.start(bench="rig-b")
+    assert not host_a.run_next("rig-a")  # host A's own worker never takes it
+    assert host_b.run_next("rig-b")
+    assert host_a.get(f"/runs/{run['id']}").json()["state"] == "completed"
+    assert len(host_a.get(f"/runs/{run['id']}/points").json()) == 4
+
+    # abort through host A while host B executes: only the database carries the request
+    second = host_a.start(bench="rig-b")
+    claimed = host_b.repo.claim_next_run("rig-b")
+    assert claimed is not None and claimed.id == second["id"]
+    assert host_a.post(f"/runs/{second['id']}/abort").status_code == 202
+    final = host_b.services.workers["rig-b"].execute(claimed)
+    assert final.state == RunState.ABORTED and final.points_done == 0
+    assert "abort" in (final.reason or "")
