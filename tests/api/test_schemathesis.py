@@ -26,7 +26,7 @@ from service.settings import Settings
 from service.store import Repository, connect
 from service.store.testing import fresh_database
 
-MAX_EXAMPLES = 60
+MAX_EXAMPLES = 100
 
 
 @pytest.fixture(scope="module")
