@@ -88,6 +88,12 @@ class SimulatedBench:
         return self._commands
 
     @property
+    def hold_block_s(self) -> float:
+        """Block length the engine should use for holds: computed as fast as possible, a 10 s
+        block is a few milliseconds of wall time (and an abort still lands within it)."""
+        return 10.0 if self.pace is None else 1.0
+
+    @property
     def last_sample(self) -> dict[str, float]:
         """The newest sample of every channel (for ``GET /benches/{id}``)."""
         with self._lock:

@@ -45,6 +45,10 @@ RAMP_DONE_FRACTION_OF_RATING = 0.002
 RAMP_MARGIN_S = 2.0
 
 
+#: block length (bench time) of holds, thermal holds and cool-downs, unless the bench says
+DEFAULT_HOLD_BLOCK_S = 1.0
+
+
 @dataclass(frozen=True)
 class RunOutcome:
     state: RunState
@@ -100,9 +104,13 @@ class Runner:
         limits: Limits | None = None,
         skip_points: frozenset[int] | set[int] = frozenset(),
         block_s: float = 0.1,
-        hold_block_s: float = 2.0,
+        hold_block_s: float | None = None,
         run_label: str = "run",
     ) -> None:
+        if hold_block_s is None:
+            # holds read longer blocks: abort latency is one block of bench time, so a bench that
+            # computes faster than real time may ask for longer ones (``hold_block_s``)
+            hold_block_s = float(getattr(bench, "hold_block_s", DEFAULT_HOLD_BLOCK_S))
         if not (block_s > 0 and hold_block_s > 0):
             raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
         self._bench = bench

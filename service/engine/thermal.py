@@ -52,11 +52,25 @@ def _jf(x: float | None) -> float | None:
 
 def line_gradient_per_s(t_s: FloatArray, y: FloatArray) -> float:
     """Least-squares slope of ``y`` against ``t_s`` (NaN with fewer than two points)."""
+    return line_gradient_with_se(t_s, y)[0]
+
+
+def line_gradient_with_se(t_s: FloatArray, y: FloatArray) -> tuple[float, float]:
+    """Least-squares slope of ``y`` against ``t_s`` and its standard error (from the residuals;
+    NaN with fewer than three points)."""
     if t_s.size < 2:
-        return math.nan
+        return math.nan, math.nan
     tc = t_s - t_s.mean()
     s_tt = float(tc @ tc)
-    return float(tc @ (y - y.mean()) / s_tt) if s_tt > 0 else math.nan
+    if not s_tt > 0:
+        return math.nan, math.nan
+    yc = y - y.mean()
+    slope = float(tc @ yc / s_tt)
+    if t_s.size < 3:
+        return slope, math.nan
+    resid = yc - slope * tc
+    se = math.sqrt(float(resid @ resid) / (t_s.size - 2) / s_tt)
+    return slope, se
 
 
 # --- exponential models ---------------------------------------------------------------------------
@@ -222,6 +236,8 @@ class ThermalStatus:
     stop: bool
     reason: Literal["iec60034", "prediction"] | None
     prediction: Prediction
+    #: standard errors of the two gradients; the criterion holds when |gradient| + 2 SE <= limit
+    gradient_se_k_per_h: tuple[float, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         g = self.gradients_k_per_h
@@ -231,6 +247,9 @@ class ThermalStatus:
             "temp_c": _jf(self.temp_c),
             "gradient_1_k_per_h": _jf(g[0]) if g else None,
             "gradient_2_k_per_h": _jf(g[1]) if g else None,
+            "gradient_se_k_per_h": [_jf(x) for x in self.gradient_se_k_per_h]
+            if self.gradient_se_k_per_h
+            else None,
             "equilibrium": self.equilibrium,
             "stop": self.stop,
             "reason": self.reason,
@@ -339,7 +358,9 @@ class ThermalEquilibrium:
 
     # -- the IEC criterion and the prediction --
 
-    def _gradients(self, t_end: float) -> tuple[float, float] | None:
+    def _gradients(self, t_end: float) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The two interval gradients (K/h) and their standard errors, or None before two
+        intervals of data."""
         c = self.criteria
         t, y = self._t[: self._n], self._y[: self._n]
         dt = c.sample_s
@@ -348,9 +369,9 @@ class ThermalEquilibrium:
         # The two intervals, on the means' times: (t_end - 2I, t_end - I] and (t_end - I, t_end].
         i0 = int(np.searchsorted(t, t_end - 2.0 * c.interval_s, side="right"))
         i1 = int(np.searchsorted(t, t_end - c.interval_s, side="right"))
-        g1 = line_gradient_per_s(t[i0:i1], y[i0:i1]) * 3600.0
-        g2 = line_gradient_per_s(t[i1:], y[i1:]) * 3600.0
-        return (g1, g2)
+        g1, se1 = line_gradient_with_se(t[i0:i1], y[i0:i1])
+        g2, se2 = line_gradient_with_se(t[i1:], y[i1:])
+        return (g1 * 3600.0, g2 * 3600.0), (se1 * 3600.0, se2 * 3600.0)
 
     def _bins_dt(self) -> float:
         dt = self._bins.dt_s
@@ -358,11 +379,19 @@ class ThermalEquilibrium:
 
     def _evaluate(self, t_end: float) -> None:
         c = self.criteria
-        grads = self._gradients(t_end)
+        fitted = self._gradients(t_end)
+        grads, ses = fitted if fitted is not None else (None, None)
+        # IEC 60034-1: at most the limit in both intervals. The gradients are estimates from noisy
+        # temperatures: the criterion holds only when the gradient plus two standard errors is
+        # within the limit, so the noise cannot declare equilibrium before the true curve has it.
         equilibrium = (
             grads is not None
+            and ses is not None
             and all(math.isfinite(g) for g in grads)
-            and max(abs(grads[0]), abs(grads[1])) <= c.max_gradient_k_per_h
+            and all(
+                abs(g) + 2.0 * (se if math.isfinite(se) else 0.0) <= c.max_gradient_k_per_h
+                for g, se in zip(grads, ses, strict=True)
+            )
         )
         elapsed = t_end - self._t_first_s + self._bins_dt()
         due = t_end - self._t_last_fit_s >= self.fit_every_s
@@ -384,6 +413,7 @@ class ThermalEquilibrium:
             elapsed_s=elapsed,
             temp_c=float(self._y[self._n - 1]),
             gradients_k_per_h=grads,
+            gradient_se_k_per_h=ses,
             equilibrium=equilibrium,
             stop=stop,
             reason=reason,
