@@ -34,6 +34,12 @@ log = logging.getLogger(__name__)
 
 #: how often (wall clock) a run's control re-reads operator requests from the database
 CONTROL_POLL_S = 0.2
+#: the abort reason of a run the service stops under (it ends interrupted: resumable)
+SHUTDOWN_REASON = "service shutting down"
+INTERRUPTED_BY_SHUTDOWN = (
+    "the service was stopped during the run (the bench was brought to a safe stop); "
+    "POST /runs/{id}/resume continues at the first point without a result"
+)
 
 
 class DbRunControl(RunControl):
@@ -310,7 +316,7 @@ class Worker:
         with self._lock:
             control = self._control
         if control is not None:
-            control.abort("service shutting down")
+            control.abort(SHUTDOWN_REASON)
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
@@ -390,6 +396,14 @@ class Worker:
                 finally:
                     if raw_log is not None:
                         raw_bench.stop_raw_log()  # type: ignore[attr-defined]
+            if (
+                outcome.state == RunState.ABORTED
+                and self._stopping.is_set()
+                and control.reason == SHUTDOWN_REASON
+            ):  # not the operator's abort: the run can be resumed like after a crash
+                return self._finish(
+                    run.id, RunState.INTERRUPTED, INTERRUPTED_BY_SHUTDOWN.format(id=run.id)
+                )
             return self._finish(run.id, outcome.state, outcome.reason)
         finally:
             with self._lock:
@@ -410,7 +424,13 @@ class Worker:
         current = self._repo.get_run(run_id)
         if current.state in TERMINAL:
             return current
-        row = self._repo.transition_run(run_id, state, reason=reason, record_event=False)
+        try:
+            row = self._repo.transition_run(run_id, state, reason=reason, record_event=False)
+        except InvalidTransition:
+            # e.g. an internal error while paused (paused -> failed is not in the table): the
+            # run still ends, as aborted, with what happened as the reason
+            why = f"{state.value} while {current.state.value}: {reason or 'no reason given'}"
+            row = self._repo.transition_run(run_id, RunState.ABORTED, reason=why)
         self._broker.publish(run_id, "state", run_message(row))
         log.info("run %d: %s%s", run_id, state.value, f" ({reason})" if reason else "")
         return row

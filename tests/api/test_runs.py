@@ -284,3 +284,24 @@ def test_token_cache_forgets_after_its_time() -> None:
     assert cache.get("dbt_secret") == alice and cache.get("dbt_other") is None
     now[0] += 5.0
     assert cache.get("dbt_secret") is None
+
+
+def test_service_shutdown_mid_run_leaves_it_interrupted_and_resumable(make_api: Any) -> None:
+    api = make_api(start_workers=True, pace=20.0)  # 4 points in about 1.2 s of wall time
+    run = api.start()
+    with api.client.stream(
+        "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
+    ) as stream:
+        for kind, _data in read_sse(stream.iter_lines()):
+            if kind == "point":
+                break
+    api.services.workers["sim-1"].stop()  # what the lifespan does on SIGTERM
+    row = api.repo.get_run(run["id"])
+    assert row.state == RunState.INTERRUPTED and "resume" in (row.reason or "")
+    done_before = len(api.repo.committed_point_indices(run["id"]))
+    assert 1 <= done_before < 4
+    assert api.post(f"/runs/{run['id']}/resume").status_code == 202
+    assert api.run_next()
+    points = api.get(f"/runs/{run['id']}/points").json()
+    assert sorted(p["index"] for p in points) == [0, 1, 2, 3]
+    assert api.get(f"/runs/{run['id']}").json()["state"] == "completed"
