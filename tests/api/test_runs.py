@@ -305,3 +305,23 @@ def test_service_shutdown_mid_run_leaves_it_interrupted_and_resumable(make_api: 
     points = api.get(f"/runs/{run['id']}/points").json()
     assert sorted(p["index"] for p in points) == [0, 1, 2, 3]
     assert api.get(f"/runs/{run['id']}").json()["state"] == "completed"
+
+
+def test_abort_is_not_refused_for_its_body(api: Api) -> None:
+    for body in (b"not json", b'{"reason": 42}', b"[1, 2]", b'{"reason": NaN}', b""):
+        run = api.start()
+        r = api.client.post(
+            f"/runs/{run['id']}/abort",
+            content=body,
+            headers={**api.headers(), "Content-Type": "application/json"},
+        )
+        assert r.status_code == 202, (body, r.text)
+        assert r.json()["state"] == "aborted"
+    run = api.start()
+    r = api.post(f"/runs/{run['id']}/abort", json={"reason": "  smoke from the coupling "})
+    assert r.json()["state"] == "aborted"
+    audit = api.repo.list_audit(run_id=run["id"]).items
+    assert [(a.action, a.detail) for a in audit] == [
+        ("start", "bench sim-1"),
+        ("abort", "smoke from the coupling"),
+    ]

@@ -7,12 +7,14 @@ Routes validate, call one repository (or worker) method and map domain errors to
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from starlette.concurrency import run_in_threadpool
 
 from service import sequencing
 from service.api.app import Services
@@ -325,6 +327,33 @@ def resume_run(
     return run_public(row)
 
 
+ABORT_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": False,
+        "description": "optional; a text 'reason' is recorded. Nothing in the body can refuse an "
+        "abort: a body that is not JSON, or a reason that is not text, is ignored.",
+        "content": {
+            "application/json": {
+                "schema": {},
+                "example": {"reason": "smoke from the coupling"},
+            }
+        },
+    }
+}
+
+
+def _abort_reason(raw: bytes, caller: Principal) -> str:
+    """The reason in an abort body, if there is a usable one; never an error."""
+    try:
+        body = json.loads(raw) if raw.strip() else None
+    except ValueError:
+        body = None
+    reason = body.get("reason") if isinstance(body, dict) else None
+    if isinstance(reason, str) and reason.strip():
+        return reason.strip()[:500]
+    return f"aborted by {caller.name}"
+
+
 @router.post(
     "/{run_id}/abort",
     summary="Abort a run now (within one sample block); never refused to an operator",
@@ -334,19 +363,20 @@ def resume_run(
         **ACTION_RESPONSES,
         200: {"model": RunPublic, "description": "the run had already ended"},
     },
+    openapi_extra=ABORT_BODY,
 )
-def abort_run(
-    run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
+async def abort_run(
+    run_id: RunId, request: Request, services: ServicesDep, caller: Operator
 ) -> RunPublic | JSONResponse:
-    reason = (body.reason if body and body.reason else None) or f"aborted by {caller.name}"
+    reason = _abort_reason(await request.body(), caller)
     # the executing worker hears it first: nothing below (database, audit) can delay the abort
     for worker in services.workers.values():
         if worker.notify(run_id, "abort", reason):
             break
     try:
-        return _request(services, caller, run_id, "abort", reason)
+        return await run_in_threadpool(_request, services, caller, run_id, "abort", reason)
     except InvalidTransition:
-        row = services.repo.get_run(run_id)
+        row = await run_in_threadpool(services.repo.get_run, run_id)
         if row.state not in TERMINAL:
             raise
         return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
