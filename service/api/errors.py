@@ -173,12 +173,44 @@ async def json_invalid_handler(request: Request, exc: Exception) -> Response:
 # --- body size -------------------------------------------------------------------------------
 
 
+#: requests no body can refuse: an abort with an oversized body is cut, not answered 413
+UNREFUSABLE = re.compile(r"^/runs/[^/]+/abort$")
+
+
 class BodyLimitMiddleware:
-    """413 for a request body over ``max_bytes`` (by Content-Length, or counted while streaming)."""
+    """413 for a request body over ``max_bytes`` (by Content-Length, or counted while streaming).
+
+    An abort (``UNREFUSABLE``) is never refused for its body: the app sees the first
+    ``max_bytes`` of it and the rest is dropped.
+    """
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app = app
         self.max_bytes = max_bytes
+
+    async def _truncated(self, scope: Scope, receive: Receive, send: Send) -> None:
+        received = 0
+        done = False
+
+        async def capped_receive() -> Message:
+            nonlocal received, done
+            if done:
+                return await receive()  # after the body: disconnect notices
+            message = await receive()
+            if message["type"] != "http.request":
+                return message
+            chunk = message.get("body", b"")
+            keep = chunk[: max(self.max_bytes - received, 0)]
+            received += len(chunk)
+            more = bool(message.get("more_body", False))
+            if more and received >= self.max_bytes:
+                while more:  # read and drop the rest: memory stays bounded
+                    rest = await receive()
+                    more = rest["type"] == "http.request" and bool(rest.get("more_body", False))
+            done = not more
+            return {"type": "http.request", "body": keep, "more_body": more}
+
+        await self.app(scope, capped_receive, send)
 
     def _message(self, size: str) -> bytes:
         return json.dumps(
@@ -206,6 +238,9 @@ class BodyLimitMiddleware:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
+            return
+        if scope.get("method") == "POST" and UNREFUSABLE.match(scope.get("path", "")):
+            await self._truncated(scope, receive, send)
             return
         for name, value in scope.get("headers", ()):
             if name == b"content-length":

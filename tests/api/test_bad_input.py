@@ -150,3 +150,34 @@ def test_validate_reports_every_problem(api: Api) -> None:
     bad = api.post("/sequences/validate", role="viewer", json={"sequence": OVER_RATED})
     assert bad.status_code == 422
     assert len(problems(bad)) >= 1
+
+
+def test_abort_with_an_oversized_body_is_not_refused(make_api: Any) -> None:
+    api = make_api(max_body_bytes=2000)
+    run = api.start()
+    big = json.dumps({"reason": "x" * 5000}).encode()
+    r = api.client.post(
+        f"/runs/{run['id']}/abort",
+        content=big,
+        headers={**api.headers(), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 202 and r.json()["state"] == "aborted"
+
+    def chunks() -> Any:
+        for i in range(0, len(big), 500):
+            yield big[i : i + 500]
+
+    second = api.start()
+    r = api.client.post(
+        f"/runs/{second['id']}/abort",
+        content=chunks(),
+        headers={**api.headers(), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 202 and r.json()["state"] == "aborted"
+    # every other route still refuses it
+    r = api.client.post(
+        f"/runs/{second['id']}/pause",
+        content=big,
+        headers={**api.headers(), "Content-Type": "application/json"},
+    )
+    assert r.status_code == 413
