@@ -11,6 +11,9 @@ from typing import Literal
 
 Request = Literal["pause", "abort", "stop"]
 
+#: abort beats stop beats pause (the repository applies the same order to stored requests)
+PRECEDENCE: dict[str, int] = {"pause": 0, "stop": 1, "abort": 2}
+
 
 class RunControl:
     """Thread-safe holder of the pending operator request.
@@ -34,10 +37,10 @@ class RunControl:
         with self._cond:
             return self._reason
 
-    def _set(self, request: Request | None, reason: str | None) -> None:
+    def _set(self, request: Request, reason: str | None) -> None:
         with self._cond:
-            if self._requested == "abort" and request != "abort":
-                return  # abort is final
+            if self._requested is not None and PRECEDENCE[request] < PRECEDENCE[self._requested]:
+                return  # a weaker request never replaces a stronger one (abort > stop > pause)
             self._requested = request
             self._reason = reason
             self._cond.notify_all()

@@ -61,18 +61,24 @@ def efficiency(p_mech_w: float, p_elec_w: float) -> float:
 
 
 def step_metrics(
-    t_s: np.ndarray, values: np.ndarray, t_step_s: float, band: float
+    t_s: np.ndarray, values: np.ndarray, t_step_s: float, band: float, unit: str
 ) -> dict[str, Any]:
-    """Metrics of the deviation of ``values`` after a step at ``t_step_s``.
+    """Metrics of the answer of ``values`` (in ``unit``: ``rpm`` or ``nm``) to a step at
+    ``t_step_s``; every key carries its unit.
 
-    ``peak_to_peak``: max - min after the step (the paper's Fig. 7 figure of merit);
+    ``peak_to_peak_<unit>``: max - min after the step (the paper's Fig. 7 figure of merit);
     ``regulation_time_s``: time from the step until the signal last leaves the band of +-``band``
-    around its final value (mean of the last 20 % of the capture) -- 0 if it never leaves it.
+    around its final value (mean of the last 20 % of the capture); 0 if it never leaves it.
     """
     after = t_s >= t_step_s
     tt, vv = t_s[after], values[after]
     if vv.size < 5:
-        return {"peak_to_peak": math.nan, "regulation_time_s": math.nan, "final": math.nan}
+        return {
+            f"peak_to_peak_{unit}": math.nan,
+            "regulation_time_s": math.nan,
+            f"final_{unit}": math.nan,
+            f"band_{unit}": band,
+        }
     tail = vv[int(0.8 * vv.size) :]
     final = float(np.mean(tail))
     outside = np.abs(vv - final) > band
@@ -83,10 +89,10 @@ def step_metrics(
         reg = 0.0
     pre = values[~after]
     return {
-        "peak_to_peak": float(vv.max() - vv.min()),
-        "max_deviation": float(np.max(np.abs(vv - (pre.mean() if pre.size else final)))),
+        f"peak_to_peak_{unit}": float(vv.max() - vv.min()),
+        f"max_deviation_{unit}": float(np.max(np.abs(vv - (pre.mean() if pre.size else final)))),
         "regulation_time_s": reg,
-        "final": final,
-        "band": band,
+        f"final_{unit}": final,
+        f"band_{unit}": band,
         "settled_within_capture": bool(not outside[-max(1, vv.size // 10) :].any()),
     }

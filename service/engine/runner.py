@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +45,8 @@ RAMP_DONE_FRACTION_OF_RATING = 0.002
 RAMP_MARGIN_S = 2.0
 
 
+#: torque ramp when the engine unloads the drive by itself (pause, cool-down) and reloads it
+UNLOAD_RAMP_NM_PER_S = 100.0
 #: block length (bench time) of holds, thermal holds and cool-downs, unless the bench says
 DEFAULT_HOLD_BLOCK_S = 1.0
 
@@ -124,6 +126,7 @@ class Runner:
         self._label = run_label
         self._point: _PointState | None = None
         self._last_block: SampleBlock | None = None
+        self._state = RunState.RUNNING
         self._points_done = 0
         self._executed_bench_s = 0.0
         self._executed_points = 0
@@ -151,16 +154,20 @@ class Runner:
             self._bench.set_commands(enabled=True)
             for step in self._setup:
                 self._execute(step)
-            pending: list[Step] = []  # command effects of skipped points, applied before the next
+            # skipped points (committed before an interruption) are not driven through: only the
+            # last decoupling mode and set point they left behind are applied, before the next
+            # point that is executed
+            pending: dict[type, Step] = {}
             for begin, steps in self._points:
                 self._between_points()
                 if begin.index in self._skip:
-                    pending.extend(s for s in steps if isinstance(s, SetDecoupling | SetPoint))
+                    pending.update((type(s), s) for s in steps if isinstance(s, SetDecoupling))
+                    pending.update((type(s), s) for s in steps if isinstance(s, SetPoint))
                     self._points_done += 1
                     continue
-                for s in pending:
-                    self._execute(s)
-                pending.clear()
+                for kind in (SetDecoupling, SetPoint):
+                    if kind in pending:
+                        self._execute(pending.pop(kind))
                 t0 = self._bench.time_s
                 self._execute(begin)
                 for step in steps:
@@ -194,8 +201,9 @@ class Runner:
         self._event(
             "state",
             f"run {state.value}" + (f": {reason}" if reason else ""),
-            {"from": "running", "to": state.value, "reason": reason},
+            {"from": self._state.value, "to": state.value, "reason": reason},
         )
+        self._state = state
         return RunOutcome(state, reason, self._points_done, self.points_total, self._bench.time_s)
 
     def _execute(self, step: Step) -> None:
@@ -236,8 +244,9 @@ class Runner:
         if req != "pause":
             return
         self._event("state", self._control.reason or "paused", {"from": "running", "to": "paused"})
+        self._state = RunState.PAUSED
         held = self._bench.commands
-        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=None)
+        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S)
         while True:
             # the bench stays supervised while paused; we wait for the operator, not the bench
             self._read(self._block_s)
@@ -248,8 +257,11 @@ class Runner:
                 raise _Aborted
             if req != "pause":
                 break
-        self._bench.set_commands(drive_torque_nm=held.drive_torque_nm)
+        self._bench.set_commands(
+            drive_torque_nm=held.drive_torque_nm, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S
+        )
         self._event("state", "resumed", {"from": "paused", "to": "running"})
+        self._state = RunState.RUNNING
         if req == "stop":
             raise _Stopped
 
@@ -363,29 +375,49 @@ class Runner:
         point = self._require_point(step)
         t0 = self._bench.time_s
         block = SampleBlock.concat(list(self._blocks(step.window_s, self._block_s)))
-        channels = dict.fromkeys((*step.channels, "speed_rpm", "torque_nm"))
-        stats = channel_stats(block, channels)
-        p_mech, p_elec, eta = powers(block)
         settle = point.settle_s if math.isfinite(point.settle_s) else t0 - point.t_start_s
-        record = PointRecord(
-            index=point.begin.index,
-            kind=point.begin.kind,
-            label=point.begin.label,
-            speed_target_rpm=point.begin.speed_rpm,
-            torque_target_nm=point.begin.torque_nm,
-            quadrant=point.begin.quadrant,
-            stats=stats,
-            p_mech_w=p_mech,
-            p_elec_w=p_elec,
-            efficiency=eta,
-            steady=bool(point.steady),
+        self._emit_point(
+            point,
+            block,
+            dict.fromkeys((*step.channels, "speed_rpm", "torque_nm")),
             settle_s=settle,
             measure_s=self._bench.time_s - t0,
-            t_start_s=point.t_start_s,
-            t_end_s=self._bench.time_s,
             evidence=dict(point.evidence) or {"method": "none (no wait_steady before measure)"},
         )
-        self._sink.point(record)
+
+    def _emit_point(
+        self,
+        point: _PointState,
+        block: SampleBlock,
+        channels: Iterable[str],
+        *,
+        settle_s: float,
+        measure_s: float,
+        evidence: dict[str, Any],
+    ) -> None:
+        """One point record from the samples of its measuring window (or capture)."""
+        p_mech, p_elec, eta = powers(block)
+        begin = point.begin
+        self._sink.point(
+            PointRecord(
+                index=begin.index,
+                kind=begin.kind,
+                label=begin.label,
+                speed_target_rpm=begin.speed_rpm,
+                torque_target_nm=begin.torque_nm,
+                quadrant=begin.quadrant,
+                stats=channel_stats(block, channels),
+                p_mech_w=p_mech,
+                p_elec_w=p_elec,
+                efficiency=eta,
+                steady=bool(point.steady),
+                settle_s=settle_s,
+                measure_s=measure_s,
+                t_start_s=point.t_start_s,
+                t_end_s=self._bench.time_s,
+                evidence=evidence,
+            )
+        )
 
     def _hold(self, step: Hold) -> None:
         for _ in self._blocks(step.duration_s, self._hold_block_s):
@@ -439,7 +471,7 @@ class Runner:
             f"zero torque until below {step.below_c:g} C",
             {"channel": step.channel, "value_c": temp},
         )
-        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=None)
+        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S)
         t0 = self._bench.time_s
         while temp > step.below_c:
             if self._bench.time_s - t0 > step.max_s:
@@ -457,24 +489,24 @@ class Runner:
 
     def _step_response(self, step: StepResponse) -> None:
         point = self._require_point(step)
+        t_start = self._bench.time_s
         blocks = list(self._blocks(step.pre_s, self._block_s))
         t_step = self._bench.time_s
-        if step.kind == "torque":
+        if step.kind == "torque":  # Fig. 5: the speed's answer to a drive torque step
             self._bench.set_commands(drive_torque_nm=step.to_value, torque_ramp_nm_per_s=None)
-            watched, band_unit = "speed_rpm", "rpm"
-        else:
+            watched, unit = "speed_rpm", "rpm"
+        else:  # Fig. 6: the shaft torque's answer to a speed step
             self._bench.set_commands(speed_rpm=step.to_value, speed_ramp_rpm_per_s=None)
-            watched, band_unit = "torque_nm", "N m"
+            watched, unit = "torque_nm", "nm"
         blocks += list(self._blocks(step.capture_s, self._block_s))
         trace = SampleBlock.concat(blocks)
-        metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band)
+        metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band, unit)
         metrics.update(
             {
                 "watched": watched,
-                "band_unit": band_unit,
                 "kind": step.kind,
-                "from": step.from_value,
-                "to": step.to_value,
+                f"from_{'nm' if step.kind == 'torque' else 'rpm'}": step.from_value,
+                f"to_{'nm' if step.kind == 'torque' else 'rpm'}": step.to_value,
                 "decoupling": self._bench.commands.decoupling,
             }
         )
@@ -483,24 +515,12 @@ class Runner:
             if name in trace.channels:
                 columns[name] = trace.channels[name].tolist()
         self._sink.trace(TraceRecord(step.name, point.begin.index, columns, metrics))
-        p_mech, p_elec, eta = powers(trace)
-        self._sink.point(
-            PointRecord(
-                index=point.begin.index,
-                kind=point.begin.kind,
-                label=point.begin.label,
-                speed_target_rpm=point.begin.speed_rpm,
-                torque_target_nm=point.begin.torque_nm,
-                quadrant=point.begin.quadrant,
-                stats=channel_stats(trace, ("speed_rpm", "torque_nm")),
-                p_mech_w=p_mech,
-                p_elec_w=p_elec,
-                efficiency=eta,
-                steady=bool(metrics.get("settled_within_capture")),
-                settle_s=float(metrics["regulation_time_s"]),
-                measure_s=step.pre_s + step.capture_s,
-                t_start_s=point.t_start_s,
-                t_end_s=self._bench.time_s,
-                evidence={"step_response": metrics, **point.evidence},
-            )
+        settle = point.settle_s if math.isfinite(point.settle_s) else t_start - point.t_start_s
+        self._emit_point(
+            point,
+            trace,
+            ("speed_rpm", "torque_nm"),
+            settle_s=settle,
+            measure_s=self._bench.time_s - t_start,
+            evidence={"step_response": metrics, **point.evidence},
         )

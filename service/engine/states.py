@@ -32,7 +32,13 @@ ALLOWED: dict[RunState, frozenset[RunState]] = {
         }
     ),
     RunState.PAUSED: frozenset(
-        {RunState.RUNNING, RunState.ABORTED, RunState.INTERRUPTED, RunState.COMPLETED}
+        {
+            RunState.RUNNING,
+            RunState.COMPLETED,
+            RunState.FAILED,
+            RunState.ABORTED,
+            RunState.INTERRUPTED,
+        }
     ),
     RunState.COMPLETED: frozenset(),
     RunState.FAILED: frozenset(),

@@ -11,33 +11,30 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from sequences.envelope import RatingsLike
 from service.bench.port import RPM_TO_RAD_S, SampleBlock
-
-
-class RatingsLike(Protocol):
-    @property
-    def max_torque_nm(self) -> float: ...
-    @property
-    def max_speed_rpm(self) -> float: ...
-    @property
-    def max_power_w(self) -> float: ...
-    @property
-    def max_winding_temp_c(self) -> float: ...
-    @property
-    def max_housing_temp_c(self) -> float: ...
 
 
 class LimitAlarm(Exception):
     """A limit was exceeded: the run must stop safely. Carries what, how much and when."""
 
-    def __init__(self, limit: str, value: float, threshold: float, t_s: float, unit: str) -> None:
+    def __init__(
+        self,
+        limit: str,
+        value: float,
+        threshold: float,
+        t_s: float,
+        unit: str,
+        message: str | None = None,
+    ) -> None:
         super().__init__(
-            f"{limit}: {value:.6g} {unit} exceeds the alarm limit {threshold:.6g} {unit} "
+            message
+            or f"{limit}: {value:.6g} {unit} exceeds the alarm limit {threshold:.6g} {unit} "
             f"at bench time {t_s:.3f} s"
         )
         self.limit = limit
@@ -54,6 +51,10 @@ class LimitAlarm(Exception):
             "t_s": self.t_s,
             "unit": self.unit,
         }
+
+
+#: channels whose silence is a stale-data alarm (each one guards a limit)
+WATCHED_CHANNELS: tuple[str, ...] = ("speed_rpm", "torque_nm", "winding_temp_c", "housing_temp_c")
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,7 @@ class Supervisor:
 
     limits: Limits
     _tracking_run_s: float = 0.0
-    _last_good_t_s: float | None = None
+    _last_good_t_s: dict[str, float] = field(default_factory=dict)
     _active_warnings: set[str] = field(default_factory=set)
 
     def check(self, block: SampleBlock) -> list[LimitWarning]:
@@ -192,24 +193,37 @@ class Supervisor:
             yield "over_temperature_housing", ch["housing_temp_c"], lim.over_temp_housing
 
     def _check_stale(self, block: SampleBlock) -> None:
-        ch = block.channels
-        required = [ch[n] for n in ("speed_rpm", "torque_nm") if n in ch]
-        if len(required) < 2:
-            raise LimitAlarm("stale_data", 0.0, 0.0, float(block.t_s[-1]), "channels")
-        good = np.logical_and.reduce([np.isfinite(a) for a in required])
-        if good.any():
-            self._last_good_t_s = float(block.t_s[np.flatnonzero(good)[-1]])
-            return
-        since = self._last_good_t_s if self._last_good_t_s is not None else float(block.t_s[0])
-        silent_s = float(block.t_s[-1]) - since
-        if silent_s >= self.limits.stale_after_s:
-            raise LimitAlarm(
-                "stale_data",
-                silent_s,
-                self.limits.stale_after_s,
-                float(block.t_s[-1]),
-                "s without data",
-            )
+        """Every watched channel must be present, and must deliver a finite sample at least
+        every ``stale_after_s``: a dead sensor would otherwise blind its limit for good."""
+        t_end = float(block.t_s[-1])
+        for name in WATCHED_CHANNELS:
+            values = block.channels.get(name)
+            if values is None:
+                raise LimitAlarm(
+                    "stale_data",
+                    0.0,
+                    0.0,
+                    t_end,
+                    "",
+                    message=f"stale_data: the bench delivered no {name!r} channel at bench time "
+                    f"{t_end:.3f} s (watched: {', '.join(WATCHED_CHANNELS)})",
+                )
+            good = np.flatnonzero(np.isfinite(values))
+            if good.size:
+                self._last_good_t_s[name] = float(block.t_s[good[-1]])
+                continue
+            since = self._last_good_t_s.setdefault(name, float(block.t_s[0]))
+            silent_s = t_end - since
+            if silent_s >= self.limits.stale_after_s:
+                raise LimitAlarm(
+                    "stale_data",
+                    silent_s,
+                    self.limits.stale_after_s,
+                    t_end,
+                    "s",
+                    message=f"stale_data: no finite {name} sample for {silent_s:.3f} s (limit "
+                    f"{self.limits.stale_after_s:g} s) at bench time {t_end:.3f} s",
+                )
 
     def _check_tracking(self, block: SampleBlock) -> None:
         ch = block.channels

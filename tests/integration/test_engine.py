@@ -5,18 +5,32 @@ from __future__ import annotations
 
 import pytest
 
+from sequences.steps import BeginPoint, Hold, SetDecoupling, SetPoint, Step
+from service.bench.port import BenchError, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.control import RunControl
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
 from service.engine.states import RunState
-from tests.engine_helpers import ScriptedControl, small_map
+from tests.engine_helpers import ScriptedControl, point_steps, small_map
 
 
 class CountingBench(SimulatedBench):
-    """The simulated bench, counting safe stops (a fake with a counter, not a mock)."""
+    """The simulated bench, counting safe stops and recording when each read started (a fake
+    with counters, not a mock); ``fail_reads`` makes reads raise as a broken link would."""
 
     safe_stops = 0
+    fail_reads = False
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.read_starts: list[float] = []
+
+    def read(self, duration_s: float) -> SampleBlock:
+        if self.fail_reads:
+            raise BenchError("link to the bench lost")
+        self.read_starts.append(self.time_s)
+        return super().read(duration_s)
 
     def safe_stop(self) -> None:
         self.safe_stops += 1
@@ -64,8 +78,9 @@ def test_abort_while_running_takes_effect_within_one_block(bench: CountingBench)
     outcome, sink = run(bench, control, block_s=0.1)
     assert outcome.state is RunState.ABORTED and outcome.reason == "operator saw smoke"
     fired = control.fired[0]
-    # abort is checked before every read: no further block was read after it fired
-    assert outcome.bench_time_s - fired < 10.0  # includes the safe-stop ramps
+    # abort is checked before every read: no block was read after it fired
+    assert not [t for t in bench.read_starts if t >= fired]
+    assert max(bench.read_starts) > fired - 0.1 - 1e-9  # it fired within the last block read
     assert len(sink.points) < 4
     assert bench.safe_stops == 1 and not bench.commands.enabled
 
@@ -130,5 +145,57 @@ def test_resume_skips_points_with_committed_results(bench: CountingBench) -> Non
     assert outcome.state is RunState.COMPLETED
     assert [p.index for p in sink.points] == [2, 3]
     assert outcome.points_done == 4
-    # the skipped points' decoupling mode still applies
     assert sink.points[0].mean("speed_rpm") == pytest.approx(1000.0, abs=2.0)
+
+
+def test_resume_goes_straight_to_the_first_point_without_a_result() -> None:
+    bench = CountingBench("sim-test", seed=3)
+    steps: list[Step] = [SetDecoupling("none")]
+    for i, (speed, torque) in enumerate([(500, 10), (1500, 40), (800, 20), (1200, 30)]):
+        pts = point_steps(i, speed, torque)
+        if i == 1:
+            pts.insert(1, SetDecoupling("full"))
+        steps += pts
+    sink = MemorySink()
+    outcome = Runner(bench, steps, sink, skip_points=frozenset({0, 1, 2})).run()
+    assert outcome.state is RunState.COMPLETED
+    assert [p.index for p in sink.points] == [3]
+    # not driven through the skipped points: one ramp (0 -> 1200 rpm at 2000 rpm/s) and settling
+    assert sink.points[0].t_start_s < 1.0 and sink.points[0].t_end_s < 10.0
+    # the decoupling mode a skipped point left behind still applies
+    assert bench.commands.decoupling == "full"
+
+
+def test_a_failure_while_paused_ends_failed_from_paused(bench: CountingBench) -> None:
+    def break_link(_: RunControl) -> None:
+        bench.fail_reads = True
+
+    control = ScriptedControl(bench, [(0.5, lambda c: c.pause()), (20.0, break_link)])
+    outcome, sink = run(bench, control)
+    assert outcome.state is RunState.FAILED and "link to the bench lost" in (outcome.reason or "")
+    assert states(sink) == [("running", "paused"), ("paused", "failed")]
+    assert bench.safe_stops == 1
+
+
+def test_abort_during_a_hold_lands_within_one_hold_block(bench: CountingBench) -> None:
+    steps: list[Step] = [
+        BeginPoint(index=0, kind="setpoint", label="soak", speed_rpm=1000.0, torque_nm=20.0),
+        SetPoint(speed_rpm=1000.0, torque_nm=20.0, speed_ramp_rpm_per_s=2000.0),
+        Hold(duration_s=3600.0),
+    ]
+    control = ScriptedControl(bench, [(600.0, lambda c: c.abort("enough"))])
+    sink = MemorySink()
+    outcome = Runner(bench, steps, sink, control=control).run()
+    assert outcome.state is RunState.ABORTED and outcome.reason == "enough"
+    assert not [t for t in bench.read_starts if t >= control.fired[0]]
+    assert control.fired[0] < 600.0 + bench.hold_block_s + 1e-6
+
+
+def test_a_long_thermal_hold_reads_long_blocks_from_a_fast_simulator(bench: CountingBench) -> None:
+    from sequences import expand, library_sequence
+
+    steps = list(expand(library_sequence("temperature_rise"), bench.ratings))
+    outcome = Runner(bench, steps, MemorySink()).run()
+    assert outcome.state is RunState.COMPLETED and outcome.bench_time_s > 7200.0
+    # 10 s blocks during the hold: about a thousand reads for 2.5 hours, not 25 000
+    assert len(bench.read_starts) < outcome.bench_time_s / bench.hold_block_s + 500

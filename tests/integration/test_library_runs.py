@@ -52,7 +52,7 @@ def test_step_torque_decoupling_cuts_the_speed_deviation() -> None:
     _, sink = run_library("step_torque")
     p2p: dict[str, list[float]] = {}
     for tr in sink.traces:
-        p2p.setdefault(tr.metrics["decoupling"], []).append(tr.metrics["peak_to_peak"])
+        p2p.setdefault(tr.metrics["decoupling"], []).append(tr.metrics["peak_to_peak_rpm"])
     assert set(p2p) == {"none", "p12", "full"}
     assert max(p2p["p12"]) * 3 < min(p2p["none"])
     assert max(p2p["full"]) * 3 < min(p2p["none"])

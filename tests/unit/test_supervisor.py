@@ -91,3 +91,20 @@ def test_stale_data_alarm_after_silence(sup: Supervisor) -> None:
         sup.check(block(0.1 * i, speed_rpm=nan, torque_nm=nan))
     with pytest.raises(LimitAlarm, match="stale_data"):
         sup.check(block(0.5, speed_rpm=nan, torque_nm=nan))
+
+
+def test_a_dead_thermocouple_is_stale_data(sup: Supervisor) -> None:
+    nan = np.full(100, np.nan)
+    sup.check(block(0.0))
+    for i in range(1, 5):
+        sup.check(block(0.1 * i, winding_temp_c=nan))
+    with pytest.raises(LimitAlarm, match=r"no finite winding_temp_c sample for 0\.5"):
+        sup.check(block(0.5, winding_temp_c=nan))
+
+
+def test_a_missing_channel_is_named(sup: Supervisor) -> None:
+    b = block(0.0)
+    channels = dict(b.channels)
+    del channels["housing_temp_c"]
+    with pytest.raises(LimitAlarm, match="no 'housing_temp_c' channel"):
+        sup.check(SampleBlock(b.t_s, channels))
