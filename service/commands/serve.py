@@ -82,6 +82,8 @@ def _fail(message: str, code: int) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Alembic logs its plugin set-up and each step at INFO: not news to an operator
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     if args.reload:
         return _fail(
             "--reload is not supported: the process that serves the API also drives the "
@@ -110,8 +112,6 @@ def run(args: argparse.Namespace) -> int:
     from service.store import DatabaseUnavailable, MigrationsNotFound, Repository, connect
     from service.store.db import safe_url
     from service.store.migrations import migrate
-
-    logging.getLogger("alembic").setLevel(logging.WARNING)
     from service.worker import recover_interrupted
 
     try:

@@ -39,6 +39,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Alembic logs its plugin set-up and each step at INFO: not news to an operator
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     from service.settings import Settings
     from service.store import (
         DatabaseUnavailable,
@@ -49,8 +51,6 @@ def run(args: argparse.Namespace) -> int:
         connect,
     )
     from service.store.migrations import migrate
-
-    logging.getLogger("alembic").setLevel(logging.WARNING)
 
     url = args.database_url or Settings().database_url
     try:

@@ -39,3 +39,26 @@ def test_a_run_queued_on_one_host_runs_and_aborts_on_the_other(make_api: Any) ->
     final = host_b.services.workers["rig-b"].execute(claimed)
     assert final.state == RunState.ABORTED and final.points_done == 0
     assert "abort" in (final.reason or "")
+
+
+def test_stream_on_one_host_follows_a_run_executed_by_the_other(make_api: Any) -> None:
+    import threading
+
+    from tests.api.test_runs import read_sse
+
+    host_a = make_api(benches=["sim:rig-a"])
+    host_b = make_api(benches=["sim:rig-b"])
+    run = host_a.start(bench="rig-b")
+    worker = threading.Thread(target=host_b.run_next, args=("rig-b",))
+    seen: list[tuple[str, dict[str, Any]]] = []
+    with host_a.client.stream(
+        "GET", f"/runs/{run['id']}/stream", headers=host_a.headers("viewer")
+    ) as stream:
+        worker.start()  # host A's broker hears nothing of it: only the database tells
+        for kind, data in read_sse(stream.iter_lines()):
+            seen.append((kind, data))
+            if kind == "state" and data["state"] in ("completed", "failed", "aborted"):
+                break
+    worker.join()
+    assert seen[-1][1]["state"] == "completed"
+    assert sorted(d["index"] for k, d in seen if k == "point") == [0, 1, 2, 3]

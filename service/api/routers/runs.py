@@ -571,19 +571,34 @@ async def stream_run(
     sub = services.broker.subscribe(run_id)
 
     async def messages() -> AsyncIterator[str]:
+        # what is stored already, then what happens; each point and each event is sent once.
+        # Points and events are read from the database, so a worker in another process is
+        # followed too (at the poll rate); this process's worker wakes the stream at once.
+        last = {"point": 0, "event": 0}
+        sent_points: set[int] = set()
+
+        async def stored(kind: str) -> AsyncIterator[str]:
+            if kind == "point":
+                for p in await asyncio.to_thread(repo.list_points, run_id, after_id=last["point"]):
+                    last["point"] = p.id
+                    if p.index not in sent_points:
+                        sent_points.add(p.index)
+                        yield format_sse(
+                            "point", PointPublic.model_validate(p).model_dump(mode="json")
+                        )
+            else:
+                for e in await asyncio.to_thread(repo.list_events, run_id, after_id=last["event"]):
+                    last["event"] = e.id
+                    yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
+
         try:
-            # what is stored already, then live messages; points are sent once each
-            seen_points: set[int] = set()
-            last_event_id = 0
             current = run
+            progress = _progress(current)
             yield format_sse("state", run_message(current))
-            yield format_sse("progress", _progress(current))
-            for p in await asyncio.to_thread(repo.list_points, run_id):
-                seen_points.add(p.index)
-                yield format_sse("point", PointPublic.model_validate(p).model_dump(mode="json"))
-            for e in await asyncio.to_thread(repo.list_events, run_id):
-                last_event_id = e.id
-                yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
+            yield format_sse("progress", progress)
+            for kind in ("point", "event"):
+                async for chunk in stored(kind):
+                    yield chunk
             idle_s = 0.0
             while current.state not in TERMINAL:
                 if await request.is_disconnected():
@@ -592,27 +607,37 @@ async def stream_run(
                     msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)
                 except TimeoutError:
                     idle_s += STREAM_POLL_S
+                    before = current.state
                     current = await asyncio.to_thread(repo.get_run, run_id)
+                    for kind in ("point", "event"):
+                        async for chunk in stored(kind):
+                            idle_s = 0.0
+                            yield chunk
+                    if _progress(current) != progress:
+                        progress = _progress(current)
+                        idle_s = 0.0
+                        yield format_sse("progress", progress)
+                    if current.state != before:
+                        idle_s = 0.0
+                        yield format_sse("state", run_message(current))
                     if idle_s >= STREAM_KEEPALIVE_S:
                         idle_s = 0.0
                         yield ": keep-alive\n\n"
-                    if current.state in TERMINAL:
-                        yield format_sse("state", run_message(current))
                     continue
                 idle_s = 0.0
-                if msg.type == "point":
-                    index = int(msg.data.get("index", -1))
-                    if index in seen_points:
-                        continue
-                    seen_points.add(index)
-                if msg.type == "event":
-                    event_id = int(msg.data.get("id", 0))
-                    if event_id <= last_event_id:
-                        continue
-                    last_event_id = event_id
-                if msg.type == "state":
+                if msg.type in ("point", "event"):
+                    async for chunk in stored(msg.type):
+                        yield chunk
+                elif msg.type == "progress":
+                    progress = dict(msg.data)
+                    yield format_sse("progress", progress)
+                elif msg.type == "state":
                     current = await asyncio.to_thread(repo.get_run, run_id)
-                yield format_sse(msg.type, msg.data)
+                    async for chunk in stored("point"):  # everything before the change first
+                        yield chunk
+                    yield format_sse("state", run_message(current))
+                else:
+                    yield format_sse(msg.type, msg.data)
         finally:
             services.broker.unsubscribe(sub)
 
