@@ -80,9 +80,13 @@ def test_torque_on_the_bus_never_exceeds_the_rating(
     assert sent and max(sent) <= 52.0 + 1e-9 and max(sent) == pytest.approx(52.0, abs=0.05)
 
 
+@pytest.mark.parametrize("digits", [False, True], ids=["hex-channel", "digit-channel"])
 @pytest.mark.parametrize("suffix", [".blf", ".asc"])
-def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str) -> None:
-    channel = f"test-{uuid.uuid4().hex[:8]}"
+def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str, digits: bool) -> None:
+    # a channel name ending in digits is read as channel 91234567..., which BLF cannot store
+    # in its 16-bit channel field: the frames are logged without a channel
+    tail = f"9{uuid.uuid4().int % 10**10:010d}" if digits else uuid.uuid4().hex[:8]
+    channel = f"test-{tail}"
     with open_can_bench("drivebench-default", channel=channel) as bench:
         path = bench.start_raw_log(tmp_path / f"run{suffix}")
         sent0, recv0 = bench.stats["frames_sent"], bench.stats["frames_received"]
@@ -92,6 +96,7 @@ def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str) -> None:
         sent = bench.stats["frames_sent"] - sent0
         received = bench.stats["frames_received"] - recv0
         assert bench.raw_log_path == path
+        assert bench.raw_log_error is None
     frames = read_log(path)
     ids = {m.arbitration_id for m in frames}
     assert {0x100, 0x101, 0x200, 0x201, 0x210} <= ids
@@ -99,3 +104,22 @@ def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str) -> None:
     assert len(tx) == pytest.approx(sent, abs=2)
     assert len(frames) - len(tx) == pytest.approx(received, abs=2)
     assert sent > 70  # 2 messages every 5 ms for 0.2 s (and the bench's opening)
+
+
+def test_a_raw_log_that_stops_says_so(tmp_path: Path) -> None:
+    full = tmp_path / "full.asc"
+    full.symlink_to("/dev/full")  # every flush fails with ENOSPC: a full disk
+    with open_can_bench("drivebench-default", channel=f"test-{uuid.uuid4().hex[:8]}") as bench:
+        bench.start_raw_log(full)
+        bench.set_commands(speed_rpm=200.0, enabled=True)
+        for _ in range(100):  # ~50 frames (4 KB of text) per 0.1 s until the buffer flushes
+            blk = bench.read(0.1)
+            if bench.raw_log_error is not None:
+                break
+        assert bench.raw_log_error is not None and "No space left" in bench.raw_log_error
+        assert bench.fault is None and len(blk) == 100  # the bench goes on
+        assert bench.read(0.05)["speed_rpm"].size == 50
+        bench.stop_raw_log()
+        assert bench.raw_log_error is not None and str(full) in bench.raw_log_error
+        bench.start_raw_log(tmp_path / "next.asc")
+        assert bench.raw_log_error is None

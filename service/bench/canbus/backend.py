@@ -200,6 +200,7 @@ class CanBench:
         self._consecutive_send_errors = 0
         self._raw_log: RawLog | None = None
         self._raw_log_path: Path | None = None
+        self._raw_log_error: str | None = None
 
         self._t_open = time.monotonic()
         self._origin = self._t_open
@@ -458,12 +459,20 @@ class CanBench:
         """The file of the current (or, after ``stop_raw_log``, the last) raw CAN log."""
         return self._raw_log_path
 
+    @property
+    def raw_log_error(self) -> str | None:
+        """Why the current (or last) raw log stopped early, ``None`` while it records every
+        frame. Latched until the next ``start_raw_log``: a run whose log stopped can say so."""
+        raw = self._raw_log
+        return raw.error if raw is not None else self._raw_log_error
+
     def start_raw_log(self, path: Path | str) -> Path:
         """Record every frame sent and received from now on to ``path`` (``.blf``/``.asc``)."""
         new = RawLog(path)
         with self._lock:
             old, self._raw_log = self._raw_log, new
             self._raw_log_path = new.path
+            self._raw_log_error = None
         if old is not None:
             old.close()
         return new.path
@@ -473,6 +482,8 @@ class CanBench:
             old, self._raw_log = self._raw_log, None
         if old is not None:
             old.close()
+            with self._lock:
+                self._raw_log_error = old.error
         return self._raw_log_path
 
     # --- internals: faults --------------------------------------------------------------------

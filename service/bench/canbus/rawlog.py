@@ -4,10 +4,19 @@ The format follows the file name: ``.blf`` (Binary Logging Format, compact; the 
 ``.asc`` (text). Both are written by python-can's own writers (``can.BLFWriter``,
 ``can.ASCWriter``) and read back with ``can.LogReader``. The receive thread and the transmit
 thread both log, so writes are serialised here.
+
+Channels: BLF stores a frame's channel as an unsigned 16-bit number, and python-can's writers
+turn a channel *name* into a number by its trailing digits (``channel2int``), so a name such as
+``drivebench-12345678`` overflows it. A bench has one bus, so frames are logged without a
+channel unless theirs is already a small integer.
+
+A write that fails (a full disk, say) closes the log and latches :attr:`RawLog.error`; the
+bench shows it as ``raw_log_error`` so the run can record that its log is incomplete.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 from pathlib import Path
@@ -17,6 +26,8 @@ import can
 log = logging.getLogger(__name__)
 
 SUFFIXES = (".blf", ".asc")
+#: BLF stores ``channel + 1`` as an unsigned 16-bit number
+MAX_CHANNEL = 0xFFFE
 
 
 class RawLog:
@@ -36,16 +47,22 @@ class RawLog:
         )
         self._lock = threading.Lock()
         self.frames = 0
+        #: why logging stopped early (``None`` while it works); latched until the log is closed
+        self.error: str | None = None
 
     def write(self, msg: can.Message) -> None:
         with self._lock:
             if self._writer is None:
                 return
             try:
-                self._writer.on_message_received(msg)
+                self._writer.on_message_received(_loggable(msg))
                 self.frames += 1
-            except Exception:  # a full disk must not take the bench down; say it once
+            except Exception as exc:  # a full disk must not take the bench down; say it once
                 log.exception("raw CAN log %s: write failed; logging stops", self.path)
+                self.error = (
+                    f"raw CAN log {self.path}: writing frame {self.frames + 1} failed, "
+                    f"logging stopped: {exc!r}"
+                )
                 self._close_locked()
 
     def close(self) -> None:
@@ -57,8 +74,20 @@ class RawLog:
             writer, self._writer = self._writer, None
             try:
                 writer.stop()
-            except Exception:
+            except Exception as exc:
                 log.exception("raw CAN log %s: closing failed", self.path)
+                if self.error is None:
+                    self.error = f"raw CAN log {self.path}: closing failed: {exc!r}"
+
+
+def _loggable(msg: can.Message) -> can.Message:
+    """``msg``, or a copy without its channel where the channel is not a small integer."""
+    channel = msg.channel
+    if channel is None or (isinstance(channel, int) and 0 <= channel <= MAX_CHANNEL):
+        return msg
+    out = copy.copy(msg)
+    out.channel = None
+    return out
 
 
 def read_log(path: Path | str) -> list[can.Message]:
