@@ -99,11 +99,24 @@ def run(args: argparse.Namespace) -> int:
         )
 
     from pydantic import ValidationError
+    from pydantic_settings import SettingsError
 
     try:
         settings = settings_from_args(args)
     except ValidationError as exc:
-        return _fail(f"invalid settings: {exc}", EXIT_USAGE)
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc'])} = {e.get('input')!r}: {e['msg']}"
+            for e in exc.errors()
+        )
+        return _fail(
+            f"invalid settings (options or DRIVEBENCH_* variables): {problems}", EXIT_USAGE
+        )
+    except SettingsError as exc:
+        return _fail(
+            f"invalid settings: {exc} (list settings such as DRIVEBENCH_BENCHES are JSON, "
+            'for example \'["sim", "sim"]\')',
+            EXIT_USAGE,
+        )
 
     import uvicorn
 

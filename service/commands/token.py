@@ -52,7 +52,14 @@ def run(args: argparse.Namespace) -> int:
     )
     from service.store.migrations import migrate
 
-    url = args.database_url or Settings().database_url
+    if args.database_url:
+        url = args.database_url
+    else:
+        try:
+            url = Settings().database_url
+        except Exception as exc:  # pydantic's ValidationError / SettingsError: say it plainly
+            print(f"drivebench token: invalid DRIVEBENCH_* settings: {exc}", file=sys.stderr)
+            return 2
     try:
         migrate(url)
         _engine, sessions = connect(url)

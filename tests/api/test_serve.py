@@ -266,3 +266,20 @@ def test_unknown_bench_profile_is_a_clear_message_and_exit_code(tmp_path: Path) 
     assert done.returncode == 4, done.stderr
     assert "no-such-profile.yaml" in done.stderr and "no such profile" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_invalid_settings_from_the_environment_are_a_clear_message(tmp_path: Path) -> None:
+    env = {**os.environ, "DRIVEBENCH_BENCHES": "sim,sim"}
+    done = subprocess.run(
+        [*DRIVEBENCH, "serve"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2 and "DRIVEBENCH_BENCHES are JSON" in done.stderr
+    assert "Traceback" not in done.stderr
+    done = drivebench("serve", "--pace", "-1", cwd=tmp_path)
+    assert done.returncode == 2 and "pace = -1.0" in done.stderr
