@@ -324,3 +324,36 @@ def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
     assert outcome.state is RunState.ABORTED
     assert outcome.reason is not None and "stale_data" in outcome.reason
     assert not rig.bench.commands.enabled and rig.bench.mode is Mode.STOPPED
+
+
+def test_a_slow_transmit_loop_does_not_delay_stale_data(shipped_rig: Rig) -> None:
+    """Every send takes 12 ms, so the transmit loop wakes late all the time, while the receive
+    thread keeps receiving: that is no process stall, and no timeout is extended by it."""
+    rig = shipped_rig
+    rig.running(torque_nm=10.0)
+    rig.bench_bus.send_delay_s = 0.012
+    rig.sniffer.wait_frames(DRIVE_STAT, 2)
+    rig.emulator_bus.drop_ids = {DRIVE_STAT}
+    fault = rig.read_until_fault()
+    assert isinstance(fault, StaleData) and "DB_DRIVE_STAT" in str(fault)
+    assert fault.t_s is not None
+    t_fault = time.monotonic() - rig.bench.bench_now_s() + fault.t_s
+    t_last = rig.sniffer.of(DRIVE_STAT)[-1][0]
+    timeout_s = rig.bench.profile.rx["DB_DRIVE_STAT"].timeout_s
+    # detection: the timeout, plus one loop pass (two 12 ms sends), plus what a real stall of
+    # this process may have been excused (at most one timeout); before, every late pass was
+    # excused and the silent drive was found after ~600 ms
+    assert t_fault - t_last < 2 * timeout_s + 4 * 0.012 + 0.010
+
+
+def test_the_emulators_command_timeout_fires_though_its_loop_runs_late(rig: Rig) -> None:
+    rig.running(torque_nm=10.0)
+    rig.emulator_bus.send_delay_s = 0.012  # the emulator's loop wakes late all the time
+    rig.sniffer.wait_frames(XDCR, 2)
+    rig.bench_bus.stall_sends()  # command frames stop
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    t_seen = time.monotonic()
+    t_last = rig.sniffer.of(DRIVE_CMD)[-1][0]
+    timeout_s = rig.bench.profile.model.emulator.command_timeout_s
+    # at most one timeout excused between fresh frames, one loop pass (three 12 ms sends)
+    assert t_seen - t_last < 2 * timeout_s + 3 * 0.012 + 0.05

@@ -80,8 +80,11 @@ TX_STALL_PERIODS = 10.0
 TX_STALL_MIN_S = 0.1
 #: ``read`` waits this long past the end of its span so frames still in flight arrive
 RX_LATENCY_S = 0.002
-#: a transmit-loop wake-up this late means the whole process stalled (see _excuse_own_stall)
+#: a transmit-loop wake-up this late may mean the whole process stalled (see _excuse_own_stall)
 STALL_EXCUSE_S = 0.010
+#: at most this many receive timeouts of a message are excused as the process's own stalls
+#: between two of its frames (a silent device is then found within twice its timeout)
+MAX_EXCUSED_TIMEOUTS = 1.0
 #: error-frame id bit for bus-off (Linux SocketCAN ``CAN_ERR_BUSOFF``)
 CAN_ERR_BUSOFF = 0x40
 
@@ -181,6 +184,8 @@ class CanBench:
         self._series: dict[str, _Series] = {ch: _Series() for ch in profile.measurements}
         self._cmd_series = {"drive_torque_cmd_nm": _Series(), "speed_cmd_rpm": _Series()}
         self._last_rx: dict[str, float | None] = {n: None for n in profile.rx}
+        #: stall time excused per receive message since its last frame (see _excuse_own_stall)
+        self._rx_excused: dict[str, float] = dict.fromkeys(profile.rx, 0.0)
         self._last_counter: dict[str, int] = {}
         self._rx_names = {c.frame_id: n for n, c in self.codec.rx.items()}
         self._last_speed_rpm = math.nan
@@ -196,6 +201,7 @@ class CanBench:
             "receive_errors": 0,
             "tx_overruns": 0,
             "process_stalls": 0,
+            "excused_stall_us": 0,
         }
         self._consecutive_send_errors = 0
         self._raw_log: RawLog | None = None
@@ -208,6 +214,8 @@ class CanBench:
         self._last_sample: dict[str, float] = {}
         self._tx_heartbeat = self._t_open
         self._rx_heartbeat = self._t_open
+        #: the receive thread's longest gap between frames since the transmit loop last looked
+        self._rx_max_gap_s = 0.0
         self._listener = _Listener(self)
         self._notifier = can.Notifier(bus, [self._listener], timeout=0.1)
         self._tx_thread = self._start_tx()
@@ -389,6 +397,7 @@ class CanBench:
             self._consecutive_send_errors = 0
             now = time.monotonic()
             self._last_rx = {n: now for n in self._last_rx}
+            self._rx_excused = dict.fromkeys(self._rx_excused, 0.0)
             self._tx_heartbeat = now
 
     def snapshot(self) -> dict[str, Any]:
@@ -572,12 +581,18 @@ class CanBench:
         for name, spec in self.profile.rx.items():
             last = self._last_rx[name]
             age = now - (self._t_open if last is None else last)
-            if age > spec.timeout_s:
+            excused = self._rx_excused[name]
+            if age - excused > spec.timeout_s:
                 what = "no frame yet" if last is None else "no frame"
+                excuse = (
+                    f", {excused * 1e3:.0f} ms of it excused as this process's own stalls"
+                    if excused
+                    else ""
+                )
                 self._latch(
                     StaleData(
                         f"bench {self.name}: receive message {name}: {what} for "
-                        f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                        f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms{excuse})",
                         value=age,
                         t_s=now - self._origin,
                     )
@@ -624,22 +639,40 @@ class CanBench:
             if delay > 0:
                 self._wake_tx.wait(delay)
                 self._wake_tx.clear()
-            self._excuse_own_stall(time.monotonic() - max(wake, now))
+            after = time.monotonic()
+            self._excuse_own_stall(after - max(wake, now), after)
 
-    def _excuse_own_stall(self, late_s: float) -> None:
+    def _excuse_own_stall(self, late_s: float, now: float) -> None:
         """Time this process did not run (GIL held by a long C call, a garbage collection, the
-        machine overloaded) is not evidence against the devices: move the receive baselines
-        forward by it. A device that is really silent is still found, ``late_s`` later."""
-        if late_s <= STALL_EXCUSE_S:
+        machine overloaded) is not evidence against the devices: the receive timeouts are
+        extended by it.
+
+        Only a stall the receive thread shared counts: its longest gap between frames since
+        the transmit loop last looked must span at least half of ``late_s`` (if it kept
+        receiving, the process ran and only this loop was late: a slow ``send``, say). And at
+        most ``MAX_EXCUSED_TIMEOUTS`` timeouts are excused per message between two of its
+        frames, so a silent device is found within twice its timeout however often the
+        process stalls."""
+        rx_gap_s = max(self._rx_max_gap_s, now - self._rx_heartbeat)
+        self._rx_max_gap_s = 0.0
+        if late_s <= STALL_EXCUSE_S or rx_gap_s < late_s / 2:
             return
+        added = 0.0
         with self._lock:
+            for name, spec in self.profile.rx.items():
+                room = MAX_EXCUSED_TIMEOUTS * spec.timeout_s - self._rx_excused[name]
+                add = min(late_s, max(room, 0.0))
+                self._rx_excused[name] += add
+                added = max(added, add)
+            if added <= 0.0:
+                return
             self.stats["process_stalls"] += 1
-            self._last_rx = {n: None if t is None else t + late_s for n, t in self._last_rx.items()}
-            self._t_open += late_s
+            self.stats["excused_stall_us"] += round(added * 1e6)
         log.warning(
-            "%s: this process stalled for %.0f ms; receive timeouts extended by it",
+            "%s: this process stalled for %.0f ms; receive timeouts extended by %.0f ms",
             self.name,
             late_s * 1e3,
+            added * 1e3,
         )
 
     def _build_frames(self, now: float, names: list[str]) -> list[can.Message | None]:
@@ -699,7 +732,7 @@ class CanBench:
     def _speed_is_stale(self, now: float) -> bool:
         name = self.profile.measurements["speed_rpm"].message.name
         last = self._last_rx[name]
-        return last is None or now - last > self.profile.rx[name].timeout_s
+        return last is None or now - last - self._rx_excused[name] > self.profile.rx[name].timeout_s
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -732,6 +765,9 @@ class CanBench:
 
     def _on_frame(self, msg: can.Message) -> None:
         now = time.monotonic()
+        gap_s = now - self._rx_heartbeat
+        if gap_s > self._rx_max_gap_s:
+            self._rx_max_gap_s = gap_s
         self._rx_heartbeat = now
         raw = self._raw_log
         if raw is not None:
@@ -773,6 +809,7 @@ class CanBench:
                 s.t.append(t_b)
                 s.v.append(v)
             self._last_rx[name] = now
+            self._rx_excused[name] = 0.0
             if frame.counter is not None:
                 last = self._last_counter.get(name)
                 if last is not None:

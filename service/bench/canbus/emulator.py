@@ -35,8 +35,11 @@ from sim import SimParams, Simulator
 
 log = logging.getLogger(__name__)
 
-#: a loop wake-up this late means the process stalled; command frames could not come
+#: a loop wake-up this late may mean the process stalled; command frames could not come
 STALL_EXCUSE_S = 0.010
+#: at most this many command timeouts are excused as the process's own stalls between two
+#: fresh command frames (a silent sender then trips the timeout within twice its length)
+MAX_EXCUSED_TIMEOUTS = 1.0
 
 #: drive_state codes the emulator reports (the shipped DBCs name them in VAL_ tables)
 DISABLED, ENABLED, COMMAND_TIMEOUT, FAULT = 0, 1, 2, 3
@@ -88,6 +91,7 @@ class Emulator:
         }
         self._last_counter: dict[int, int] = {}
         self._last_fresh: float | None = None
+        self._excused_s = 0.0  # stall time excused since the last fresh command frame
         self.command_timed_out = False
         self._fault_code = 0.0
         self._silent_ids: set[int] | None = None  # None: all talk; empty set: all silent
@@ -100,6 +104,7 @@ class Emulator:
             "command_timeouts": 0,
             "frames_sent": 0,
             "send_errors": 0,
+            "process_stalls": 0,
         }
         tq = profile.commands["drive_torque_nm"]
         ff = profile.commands.get("dyno_torque_ff_nm")
@@ -189,8 +194,24 @@ class Emulator:
                 self._stop.wait(delay)
             late = time.monotonic() - max(wake, now)
             if late > STALL_EXCUSE_S and self._last_fresh is not None:
-                # this process (which also runs the backend) stalled: not the drive's business
-                self._last_fresh += late
+                self._excuse_stall(late)
+
+    def _excuse_stall(self, late_s: float) -> None:
+        """This loop woke ``late_s`` late. If command frames came meanwhile (they are drained
+        first), the sender ran and nothing is excused. If none came, the whole process (which
+        also runs the backend) may have stalled: that is not the drive's business, so the
+        command timeout is extended by it, by at most ``MAX_EXCUSED_TIMEOUTS`` timeouts between
+        two fresh frames (a sender that is really silent is still found)."""
+        before = self.stats["command_frames"]
+        self._drain()
+        if self.stats["command_frames"] != before or self._last_fresh is None:
+            return
+        room = MAX_EXCUSED_TIMEOUTS * self._settings.command_timeout_s - self._excused_s
+        add = min(late_s, max(room, 0.0))
+        if add > 0.0:
+            self._last_fresh += add
+            self._excused_s += add
+            self.stats["process_stalls"] += 1
 
     def _drain(self) -> None:
         while True:
@@ -225,6 +246,7 @@ class Emulator:
         if frame.enabled is not None:
             self._enabled_by_msg[fid] = frame.enabled
         self._last_fresh = time.monotonic()
+        self._excused_s = 0.0
 
     def _apply_commands(self, now: float) -> None:
         timed_out = (

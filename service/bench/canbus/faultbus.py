@@ -7,12 +7,14 @@ bus, typically ``virtual``. Faults it injects:
 * ``fail_sends``: the next N sends (or all, with ``-1``) raise ``can.CanOperationError``;
 * ``set_state(can.BusState.ERROR)``: the bus reports bus-off through ``state``;
 * ``stall_sends()`` / ``release_sends()``: ``send`` blocks (a stalled transmit loop);
+* ``send_delay_s``: every ``send`` takes this long (a slow interface: the sender runs late);
 * ``raise_on_recv(exc)``: the next ``recv`` raises ``exc``.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import can
@@ -25,6 +27,7 @@ class FaultInjectingBus(can.BusABC):
         self.drop_all = False
         self.fail_sends = 0
         self.sent = 0
+        self.send_delay_s = 0.0
         self._state = can.BusState.ACTIVE
         self._go = threading.Event()
         self._go.set()
@@ -58,6 +61,8 @@ class FaultInjectingBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._go.wait(30.0)
+        if self.send_delay_s > 0:
+            time.sleep(self.send_delay_s)
         if self.fail_sends:
             if self.fail_sends > 0:
                 self.fail_sends -= 1
