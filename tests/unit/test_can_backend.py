@@ -80,30 +80,39 @@ def test_torque_on_the_bus_never_exceeds_the_rating(
     assert sent and max(sent) <= 52.0 + 1e-9 and max(sent) == pytest.approx(52.0, abs=0.05)
 
 
-@pytest.mark.parametrize("digits", [False, True], ids=["hex-channel", "digit-channel"])
+@pytest.mark.parametrize("digits", [False, True], ids=["name-channel", "digit-channel"])
 @pytest.mark.parametrize("suffix", [".blf", ".asc"])
 def test_raw_log_keeps_every_frame(tmp_path: Path, suffix: str, digits: bool) -> None:
     # a channel name ending in digits is read as channel 91234567..., which BLF cannot store
     # in its 16-bit channel field: the frames are logged without a channel
-    tail = f"9{uuid.uuid4().int % 10**10:010d}" if digits else uuid.uuid4().hex[:8]
+    tail = f"9{uuid.uuid4().int % 10**10:010d}" if digits else f"{uuid.uuid4().hex[:8]}x"
     channel = f"test-{tail}"
+
+    def counts(bench: CanBench) -> tuple[int, int]:
+        return bench.stats["frames_sent"], bench.stats["frames_received"]
+
     with open_can_bench("drivebench-default", channel=channel) as bench:
+        before_start = counts(bench)
         path = bench.start_raw_log(tmp_path / f"run{suffix}")
-        sent0, recv0 = bench.stats["frames_sent"], bench.stats["frames_received"]
+        after_start = counts(bench)
         bench.set_commands(speed_rpm=200.0, enabled=True)
         bench.read(0.2)
+        before_stop = counts(bench)
         assert bench.stop_raw_log() == path
-        sent = bench.stats["frames_sent"] - sent0
-        received = bench.stats["frames_received"] - recv0
+        after_stop = counts(bench)
         assert bench.raw_log_path == path
         assert bench.raw_log_error is None
     frames = read_log(path)
     ids = {m.arbitration_id for m in frames}
     assert {0x100, 0x101, 0x200, 0x201, 0x210} <= ids
     tx = [m for m in frames if m.arbitration_id in (0x100, 0x101)]
-    assert len(tx) == pytest.approx(sent, abs=2)
-    assert len(frames) - len(tx) == pytest.approx(received, abs=2)
-    assert sent > 70  # 2 messages every 5 ms for 0.2 s (and the bench's opening)
+    logged = (len(tx), len(frames) - len(tx))
+    # every frame counted while the log was surely open is in it, and nothing from outside
+    # the span (one frame per thread may be in flight at either end: counted, not yet logged)
+    for k in (0, 1):
+        inner, outer = before_stop[k] - after_start[k], after_stop[k] - before_start[k]
+        assert inner - 1 <= logged[k] <= outer + 1, (k, inner, logged[k], outer)
+    assert logged[0] > 70  # 2 messages every 5 ms for 0.2 s (and the bench's opening)
 
 
 def test_a_raw_log_that_stops_says_so(tmp_path: Path) -> None:
