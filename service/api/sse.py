@@ -1,12 +1,29 @@
-"""Server-sent events framing for ``GET /runs/{id}/stream`` (messages: ``service.live``)."""
+"""``GET /runs/{id}/stream``: server-sent events of one run, and their text/event-stream framing.
+
+A stream first sends what is stored (state, progress, points, events), then what happens until
+the run ends: this process's worker wakes it through the broker (``service.live``); a worker in
+another process is followed by reading the database every ``STREAM_POLL_S``.
+"""
 
 from __future__ import annotations
 
+import asyncio
 import json
-from collections.abc import Mapping
+from collections.abc import AsyncIterator, Mapping
 from typing import Any
 
-from service.live import json_safe
+from fastapi import Request
+
+from service.api.schemas import EventPublic, PointPublic
+from service.engine.states import TERMINAL
+from service.live import Broker, json_safe
+from service.store import Repository
+from service.store.rows import RunRow
+from service.worker import run_message
+
+#: how often an open stream re-reads the run from the database (a worker in another process)
+STREAM_POLL_S = 1.0
+STREAM_KEEPALIVE_S = 15.0
 
 
 def format_sse(type_: str, data: Mapping[str, Any], event_id: str | None = None) -> str:
@@ -18,3 +35,88 @@ def format_sse(type_: str, data: Mapping[str, Any], event_id: str | None = None)
         "data: " + json.dumps(json_safe(data), allow_nan=False, default=str, separators=(",", ":"))
     )
     return "\n".join(lines) + "\n\n"
+
+
+async def run_stream(
+    repo: Repository, broker: Broker, run: RunRow, request: Request
+) -> AsyncIterator[str]:
+    """The events of ``GET /runs/{id}/stream`` until the run ends (or the client leaves)."""
+    run_id = run.id
+    sub = broker.subscribe(run_id)
+    # what is stored already, then what happens; each point and each event is sent once.
+    # Points and events are read from the database, so a worker in another process is
+    # followed too (at the poll rate); this process's worker wakes the stream at once.
+    last = {"point": 0, "event": 0}
+    sent_points: set[int] = set()
+
+    async def stored(kind: str) -> AsyncIterator[str]:
+        if kind == "point":
+            for p in await asyncio.to_thread(repo.list_points, run_id, after_id=last["point"]):
+                last["point"] = p.id
+                if p.index not in sent_points:
+                    sent_points.add(p.index)
+                    yield format_sse("point", PointPublic.model_validate(p).model_dump(mode="json"))
+        else:
+            for e in await asyncio.to_thread(repo.list_events, run_id, after_id=last["event"]):
+                last["event"] = e.id
+                yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
+
+    try:
+        current = run
+        progress = _progress(current)
+        yield format_sse("state", run_message(current))
+        yield format_sse("progress", progress)
+        for kind in ("point", "event"):
+            async for chunk in stored(kind):
+                yield chunk
+        idle_s = 0.0
+        while current.state not in TERMINAL:
+            if await request.is_disconnected():
+                return
+            try:
+                msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)
+            except TimeoutError:
+                idle_s += STREAM_POLL_S
+                before = current.state
+                current = await asyncio.to_thread(repo.get_run, run_id)
+                for kind in ("point", "event"):
+                    async for chunk in stored(kind):
+                        idle_s = 0.0
+                        yield chunk
+                if _progress(current) != progress:
+                    progress = _progress(current)
+                    idle_s = 0.0
+                    yield format_sse("progress", progress)
+                if current.state != before:
+                    idle_s = 0.0
+                    yield format_sse("state", run_message(current))
+                if idle_s >= STREAM_KEEPALIVE_S:
+                    idle_s = 0.0
+                    yield ": keep-alive\n\n"
+                continue
+            idle_s = 0.0
+            if msg.type in ("point", "event"):
+                async for chunk in stored(msg.type):
+                    yield chunk
+            elif msg.type == "progress":
+                progress = dict(msg.data)
+                yield format_sse("progress", progress)
+            elif msg.type == "state":
+                current = await asyncio.to_thread(repo.get_run, run_id)
+                async for chunk in stored("point"):  # everything before the change first
+                    yield chunk
+                yield format_sse("state", run_message(current))
+            else:
+                yield format_sse(msg.type, msg.data)
+    finally:
+        broker.unsubscribe(sub)
+
+
+def _progress(row: RunRow) -> dict[str, Any]:
+    return {
+        "points_done": row.points_done,
+        "points_total": row.points_total,
+        "bench_time_s": row.bench_time_s,
+        "eta_bench_s": row.eta_bench_s,
+        "current_label": row.current_label,
+    }

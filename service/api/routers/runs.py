@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
@@ -21,6 +20,14 @@ from service.api.app import Services
 from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import BenchBusy, StrictJSONRoute
+from service.api.examples import (
+    EXAMPLE_CSV,
+    EXAMPLE_EVENT,
+    EXAMPLE_POINT,
+    EXAMPLE_RUN,
+    RUN_CREATE_EXAMPLES,
+    RUN_EXAMPLE_RESPONSE,
+)
 from service.api.routers.sequences import ratings_for, resolve_document
 from service.api.schemas import (
     BENCH_ID_PATTERN,
@@ -36,12 +43,12 @@ from service.api.schemas import (
     error_responses,
     example_response,
 )
-from service.api.sse import format_sse
+from service.api.sse import run_stream
 from service.engine.records import EventKind
 from service.engine.states import TERMINAL, InvalidTransition, RunState
 from service.store import exports
 from service.store.rows import RunRow
-from service.worker import can_logs, run_message
+from service.worker import can_logs
 
 log = logging.getLogger(__name__)
 
@@ -50,55 +57,6 @@ router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
 
 RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])]
 ACTIVE = (RunState.QUEUED, RunState.RUNNING, RunState.PAUSED)
-#: how often an open stream re-reads the run from the database (a worker in another process)
-STREAM_POLL_S = 1.0
-STREAM_KEEPALIVE_S = 15.0
-
-EXAMPLE_RUN: dict[str, Any] = {
-    "id": 1,
-    "bench_id": "sim-1",
-    "sequence_id": 1,
-    "sequence_name": "efficiency_map",
-    "state": "running",
-    "requested_action": None,
-    "requested_by": None,
-    "created_by": "alice",
-    "created_at": "2026-01-05T09:00:00Z",
-    "queued_at": "2026-01-05T09:00:00Z",
-    "started_at": "2026-01-05T09:00:01Z",
-    "ended_at": None,
-    "reason": None,
-    "progress": {
-        "points_done": 12,
-        "points_total": 48,
-        "bench_time_s": 96.4,
-        "eta_bench_s": 289.2,
-        "current_label": None,
-    },
-}
-RUN_CREATE_EXAMPLES = {
-    "library": {
-        "summary": "the shipped efficiency map on sim-1",
-        "value": {"bench": "sim-1", "library": "efficiency_map", "start": "queue"},
-    },
-    "stored": {
-        "summary": "a stored sequence, only if the bench is free",
-        "value": {"bench": "sim-1", "sequence_id": 1, "start": "now"},
-    },
-    "inline": {
-        "summary": "an inline sequence",
-        "value": {
-            "bench": "sim-1",
-            "sequence": {
-                "name": "two-points",
-                "version": 1,
-                "steps": [
-                    {"type": "efficiency_map", "speeds_rpm": [500, 1000], "torques_nm": [10]}
-                ],
-            },
-        },
-    },
-}
 
 
 def run_public(row: RunRow) -> RunPublic:
@@ -146,43 +104,6 @@ def _audit(
         )
     except Exception:  # the audit must never turn an accepted abort into an error
         log.exception("audit of %s on run %s failed", action, run_id)
-
-
-RUN_EXAMPLE_RESPONSE = example_response(EXAMPLE_RUN)
-EXAMPLE_POINT: dict[str, Any] = {
-    "index": 0,
-    "kind": "map",
-    "label": "200 rpm 5 N m",
-    "speed_target_rpm": 200.0,
-    "torque_target_nm": 5.0,
-    "quadrant": "motoring",
-    "stats": {
-        "speed_rpm": {"mean": 199.98, "std": 0.49, "min": 198.6, "max": 201.4, "n": 1000},
-        "torque_nm": {"mean": 4.93, "std": 0.05, "min": 4.78, "max": 5.09, "n": 1000},
-    },
-    "p_mech_w": 103.2,
-    "p_elec_w": 131.9,
-    "efficiency": 0.782,
-    "steady": True,
-    "settle_s": 2.6,
-    "measure_s": 1.0,
-    "t_start_s": 0.4,
-    "t_end_s": 4.0,
-    "evidence": {"steady": {"method": "combined", "time_to_steady_s": 2.6}},
-    "created_at": "2026-01-05T09:00:04Z",
-}
-EXAMPLE_EVENT: dict[str, Any] = {
-    "id": 7,
-    "t_s": 41.2,
-    "wall_at": "2026-01-05T09:00:05Z",
-    "kind": "limit_warning",
-    "message": "winding_temp_c 151.2 C above the warning level 150 C",
-    "data": {"limit": "winding_temp_c", "value": 151.2, "threshold": 150.0, "t_s": 41.2},
-}
-EXAMPLE_CSV = (
-    "point_index,label,speed_rpm,torque_nm,p_mech_w,p_elec_w,efficiency_pct\n"
-    "0,200 rpm 5 N m,199.98,4.93,103.2,131.9,78.2\n"
-)
 
 
 @router.post(
@@ -566,93 +487,9 @@ def can_log(run_id: RunId, services: ServicesDep, _caller: Viewer) -> FileRespon
 async def stream_run(
     run_id: RunId, request: Request, services: ServicesDep, _caller: Viewer
 ) -> StreamingResponse:
-    repo = services.repo
-    run = await asyncio.to_thread(repo.get_run, run_id)  # NotFound -> 404 before streaming
-    sub = services.broker.subscribe(run_id)
-
-    async def messages() -> AsyncIterator[str]:
-        # what is stored already, then what happens; each point and each event is sent once.
-        # Points and events are read from the database, so a worker in another process is
-        # followed too (at the poll rate); this process's worker wakes the stream at once.
-        last = {"point": 0, "event": 0}
-        sent_points: set[int] = set()
-
-        async def stored(kind: str) -> AsyncIterator[str]:
-            if kind == "point":
-                for p in await asyncio.to_thread(repo.list_points, run_id, after_id=last["point"]):
-                    last["point"] = p.id
-                    if p.index not in sent_points:
-                        sent_points.add(p.index)
-                        yield format_sse(
-                            "point", PointPublic.model_validate(p).model_dump(mode="json")
-                        )
-            else:
-                for e in await asyncio.to_thread(repo.list_events, run_id, after_id=last["event"]):
-                    last["event"] = e.id
-                    yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
-
-        try:
-            current = run
-            progress = _progress(current)
-            yield format_sse("state", run_message(current))
-            yield format_sse("progress", progress)
-            for kind in ("point", "event"):
-                async for chunk in stored(kind):
-                    yield chunk
-            idle_s = 0.0
-            while current.state not in TERMINAL:
-                if await request.is_disconnected():
-                    return
-                try:
-                    msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)
-                except TimeoutError:
-                    idle_s += STREAM_POLL_S
-                    before = current.state
-                    current = await asyncio.to_thread(repo.get_run, run_id)
-                    for kind in ("point", "event"):
-                        async for chunk in stored(kind):
-                            idle_s = 0.0
-                            yield chunk
-                    if _progress(current) != progress:
-                        progress = _progress(current)
-                        idle_s = 0.0
-                        yield format_sse("progress", progress)
-                    if current.state != before:
-                        idle_s = 0.0
-                        yield format_sse("state", run_message(current))
-                    if idle_s >= STREAM_KEEPALIVE_S:
-                        idle_s = 0.0
-                        yield ": keep-alive\n\n"
-                    continue
-                idle_s = 0.0
-                if msg.type in ("point", "event"):
-                    async for chunk in stored(msg.type):
-                        yield chunk
-                elif msg.type == "progress":
-                    progress = dict(msg.data)
-                    yield format_sse("progress", progress)
-                elif msg.type == "state":
-                    current = await asyncio.to_thread(repo.get_run, run_id)
-                    async for chunk in stored("point"):  # everything before the change first
-                        yield chunk
-                    yield format_sse("state", run_message(current))
-                else:
-                    yield format_sse(msg.type, msg.data)
-        finally:
-            services.broker.unsubscribe(sub)
-
+    run = await asyncio.to_thread(services.repo.get_run, run_id)  # NotFound: 404, not a stream
     return StreamingResponse(
-        messages(),
+        run_stream(services.repo, services.broker, run, request),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
-
-
-def _progress(row: RunRow) -> dict[str, Any]:
-    return {
-        "points_done": row.points_done,
-        "points_total": row.points_total,
-        "bench_time_s": row.bench_time_s,
-        "eta_bench_s": row.eta_bench_s,
-        "current_label": row.current_label,
-    }
