@@ -202,6 +202,25 @@ def test_send_errors(rig: Rig) -> None:
     assert rig.bench.mode is Mode.SILENT
 
 
+def test_an_exception_in_the_transmit_loop_latches_transmit_error(rig: Rig) -> None:
+    rig.running(torque_nm=10.0)
+    # an interface (or a frame) raising something no send error handler expects
+    rig.bench_bus.raise_on_send(TypeError("driver bug: unexpected payload type"))
+    fault = rig.read_until_fault()
+    assert fault.limit == "transmit_error" and "driver bug" in str(fault)
+    assert rig.bench.mode is Mode.SILENT
+    sent = rig.bench.stats["frames_sent"]
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    rig.sniffer.wait_frames(XDCR, 5)
+    assert rig.bench.stats["frames_sent"] == sent  # the loop ended: nothing more is sent
+    with pytest.raises(BenchFault, match="transmit loop failed"):
+        rig.bench.read(0.01)
+    rig.bench.reset()  # restarts the transmit thread
+    assert rig.sniffer.wait_until(lambda: not rig.emulator.command_timed_out, 2.0)
+    rig.bench.read(0.02)
+    assert rig.bench.stats["frames_sent"] > sent
+
+
 def test_stalled_transmit_loop_trips_the_drives_command_timeout(rig: Rig) -> None:
     rig.running(torque_nm=10.0)
     assert rig.emulator.latest["drive_torque_cmd_nm"] == pytest.approx(10.0, abs=0.02)

@@ -32,6 +32,7 @@ limit              cause                                        commands
 ``bus_error``      an error frame                               stop: nothing more is sent
 ``send_error``     ``max_consecutive_send_errors`` in a row     stop: nothing more is sent
 ``transmit_stall`` the transmit loop missed its schedule        stop: nothing more is sent
+``transmit_error`` the transmit loop raised (and ended)         stop: nothing more is sent
 =================  ===========================================  =================================
 """
 
@@ -89,7 +90,7 @@ MAX_EXCUSED_TIMEOUTS = 1.0
 CAN_ERR_BUSOFF = 0x40
 
 #: faults after which nothing more is sent (the bus itself is the problem)
-_SILENCING = frozenset({"bus_off", "bus_error", "send_error", "transmit_stall"})
+_SILENCING = frozenset({"bus_off", "bus_error", "send_error", "transmit_stall", "transmit_error"})
 
 
 class Mode(enum.Enum):
@@ -607,6 +608,23 @@ class CanBench:
         return t
 
     def _tx_loop(self) -> None:
+        """The transmit thread. Whatever it raises (a frame that does not encode, an interface
+        that raises something other than ``CanError``) latches ``transmit_error``: supervision
+        ends with this thread, so the bench must not look healthy."""
+        try:
+            self._tx_schedule()
+        except Exception as exc:
+            log.exception("%s: the transmit loop failed", self.name)
+            self._latch(
+                BenchFault(
+                    "transmit_error",
+                    f"bench {self.name}: the transmit loop failed and ended: {exc!r}; "
+                    "commands stopped",
+                    t_s=self.bench_now_s(),
+                )
+            )
+
+    def _tx_schedule(self) -> None:
         if self._realtime:
             promote_current_thread()
         specs = list(self.profile.tx.items())

@@ -8,7 +8,7 @@ bus, typically ``virtual``. Faults it injects:
 * ``set_state(can.BusState.ERROR)``: the bus reports bus-off through ``state``;
 * ``stall_sends()`` / ``release_sends()``: ``send`` blocks (a stalled transmit loop);
 * ``send_delay_s``: every ``send`` takes this long (a slow interface: the sender runs late);
-* ``raise_on_recv(exc)``: the next ``recv`` raises ``exc``.
+* ``raise_on_recv(exc)`` / ``raise_on_send(exc)``: the next ``recv`` / ``send`` raises ``exc``.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ class FaultInjectingBus(can.BusABC):
         self._go = threading.Event()
         self._go.set()
         self._recv_exc: BaseException | None = None
+        self._send_exc: BaseException | None = None
         super().__init__(channel=getattr(inner, "channel_info", "fault"), **kwargs)
         self.channel_info = f"fault-injecting({inner.channel_info})"
 
@@ -49,6 +50,9 @@ class FaultInjectingBus(can.BusABC):
     def raise_on_recv(self, exc: BaseException) -> None:
         self._recv_exc = exc
 
+    def raise_on_send(self, exc: BaseException) -> None:
+        self._send_exc = exc
+
     # --- BusABC -------------------------------------------------------------------------------
 
     @property
@@ -63,6 +67,9 @@ class FaultInjectingBus(can.BusABC):
         self._go.wait(30.0)
         if self.send_delay_s > 0:
             time.sleep(self.send_delay_s)
+        exc, self._send_exc = self._send_exc, None
+        if exc is not None:
+            raise exc
         if self.fail_sends:
             if self.fail_sends > 0:
                 self.fail_sends -= 1
