@@ -132,3 +132,24 @@ def test_a_raw_log_that_stops_says_so(tmp_path: Path) -> None:
         assert bench.raw_log_error is not None and str(full) in bench.raw_log_error
         bench.start_raw_log(tmp_path / "next.asc")
         assert bench.raw_log_error is None
+
+
+def test_process_wide_tuning_happens_once_per_process() -> None:
+    import gc
+    import sys
+
+    from service.bench.canbus import tune_for_realtime
+
+    tune_for_realtime()  # tuned now, if no bench before did it
+    assert tune_for_realtime() is False
+    marker = [object()]  # created after the tuning: the collector still scans it
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.005)  # the process chose otherwise since
+    try:
+        with open_can_bench("drivebench-default", channel=f"test-{uuid.uuid4().hex[:8]}") as b:
+            b.read(0.01)
+        assert sys.getswitchinterval() == pytest.approx(0.005)
+    finally:
+        sys.setswitchinterval(interval)
+    # gc.get_objects() leaves out what gc.freeze() moved to the permanent generation
+    assert any(o is marker for o in gc.get_objects())

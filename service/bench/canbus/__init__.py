@@ -60,8 +60,9 @@ def open_can_bench(
     hear each other). ``sim_params`` (``SimParams``, a mapping or a file) and ``seed`` configure
     the emulated bed. ``bus_wrapper``/``emulator_bus_wrapper`` wrap the buses (for instance in
     :class:`~service.bench.canbus.faultbus.FaultInjectingBus`). The bench stops the emulator on
-    ``close()``. ``realtime_tuning`` applies :func:`tune_for_realtime` to this process and
-    gives the transmit, receive and emulator threads SCHED_FIFO priority where permitted.
+    ``close()``. ``realtime_tuning`` applies :func:`tune_for_realtime` to this process (once
+    per process, whatever the number of benches) and gives this bench's transmit, receive and
+    emulator threads SCHED_FIFO priority where permitted.
     """
     import can
 
@@ -103,11 +104,12 @@ def open_can_bench(
 open_bench = open_can_bench
 
 
-def tune_for_realtime() -> None:
-    """See :func:`service.bench.canbus.realtime.tune_process`."""
+def tune_for_realtime() -> bool:
+    """See :func:`service.bench.canbus.realtime.tune_process` (once per process; ``True`` if
+    this call tuned it)."""
     from service.bench.canbus.realtime import tune_process
 
-    tune_process()
+    return tune_process()
 
 
 def __getattr__(name: str) -> Any:

@@ -14,6 +14,7 @@ import gc
 import logging
 import os
 import sys
+import threading
 
 log = logging.getLogger(__name__)
 
@@ -22,18 +23,32 @@ SWITCH_INTERVAL_S = 0.0005
 #: SCHED_FIFO priority of the transmit, receive and emulator threads (1..99; low on purpose)
 RT_PRIORITY = 10
 
+_tuned = False
+_tune_lock = threading.Lock()
 
-def tune_process() -> None:
+
+def tune_process() -> bool:
     """A 0.5 ms GIL switch interval (so one busy thread cannot hold the transmit thread off for
     5 ms), single-threaded OpenBLAS, and ``gc.freeze()`` so the cyclic garbage collector stops
     rescanning everything imported so far (in a pytest process with the web stack loaded,
-    generation-2 collections were measured at up to 105 ms, all threads held). Process-wide;
-    idempotent."""
+    generation-2 collections were measured at up to 105 ms, all threads held).
+
+    Process-wide, so applied once per process: the first call tunes and returns ``True``, later
+    ones (every bench opened afterwards) change nothing and return ``False``. A full collection
+    and a freeze per bench would pause every thread once per run, and in a test session once
+    per test, and would freeze whatever the process holds at that moment for good."""
+    global _tuned
+    with _tune_lock:
+        if _tuned:
+            return False
+        _tuned = True
     if sys.getswitchinterval() > SWITCH_INTERVAL_S:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     limit_blas_threads()
     gc.collect()  # what is garbage now goes; the survivors are frozen
     gc.freeze()
+    log.info("process tuned for a CAN schedule: GIL switch interval, BLAS threads, gc.freeze")
+    return True
 
 
 def promote_current_thread(priority: int = RT_PRIORITY) -> bool:
