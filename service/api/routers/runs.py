@@ -1,7 +1,7 @@
 """``/runs``: start runs, list and follow them, pause/resume/abort/stop, fetch results.
 
-Routes validate, call one repository (or worker) method and map domain errors to status codes
-(``service.api.errors``). Operator actions are audited, refusals included.
+Routes validate, call one method (``service.api.operations`` or the repository) and map domain
+errors to status codes (``service.api.errors``).
 """
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from service import sequencing
-from service.api.app import Services
+from service.api import operations
 from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
-from service.api.errors import BenchBusy, StrictJSONRoute
+from service.api.errors import StrictJSONRoute
 from service.api.examples import (
     EXAMPLE_CSV,
     EXAMPLE_EVENT,
@@ -28,7 +27,6 @@ from service.api.examples import (
     RUN_CREATE_EXAMPLES,
     RUN_EXAMPLE_RESPONSE,
 )
-from service.api.routers.sequences import ratings_for, resolve_document
 from service.api.schemas import (
     BENCH_ID_PATTERN,
     MAX_ID,
@@ -45,7 +43,7 @@ from service.api.schemas import (
 )
 from service.api.sse import run_stream
 from service.engine.records import EventKind
-from service.engine.states import TERMINAL, InvalidTransition, RunState
+from service.engine.states import RunState
 from service.store import exports
 from service.store.rows import RunRow
 from service.worker import can_logs
@@ -56,7 +54,6 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
 
 RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])]
-ACTIVE = (RunState.QUEUED, RunState.RUNNING, RunState.PAUSED)
 
 
 def run_public(row: RunRow) -> RunPublic:
@@ -85,27 +82,6 @@ def run_public(row: RunRow) -> RunPublic:
     )
 
 
-def _audit(
-    services: Services,
-    who: Principal,
-    action: str,
-    run_id: int | None,
-    outcome: str,
-    detail: str | None = None,
-) -> None:
-    try:
-        services.repo.audit(
-            action,
-            outcome,
-            actor_name=who.name,
-            actor_role=who.role.name,
-            run_id=run_id,
-            detail=detail,
-        )
-    except Exception:  # the audit must never turn an accepted abort into an error
-        log.exception("audit of %s on run %s failed", action, run_id)
-
-
 @router.post(
     "",
     summary="Start a run: validate the sequence against the bench and queue it",
@@ -118,36 +94,7 @@ def create_run(
     caller: Operator,
     body: Annotated[RunCreate, Body(openapi_examples=RUN_CREATE_EXAMPLES)],
 ) -> RunPublic:
-    try:
-        # a bench of this process, or one a worker elsewhere registered in the database
-        bench_id, ratings = ratings_for(services, body.bench)
-        document, sequence_id = resolve_document(services, body)
-        checked = sequencing.check(
-            document, ratings, loc=("sequence",) if body.sequence is not None else ()
-        )
-        if body.start == "now":
-            busy = services.repo.list_runs(state=ACTIVE, bench_id=bench_id, limit=1)
-            if busy.total:
-                raise BenchBusy(bench_id, busy.items[0].id)
-        if sequence_id is None:
-            sequence_id = services.repo.put_sequence(checked.sequence.name, document).id
-        slot = services.benches.get(bench_id)
-        row = services.repo.create_run(
-            bench_id=bench_id,
-            sequence_snapshot=document,
-            sequence_id=sequence_id,
-            bench_snapshot=slot.snapshot if slot is not None else None,  # None: as registered
-            created_by=caller.name,
-            points_total=checked.points_total,
-        )
-    except Exception as exc:
-        _audit(services, caller, "start", None, "refused", f"bench {body.bench}: {exc}")
-        raise
-    _audit(services, caller, "start", row.id, "allowed", f"bench {bench_id}")
-    worker = services.workers.get(bench_id)
-    if worker is not None:
-        worker.wake()
-    return run_public(row)
+    return run_public(operations.start_run(services, caller, body))
 
 
 @router.get(
@@ -194,21 +141,6 @@ ActionBody = Annotated[ActionRequest | None, Body(examples=[{"reason": "checking
 ACTION_RESPONSES = {202: RUN_EXAMPLE_RESPONSE, **error_responses(401, 403, 404, 409, 413, 422)}
 
 
-def _request(
-    services: Services, caller: Principal, run_id: int, action: str, reason: str | None
-) -> RunPublic:
-    try:
-        row = services.repo.request_action(run_id, action, requested_by=caller.name)
-    except InvalidTransition as exc:
-        _audit(services, caller, action, run_id, "refused", str(exc))
-        raise
-    worker = services.workers.get(row.bench_id)
-    if worker is not None:
-        worker.notify(run_id, action, reason or f"{action} requested by {caller.name}")
-    _audit(services, caller, action, run_id, "allowed", reason)
-    return run_public(row)
-
-
 @router.post(
     "/{run_id}/pause",
     summary="Pause a running run at the next operating point",
@@ -219,7 +151,8 @@ def _request(
 def pause_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
-    return _request(services, caller, run_id, "pause", body.reason if body else None)
+    reason = body.reason if body else None
+    return run_public(operations.request_action(services, caller, run_id, "pause", reason))
 
 
 @router.post(
@@ -233,19 +166,8 @@ def pause_run(
 def resume_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
-    try:
-        row = services.repo.resume_run(run_id, requested_by=caller.name)
-    except InvalidTransition as exc:
-        _audit(services, caller, "resume", run_id, "refused", str(exc))
-        raise
-    worker = services.workers.get(row.bench_id)
-    if worker is not None:
-        if row.state == RunState.QUEUED:
-            worker.wake()
-        else:
-            worker.notify(run_id, None)
-    _audit(services, caller, "resume", run_id, "allowed", body.reason if body else None)
-    return run_public(row)
+    reason = body.reason if body else None
+    return run_public(operations.resume_run(services, caller, run_id, reason))
 
 
 ABORT_BODY: dict[str, Any] = {
@@ -290,17 +212,11 @@ async def abort_run(
     run_id: RunId, request: Request, services: ServicesDep, caller: Operator
 ) -> RunPublic | JSONResponse:
     reason = _abort_reason(await request.body(), caller)
-    # the executing worker hears it first: nothing below (database, audit) can delay the abort
-    for worker in services.workers.values():
-        if worker.notify(run_id, "abort", reason):
-            break
-    try:
-        return await run_in_threadpool(_request, services, caller, run_id, "abort", reason)
-    except InvalidTransition:
-        row = await run_in_threadpool(services.repo.get_run, run_id)
-        if row.state not in TERMINAL:
-            raise
+    operations.signal_abort(services, run_id, reason)  # in memory, before any thread or query
+    row, ended = await run_in_threadpool(operations.abort_run, services, caller, run_id, reason)
+    if ended:  # nothing left to abort: 200 with the run as it is
         return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
+    return run_public(row)
 
 
 @router.post(
@@ -313,7 +229,8 @@ async def abort_run(
 def stop_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
-    return _request(services, caller, run_id, "stop", body.reason if body else None)
+    reason = body.reason if body else None
+    return run_public(operations.request_action(services, caller, run_id, "stop", reason))
 
 
 # --- results -------------------------------------------------------------------------------

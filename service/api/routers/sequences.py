@@ -7,9 +7,9 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Path, Query, status
 
 from service import sequencing
-from service.api.app import Services
 from service.api.deps import Operator, ServicesDep, Viewer
-from service.api.errors import StrictJSONRoute, UnknownBench
+from service.api.errors import StrictJSONRoute
+from service.api.operations import document_loc, ratings_for, resolve_document
 from service.api.schemas import (
     MAX_ID,
     Page,
@@ -20,7 +20,6 @@ from service.api.schemas import (
     error_responses,
     example_response,
 )
-from service.bench.port import Ratings
 
 router = APIRouter(prefix="/sequences", tags=["sequences"], route_class=StrictJSONRoute)
 
@@ -47,36 +46,6 @@ EXAMPLE_STORED: dict[str, Any] = {
     "body": EXAMPLE_SEQUENCE,
     "created_at": "2026-01-05T09:00:00Z",
 }
-
-
-def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str, Any], int | None]:
-    """The sequence document a request names, and its stored id if it named one."""
-    if check.sequence_id is not None:
-        return dict(services.repo.get_sequence(check.sequence_id).body), check.sequence_id
-    if check.library is not None:
-        return sequencing.library_document(check.library), None
-    assert check.sequence is not None  # SequenceCheck guarantees exactly one source
-    return dict(check.sequence), None
-
-
-def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]:
-    """The ratings of a bench of this process or, failing that, of a bench another process
-    (sharing the database) registered with its profile."""
-    if bench_id is None:
-        bench_id = next(iter(services.benches))
-    slot = services.benches.get(bench_id)
-    if slot is not None:
-        return bench_id, slot.ratings
-    known = {b.id: b for b in services.repo.list_benches()}
-    row = known.get(bench_id)
-    ratings = row.profile.get("ratings") if row is not None else None
-    if not isinstance(ratings, dict):
-        raise UnknownBench(bench_id, sorted({*services.benches, *known}))
-    return bench_id, Ratings.model_validate(ratings)
-
-
-def _where(check: SequenceCheck) -> tuple[str, ...]:
-    return ("sequence",) if check.sequence is not None else ()
 
 
 @router.post(
@@ -159,7 +128,7 @@ def validate_sequence(
 ) -> ValidationReport:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    checked = sequencing.check(document, ratings, loc=_where(check))
+    checked = sequencing.check(document, ratings, loc=document_loc(check))
     return ValidationReport(
         name=checked.sequence.name,
         bench=bench_id,
@@ -181,5 +150,5 @@ def preview_sequence(
 ) -> PreviewPublic:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    result = sequencing.preview(document, ratings, loc=_where(check))
+    result = sequencing.preview(document, ratings, loc=document_loc(check))
     return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)
