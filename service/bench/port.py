@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -101,6 +101,42 @@ class Commands:
     speed_ramp_rpm_per_s: float | None = None  # None: step
     decoupling: DecouplingMode = "none"
     enabled: bool = False
+
+    def updated(
+        self,
+        *,
+        drive_torque_nm: float | None = None,
+        speed_rpm: float | None = None,
+        torque_ramp_nm_per_s: float | None = None,
+        speed_ramp_rpm_per_s: float | None = None,
+        decoupling: DecouplingMode | None = None,
+        enabled: bool | None = None,
+    ) -> Commands:
+        """These commands with ``set_commands``' arguments applied: a setpoint, the decoupling
+        mode or ``enabled`` given as ``None`` keeps its value; the ramps are replaced on every
+        call, ``None`` meaning a step (as is an infinite rate). Raises ``ValueError`` naming the
+        field and the value for a setpoint that is not finite or a ramp that is not > 0."""
+        for label, value in (("drive_torque_nm", drive_torque_nm), ("speed_rpm", speed_rpm)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{label} must be finite, not {value}")
+        ramps: dict[str, float | None] = {
+            "torque_ramp_nm_per_s": torque_ramp_nm_per_s,
+            "speed_ramp_rpm_per_s": speed_ramp_rpm_per_s,
+        }
+        for label, rate in ramps.items():
+            if rate is not None and not rate > 0:
+                raise ValueError(f"{label} must be > 0 (or None for a step), not {rate}")
+            if rate == math.inf:
+                ramps[label] = None
+        return replace(
+            self,
+            drive_torque_nm=self.drive_torque_nm if drive_torque_nm is None else drive_torque_nm,
+            speed_rpm=self.speed_rpm if speed_rpm is None else speed_rpm,
+            torque_ramp_nm_per_s=ramps["torque_ramp_nm_per_s"],
+            speed_ramp_rpm_per_s=ramps["speed_ramp_rpm_per_s"],
+            decoupling=self.decoupling if decoupling is None else decoupling,
+            enabled=self.enabled if enabled is None else enabled,
+        )
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 import uuid
 from collections.abc import Iterator
@@ -13,7 +14,7 @@ import pytest
 from service.bench.canbus import CanBench, Mode, load_profile, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.rawlog import read_log
-from service.bench.port import CHANNELS, Bench
+from service.bench.port import CHANNELS, Bench, Commands
 from tests.unit.can_helpers import Sniffer
 
 PROFILES = ("drivebench-default", "labx-inverter-b")
@@ -153,3 +154,26 @@ def test_process_wide_tuning_happens_once_per_process() -> None:
         sys.setswitchinterval(interval)
     # gc.get_objects() leaves out what gc.freeze() moved to the permanent generation
     assert any(o is marker for o in gc.get_objects())
+
+
+def test_commands_updated_keeps_what_is_not_given_and_steps_without_a_ramp() -> None:
+    c = Commands().updated(speed_rpm=500.0, speed_ramp_rpm_per_s=100.0, enabled=True)
+    assert (c.speed_rpm, c.speed_ramp_rpm_per_s, c.enabled) == (500.0, 100.0, True)
+    d = c.updated(drive_torque_nm=5.0, decoupling="p12")
+    assert (d.speed_rpm, d.drive_torque_nm, d.decoupling, d.enabled) == (500.0, 5.0, "p12", True)
+    assert d.speed_ramp_rpm_per_s is None  # a ramp is given with each call; none: a step
+    assert c.updated(torque_ramp_nm_per_s=math.inf).torque_ramp_nm_per_s is None
+    with pytest.raises(ValueError, match="speed_rpm must be finite, not nan"):
+        c.updated(speed_rpm=math.nan)
+    with pytest.raises(ValueError, match=r"torque_ramp_nm_per_s must be > 0 .*not 0"):
+        c.updated(torque_ramp_nm_per_s=0.0)
+
+
+def test_set_commands_refuses_a_value_that_is_not_finite(
+    rig: tuple[CanBench, Sniffer, ProfileCodec],
+) -> None:
+    bench = rig[0]
+    bench.set_commands(speed_rpm=300.0, enabled=True)
+    with pytest.raises(ValueError, match="drive_torque_nm must be finite, not inf"):
+        bench.set_commands(drive_torque_nm=math.inf, speed_rpm=100.0)
+    assert bench.commands.speed_rpm == 300.0  # nothing of the refused call was stored

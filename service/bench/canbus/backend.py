@@ -44,7 +44,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -261,21 +260,24 @@ class CanBench:
         enabled: bool | None = None,
     ) -> None:
         self._check_open()
-        for label, value in (("drive_torque_nm", drive_torque_nm), ("speed_rpm", speed_rpm)):
-            if value is not None and not math.isfinite(value):
-                raise ValueError(f"{label} must be finite, not {value}")
-        for label, rate in (
-            ("torque_ramp_nm_per_s", torque_ramp_nm_per_s),
-            ("speed_ramp_rpm_per_s", speed_ramp_rpm_per_s),
-        ):
-            if rate is not None and not rate > 0:
-                raise ValueError(f"{label} must be > 0 (or None for a step), not {rate}")
         if decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
             raise BenchError(
                 f"bench {self.name}: decoupling {decoupling!r} needs the dynamometer torque "
                 f"feed-forward, and profile {self.profile.path} maps no "
                 "commands.dyno_torque_ff_nm"
             )
+        with self._lock:  # updated() raises ValueError for a value that is not finite
+            self._commands = self._commands.updated(
+                drive_torque_nm=drive_torque_nm,
+                speed_rpm=speed_rpm,
+                torque_ramp_nm_per_s=torque_ramp_nm_per_s,
+                speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
+                decoupling=decoupling,
+                enabled=enabled,
+            )
+            if self._mode is Mode.STOPPED and self._fault is None:
+                self._mode = Mode.RUN
+                self._stopped_event.clear()
         if decoupling == "full" and not self._warned_full:
             self._warned_full = True
             log.warning(
@@ -283,20 +285,6 @@ class CanBench:
                 "feed-forward); P21 acts inside the dynamometer's speed regulator",
                 self.name,
             )
-        with self._lock:
-            c = self._commands
-            self._commands = replace(
-                c,
-                drive_torque_nm=c.drive_torque_nm if drive_torque_nm is None else drive_torque_nm,
-                speed_rpm=c.speed_rpm if speed_rpm is None else speed_rpm,
-                torque_ramp_nm_per_s=torque_ramp_nm_per_s,
-                speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
-                decoupling=c.decoupling if decoupling is None else decoupling,
-                enabled=c.enabled if enabled is None else enabled,
-            )
-            if self._mode is Mode.STOPPED and self._fault is None:
-                self._mode = Mode.RUN
-                self._stopped_event.clear()
 
     def read(self, duration_s: float) -> SampleBlock:
         self._check_open()
