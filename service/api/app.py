@@ -52,6 +52,7 @@ TAGS = [
     {"name": "sequences", "description": "stored test sequences, validation and preview"},
     {"name": "library", "description": "the sequences shipped with drivebench"},
     {"name": "runs", "description": "queued and executed runs: control, results, live stream"},
+    {"name": "tokens", "description": "API tokens (admin role)"},
     {"name": "health", "description": "liveness of the service and its database"},
 ]
 
@@ -100,7 +101,7 @@ def _version() -> str:
 
 def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI:
     """The app for ``settings``: benches, workers, routes, docs. Pass ``repo`` to share one."""
-    from service.api.routers import benches, health, library, runs, sequences
+    from service.api.routers import benches, health, library, runs, sequences, tokens
 
     if repo is None:
         _engine, sessions = connect(settings.database_url)
@@ -148,7 +149,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     install_error_handlers(app)
     app.add_exception_handler(RequestValidationError, json_invalid_handler)
 
-    for module in (benches, sequences, library, runs, health):
+    for module in (benches, sequences, library, runs, tokens, health):
         app.include_router(module.router)
 
     app.mount(DOCS_STATIC, StaticFiles(directory=_swagger_assets_dir()), name="docs-static")

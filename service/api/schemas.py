@@ -268,6 +268,27 @@ class TracePublic(Public):
     metrics: dict[str, Any]
 
 
+class TokenCreate(Strict):
+    role: Literal["viewer", "operator", "admin"]
+    name: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.@\-]{0,199}$",
+        description="unique; default: role and a random suffix",
+    )
+
+
+class TokenPublic(Public):
+    name: str
+    role: str
+    created_at: datetime
+    last_used_at: datetime | None
+    revoked_at: datetime | None
+
+
+class TokenCreated(TokenPublic):
+    token: str = Field(description="the bearer token; shown only in this answer, never again")
+
+
 class HealthPublic(BaseModel):
     status: Literal["ok", "degraded"]
     database: Literal["ok", "unavailable"]

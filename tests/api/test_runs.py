@@ -325,3 +325,29 @@ def test_abort_is_not_refused_for_its_body(api: Api) -> None:
         ("start", "bench sim-1"),
         ("abort", "smoke from the coupling"),
     ]
+
+
+def test_admin_manages_tokens_and_nobody_else_may(api: Api) -> None:
+    for role in ("viewer", "operator"):
+        assert api.get("/tokens", role=role).status_code == 403
+        r = api.post("/tokens", role=role, json={"role": "admin"})
+        assert r.status_code == 403
+    made = api.post("/tokens", role="admin", json={"role": "operator", "name": "carol"})
+    assert made.status_code == 201
+    secret = made.json()["token"]
+    listed = api.get("/tokens", role="admin").json()
+    assert {"name": "carol", "role": "operator"}.items() <= next(
+        t for t in listed if t["name"] == "carol"
+    ).items()
+    assert all("token" not in t for t in listed)  # the secret is never shown again
+    carol = {"Authorization": f"Bearer {secret}"}
+    assert (
+        api.client.post(
+            "/runs", headers=carol, json={"bench": "sim-1", "sequence": TINY_MAP}
+        ).status_code
+        == 202
+    )
+    again = api.post("/tokens", role="admin", json={"role": "viewer", "name": "carol"})
+    assert again.status_code == 409
+    assert api.post("/tokens/carol/revoke", role="admin").json()["revoked_at"] is not None
+    assert api.post("/tokens/nobody/revoke", role="admin").status_code == 404
