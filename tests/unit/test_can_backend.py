@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -60,11 +60,19 @@ def test_runs_a_point_and_stops(rig: tuple[CanBench, Sniffer, ProfileCodec]) -> 
     bench.safe_stop()
     assert bench.mode is Mode.STOPPED and not bench.commands.enabled
     bench.safe_stop()  # idempotent
-    stopped_at = time.monotonic()
-    bench.read(0.03)
-    # frames after the stop carry the safe values: torque 0, drives disabled
+    # every frame sent after the stop completed carries the safe values: torque 0, drives
+    # disabled. Selected by the bench's count (the sniffer saw all its frames, in order),
+    # not by the sniffer's clock, which may stamp a frame sent just before the stop late.
+    tx_ids = {c.frame_id for c in codec.tx.values()}
+
+    def sent_on_wire() -> list[can.Message]:
+        return [m for _, m in sniffer.frames if m.arbitration_id in tx_ids]
+
+    n_stopped = bench.stats["frames_sent"]
+    assert bench.read(0.03)["drive_torque_cmd_nm"].max() == 0.0  # what the bench sent
+    assert sniffer.wait_until(lambda: len(sent_on_wire()) >= n_stopped + 4, 2.0)
     c = codec.tx[codec.profile.commands["drive_torque_nm"].message.name]
-    after = [c.decode(m.data) for _, m in sniffer.of(c.frame_id, since=stopped_at)]
+    after = [c.decode(m.data) for m in sent_on_wire()[n_stopped:] if m.arbitration_id == c.frame_id]
     assert after and all(f.channels["drive_torque_nm"] == 0.0 for f in after)
     assert all(f.enabled is False for f in after)
 

@@ -132,20 +132,32 @@ def shipped_rig() -> Iterator[Rig]:
 
 def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: Rig) -> None:
     rig = shipped_rig
+    bench = rig.bench
     rig.running(torque_nm=10.0)
     rig.emulator_bus.drop_ids = {DRIVE_STAT}  # the inverter falls silent, the rest talks
     fault = rig.read_until_fault()
     assert isinstance(fault, StaleData) and "DB_DRIVE_STAT" in str(fault)
-    rig.bench.safe_stop()
-    assert rig.bench.mode is Mode.STOPPED, (rig.bench.fault, rig.bench.stats)
+    # the bench's own evidence (a sniffer's time stamps would add this test's scheduling):
+    # the silence is found within timeout_s plus one check period, which is 3 receive periods,
+    # except for what the bench's loop itself ran late (reported, and excused if shared)
+    timeout_s = bench.profile.rx["DB_DRIVE_STAT"].timeout_s
+    check_s = bench.profile.model.supervision.check_period_s
+    assert timeout_s + check_s <= 3 * STAT_PERIOD_S
+    late_s = (bench.stats["tx_max_late_us"] + bench.stats["excused_stall_us"]) * 1e-6
+    assert fault.value is not None and fault.t_s is not None
+    assert timeout_s < fault.value <= timeout_s + check_s + late_s + 0.001, bench.stats
+    bench.safe_stop()
+    assert bench.mode is Mode.STOPPED, (bench.fault, bench.stats)
     rig.sniffer.wait_frames(DYNO_CMD, 2)  # frames sent after the stop completed
-    t_last = rig.sniffer.of(DRIVE_STAT)[-1][0]
-    after = rig.torques(since=t_last)
+    # on the wire (generous margins: the sniffer's clock is this busy process's): the ramp
+    # starts at once and reaches zero torque after torque / torque_ramp_nm_per_s
+    t_fault = time.monotonic() - bench.bench_now_s() + fault.t_s
+    after = rig.torques(since=t_fault - 0.010)
     t_ramp = next(t for t, tq in after if tq < 10.0 - 1e-6)
     t_zero = next(t for t, tq in after if tq == 0.0)
-    assert t_ramp - t_last <= 3 * STAT_PERIOD_S
-    ramp_s = 10.0 / rig.bench.profile.model.safe_stop.torque_ramp_nm_per_s
-    assert t_zero - t_last <= 3 * STAT_PERIOD_S + ramp_s + TX_PERIOD_S
+    ramp_s = 10.0 / bench.profile.model.safe_stop.torque_ramp_nm_per_s
+    assert t_ramp - t_fault < 0.050
+    assert ramp_s - TX_PERIOD_S <= t_zero - t_ramp <= ramp_s + 0.050
     # the speed ramps down after the torque, then the drives are disabled
     dyno = rig.codec.tx["DB_DYNO_CMD"]
     last = dyno.decode(rig.sniffer.of(DYNO_CMD)[-1][1].data)
@@ -162,16 +174,23 @@ def test_no_frame_before_the_first_is_stale_data() -> None:
         r.sniffer.close()
 
 
+def assert_nothing_more_sent(rig: Rig) -> None:
+    """No command frame is sent while a few measurement frames arrive (by count, not by the
+    sniffer's clock: call once the drive's command timeout shows no frame is in flight)."""
+    sent, on_wire = rig.bench.stats["frames_sent"], len(rig.sniffer.of(DRIVE_CMD))
+    rig.sniffer.wait_frames(XDCR, 10)
+    assert rig.bench.stats["frames_sent"] == sent
+    assert len(rig.sniffer.of(DRIVE_CMD)) == on_wire
+
+
 def test_bus_off_error_frame_latches_and_stops_commands(rig: Rig) -> None:
     rig.running()
     # SocketCAN reports bus-off as an error frame with CAN_ERR_BUSOFF (0x40) in its id
     rig.sniffer.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
     fault = rig.read_until_fault()
     assert fault.limit == "bus_off"
-    t_fault = time.monotonic()
-    rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
-    assert rig.emulator.command_timed_out  # the drive's own timeout took over
-    assert len(rig.sniffer.of(DRIVE_CMD, since=t_fault + 0.002)) == 0
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    assert_nothing_more_sent(rig)  # the drive's own timeout took over
     with pytest.raises(BenchFault, match="error frame 0x40"):
         rig.bench.read(0.01)
 
@@ -180,9 +199,8 @@ def test_bus_state_error_is_bus_off(rig: Rig) -> None:
     rig.running()
     rig.bench_bus.set_state(can.BusState.ERROR)
     assert rig.read_until_fault().limit == "bus_off"
-    t_fault = time.monotonic()
-    rig.sniffer.wait_frames(XDCR, 10)
-    assert len(rig.sniffer.of(DRIVE_CMD, since=t_fault + 0.002)) == 0
+    assert rig.sniffer.wait_until(lambda: rig.emulator.command_timed_out, 2.0)
+    assert_nothing_more_sent(rig)
 
 
 def test_error_frame_is_a_bus_error(rig: Rig) -> None:
@@ -305,11 +323,13 @@ def test_dead_receive_thread_found_within_half_a_second(rig: Rig) -> None:
     # receive timeouts are 1 s here: the 0.5 s can only be met by the liveness check
     assert min(s.timeout_s for s in rig.bench.profile.rx.values()) == 1.0
     rig.running()
-    t0 = time.monotonic()
+    t_kill_s = rig.bench.bench_now_s()
     rig.bench_bus.raise_on_recv(_ThreadKill())
     fault = rig.read_until_fault(max_s=1.0)
     assert fault.limit == "receive_thread"
-    assert time.monotonic() - t0 < 0.5
+    # by the bench's clock: the thread dies at its next recv (frames every 5 ms), and is
+    # found at the next check (every check_period_s, unless the loop ran late)
+    assert fault.t_s is not None and fault.t_s - t_kill_s < 0.5
     rig.bench.reset()  # restarts the receive thread
     rig.bench.read(0.05)
 

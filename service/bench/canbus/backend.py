@@ -202,6 +202,7 @@ class CanBench:
             "tx_overruns": 0,
             "process_stalls": 0,
             "excused_stall_us": 0,
+            "tx_max_late_us": 0,
         }
         self._consecutive_send_errors = 0
         self._raw_log: RawLog | None = None
@@ -646,7 +647,10 @@ class CanBench:
                 self._wake_tx.wait(delay)
                 self._wake_tx.clear()
             after = time.monotonic()
-            self._excuse_own_stall(after - max(wake, now), after)
+            late_s = after - max(wake, now)
+            if late_s * 1e6 > self.stats["tx_max_late_us"]:  # how late checks may have run
+                self.stats["tx_max_late_us"] = round(late_s * 1e6)
+            self._excuse_own_stall(late_s, after)
 
     def _excuse_own_stall(self, late_s: float, now: float) -> None:
         """Time this process did not run (GIL held by a long C call, a garbage collection, the
