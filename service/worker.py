@@ -324,6 +324,7 @@ class Worker:
     def run_forever(self) -> None:
         log.info("worker %s: started", self.slot.id)
         while not self._stopping.is_set():
+            self._wake.clear()  # before looking: a run queued from now on wakes the wait below
             try:
                 ran = self.run_next()
             except Exception:
@@ -331,7 +332,6 @@ class Worker:
                 ran = False
             if not ran:
                 self._wake.wait(self._poll_s)
-                self._wake.clear()
         log.info("worker %s: stopped", self.slot.id)
 
     def run_next(self) -> bool:
