@@ -13,7 +13,6 @@ import logging
 import math
 import threading
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -110,18 +109,13 @@ class SimulatedBench:
         enabled: bool | None = None,
     ) -> None:
         self._check_open()
-        for label, value in (("drive_torque_nm", drive_torque_nm), ("speed_rpm", speed_rpm)):
-            if value is not None and not math.isfinite(value):
-                raise ValueError(f"{label} must be finite, not {value}")
-        c = self._commands
-        self._commands = replace(
-            c,
-            drive_torque_nm=c.drive_torque_nm if drive_torque_nm is None else drive_torque_nm,
-            speed_rpm=c.speed_rpm if speed_rpm is None else speed_rpm,
+        self._commands = self._commands.updated(
+            drive_torque_nm=drive_torque_nm,
+            speed_rpm=speed_rpm,
             torque_ramp_nm_per_s=torque_ramp_nm_per_s,
             speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
-            decoupling=c.decoupling if decoupling is None else decoupling,
-            enabled=c.enabled if enabled is None else enabled,
+            decoupling=decoupling,
+            enabled=enabled,
         )
         self.sim.set_inputs(
             drive_torque_cmd_nm=drive_torque_nm,
