@@ -1,12 +1,30 @@
-"""Shared helpers for the CAN tests: a sniffer on the same virtual channel."""
+"""Shared helpers for the CAN tests: a sniffer on the same virtual channel, and shipped
+profiles with relaxed receive timeouts."""
 
 from __future__ import annotations
 
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import can
+import yaml
+
+from service.bench.canbus.profile import PROFILES_DIR
+
+
+def relaxed_profile(directory: Path, timeout_s: float, profile: str = "drivebench-default") -> Path:
+    """A shipped profile with every receive timeout set to ``timeout_s``: for tests whose
+    subject is not a timeout, so a loaded machine's scheduling gaps (the emulator runs in the
+    test process) cannot trip one."""
+    data = yaml.safe_load((PROFILES_DIR / f"{profile}.yaml").read_text())
+    data["dbc"] = str(PROFILES_DIR / data["dbc"])
+    for spec in data["receive"].values():
+        spec["timeout_s"] = timeout_s
+    path = directory / f"{profile}-relaxed-{timeout_s:g}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
 
 
 class Sniffer:

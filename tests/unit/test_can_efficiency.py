@@ -3,12 +3,15 @@ quantisation and sample-and-hold do not bias a measurement."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from service.bench.canbus import open_can_bench
 from service.bench.port import RPM_TO_RAD_S, Bench
 from service.bench.simulated import SimulatedBench
+from tests.unit.can_helpers import relaxed_profile
 
 POINTS_NM = (20.0, -20.0)  # at 1000 rpm: motoring, then generating
 
@@ -33,8 +36,11 @@ def simulated() -> list[float]:
 
 
 @pytest.mark.parametrize("profile", ["drivebench-default", "labx-inverter-b"])
-def test_efficiency_over_can_equals_the_simulator(profile: str, simulated: list[float]) -> None:
-    with open_can_bench(profile, seed=3) as bench:
+def test_efficiency_over_can_equals_the_simulator(
+    profile: str, simulated: list[float], tmp_path: Path
+) -> None:
+    # receive timeouts of 1 s: the subject is the measurement, not a busy machine's gaps
+    with open_can_bench(relaxed_profile(tmp_path, 1.0, profile), seed=3) as bench:
         over_can = _efficiencies(bench)
     # noise: 0.05 N m and 0.01 A per sample over 400 samples held from 80-400 frames: the
     # standard error of each efficiency is below 0.0005

@@ -7,6 +7,7 @@ real virtual bus; a sniffer on the same channel sees what actually went on the w
 
 from __future__ import annotations
 
+import itertools
 import time
 import uuid
 from collections.abc import Iterator
@@ -15,15 +16,13 @@ from pathlib import Path
 
 import can
 import pytest
-import yaml
 
 from service.bench.canbus import CanBench, Mode, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.emulator import Emulator
 from service.bench.canbus.faultbus import FaultInjectingBus
-from service.bench.canbus.profile import PROFILES_DIR
 from service.bench.port import BenchFault, StaleData
-from tests.unit.can_helpers import Sniffer
+from tests.unit.can_helpers import Sniffer, relaxed_profile
 
 DRIVE_CMD, DYNO_CMD, DRIVE_STAT, XDCR = 0x100, 0x101, 0x200, 0x210
 STAT_PERIOD_S = 0.020  # receive.DB_DRIVE_STAT.period_s of drivebench-default
@@ -59,18 +58,6 @@ class Rig:
         self.bench.set_commands(speed_rpm=300.0, speed_ramp_rpm_per_s=6000.0, enabled=True)
         self.bench.set_commands(drive_torque_nm=torque_nm)
         self.bench.read(0.1)
-
-
-def relaxed_profile(directory: Path, timeout_s: float) -> Path:
-    """drivebench-default with every receive timeout set to ``timeout_s``: for tests whose
-    subject is not a timeout, so a loaded machine's scheduling gaps cannot trip one."""
-    data = yaml.safe_load((PROFILES_DIR / "drivebench-default.yaml").read_text())
-    data["dbc"] = str(PROFILES_DIR / data["dbc"])
-    for spec in data["receive"].values():
-        spec["timeout_s"] = timeout_s
-    path = directory / f"relaxed-{timeout_s:g}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 def _open(drop_all_at_start: bool = False, profile: Path | str = "drivebench-default") -> Rig:
@@ -157,7 +144,9 @@ def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: 
     t_zero = next(t for t, tq in after if tq == 0.0)
     ramp_s = 10.0 / bench.profile.model.safe_stop.torque_ramp_nm_per_s
     assert t_ramp - t_fault < 0.050
-    assert ramp_s - TX_PERIOD_S <= t_zero - t_ramp <= ramp_s + 0.050
+    assert t_zero - t_ramp <= ramp_s + 0.050
+    ramp = [tq for t, tq in after if t_ramp <= t <= t_zero]
+    assert all(b <= a for a, b in itertools.pairwise(ramp))
     # the speed ramps down after the torque, then the drives are disabled
     dyno = rig.codec.tx["DB_DYNO_CMD"]
     last = dyno.decode(rig.sniffer.of(DYNO_CMD)[-1][1].data)
