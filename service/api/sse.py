@@ -61,10 +61,21 @@ async def run_stream(
                 last["event"] = e.id
                 yield format_sse("event", EventPublic.model_validate(e).model_dump(mode="json"))
 
+    sent_state: tuple[str, str | None] | None = None
+
+    def state_change(row: RunRow) -> str | None:
+        """The state message for ``row``, unless the client has it already."""
+        nonlocal sent_state
+        key = (row.state.value, row.reason)
+        if key == sent_state:
+            return None
+        sent_state = key
+        return format_sse("state", run_message(row))
+
     try:
         current = run
         progress = _progress(current)
-        yield format_sse("state", run_message(current))
+        yield state_change(current) or ""
         yield format_sse("progress", progress)
         for kind in ("point", "event"):
             async for chunk in stored(kind):
@@ -77,7 +88,6 @@ async def run_stream(
                 msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)
             except TimeoutError:
                 idle_s += STREAM_POLL_S
-                before = current.state
                 current = await asyncio.to_thread(repo.get_run, run_id)
                 for kind in ("point", "event"):
                     async for chunk in stored(kind):
@@ -87,9 +97,10 @@ async def run_stream(
                     progress = _progress(current)
                     idle_s = 0.0
                     yield format_sse("progress", progress)
-                if current.state != before:
+                changed = state_change(current)
+                if changed:
                     idle_s = 0.0
-                    yield format_sse("state", run_message(current))
+                    yield changed
                 if idle_s >= STREAM_KEEPALIVE_S:
                     idle_s = 0.0
                     yield ": keep-alive\n\n"
@@ -105,7 +116,9 @@ async def run_stream(
                 current = await asyncio.to_thread(repo.get_run, run_id)
                 async for chunk in stored("point"):  # everything before the change first
                     yield chunk
-                yield format_sse("state", run_message(current))
+                changed = state_change(current)
+                if changed:
+                    yield changed
             else:
                 yield format_sse(msg.type, msg.data)
     finally:

@@ -181,22 +181,24 @@ def test_stream_delivers_state_progress_points_while_the_run_executes(api: Api) 
 
 def test_pause_and_resume_while_running(api: Api) -> None:
     run = api.start()
-    worker = threading.Thread(target=api.run_next)
+    assert api.post(f"/runs/{run['id']}/pause").status_code == 409  # queued: the table refuses
+    claimed = api.repo.claim_next_run("sim-1")  # running: the worker is about to execute it
+    assert claimed is not None
+    r = api.post(f"/runs/{run['id']}/pause")  # takes effect at the next operating point
+    assert r.status_code == 202 and r.json()["requested_action"] == "pause"
+    worker = threading.Thread(target=api.services.workers["sim-1"].execute, args=(claimed,))
     states: list[str] = []
     with api.client.stream(
         "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
     ) as stream:
-        r = api.post(f"/runs/{run['id']}/pause")  # queued: the table refuses
-        assert r.status_code == 409
         worker.start()
         for kind, data in read_sse(stream.iter_lines()):
             if kind != "state":
                 continue
             states.append(data["state"])
-            if data["state"] == "running" and "paused" not in states:
-                assert api.post(f"/runs/{run['id']}/pause").status_code == 202
-            elif data["state"] == "paused":
+            if data["state"] == "paused":
                 assert api.get("/benches/sim-1").json()["state"] == "paused"
+                assert api.repo.get_run(run["id"]).points_done == 0  # before the first point
                 assert api.post(f"/runs/{run['id']}/resume").status_code == 202
             elif data["state"] in ("completed", "failed", "aborted"):
                 break
@@ -204,6 +206,12 @@ def test_pause_and_resume_while_running(api: Api) -> None:
     assert states[-1] == "completed"
     assert "paused" in states
     assert api.repo.get_run(run["id"]).points_done == 4
+    kinds = [
+        (e.data.get("from"), e.data.get("to"))
+        for e in api.repo.list_events(run["id"])
+        if e.kind == "state"
+    ]
+    assert ("running", "paused") in kinds and ("paused", "running") in kinds
 
 
 def test_resume_of_an_interrupted_run_measures_only_missing_points(api: Api) -> None:
