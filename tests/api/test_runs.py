@@ -295,7 +295,7 @@ def test_token_cache_forgets_after_its_time() -> None:
 
 
 def test_service_shutdown_mid_run_leaves_it_interrupted_and_resumable(make_api: Any) -> None:
-    api = make_api(start_workers=True, pace=20.0)  # 4 points in about 1.2 s of wall time
+    api = make_api(start_workers=True, pace=10.0)  # a point every ~0.6 s of wall time
     run = api.start()
     with api.client.stream(
         "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
