@@ -6,7 +6,10 @@ talking over python-can's ``virtual`` bus to the emulated bench behind the shipp
 
 from __future__ import annotations
 
+import functools
+import tempfile
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -21,11 +24,24 @@ def _sim() -> Bench:
     return SimulatedBench("sim-contract", seed=1)
 
 
+#: receive timeouts of the CAN benches in this suite: the contract is not about timeouts (the
+#: fault tests in tests/unit/test_can_faults.py are), and the emulator runs in the test process,
+#: where a loaded machine's scheduling gaps would otherwise trip the shipped 40-50 ms ones
+CONTRACT_RX_TIMEOUT_S = 0.25
+
+
+@functools.cache
+def _profile_dir() -> Path:
+    return Path(tempfile.mkdtemp(prefix="drivebench-contract-"))
+
+
 def _can(profile: str) -> BenchFactory:
     def factory() -> Bench:
         from service.bench.canbus import open_can_bench
+        from tests.unit.can_helpers import relaxed_profile
 
-        return open_can_bench(profile, interface="virtual", emulate=True, seed=1)
+        path = relaxed_profile(_profile_dir(), CONTRACT_RX_TIMEOUT_S, profile)
+        return open_can_bench(path, interface="virtual", emulate=True, seed=1)
 
     return factory
 
