@@ -396,6 +396,16 @@ class Worker:
                 finally:
                     if raw_log is not None:
                         raw_bench.stop_raw_log()  # type: ignore[attr-defined]
+                        log_error = getattr(raw_bench, "raw_log_error", None)
+                        if log_error:  # the run is kept, but its raw log is incomplete
+                            sink.event(
+                                EventRecord(
+                                    bench.time_s,
+                                    "fault",
+                                    f"raw CAN log {raw_log.name} is incomplete: {log_error}",
+                                    {"can_log": raw_log.name, "error": str(log_error)},
+                                )
+                            )
             if (
                 outcome.state == RunState.ABORTED
                 and self._stopping.is_set()

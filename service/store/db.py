@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 
 #: how long a SQLite connection waits for another writer before giving up
 SQLITE_BUSY_TIMEOUT_MS = 10_000
-DEFAULT_SQLITE_URL = "sqlite:///drivebench.sqlite3"
+DEFAULT_SQLITE_URL = "sqlite:///drivebench.db"  # the same file `drivebench serve` uses
 POOL_SIZE = 10
 POOL_MAX_OVERFLOW = 20
 
@@ -98,7 +98,7 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
             raise DatabaseUnavailable(
                 safe_url(url),
                 "an in-memory SQLite database cannot be shared by the API and the worker; "
-                "give a file, for example sqlite:///drivebench.sqlite3",
+                "give a file, for example sqlite:///drivebench.db",
             )
         kwargs["connect_args"] = {
             "check_same_thread": False,
