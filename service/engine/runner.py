@@ -338,20 +338,27 @@ class Runner:
                     f"{waiting} within {ramp_s + RAMP_MARGIN_S:.1f} s of bench time"
                 )
 
+    def _watch(
+        self, done: Callable[[SampleBlock], bool], block_s: float, min_s: float, max_s: float
+    ) -> bool:
+        """Feed blocks to ``done`` until it says so (not before ``min_s`` of bench time) or
+        ``max_s`` has passed; True if it said so. Every block is judged, also before ``min_s``."""
+        t0 = self._bench.time_s
+        while True:
+            verdict = done(self._read(block_s))
+            elapsed = self._bench.time_s - t0
+            if elapsed >= min_s and verdict:
+                return True
+            if elapsed >= max_s:
+                return False
+
     def _wait_steady(self, step: WaitSteady) -> None:
         point = self._require_point(step)
         detector = SteadyDetector(step.criteria)
         t0 = self._bench.time_s
-        steady = False
-        while True:
-            block = self._read(self._block_s)
-            status = detector.update(block)
-            elapsed = self._bench.time_s - t0
-            if elapsed >= step.min_s and status.steady:
-                steady = True
-                break
-            if elapsed >= step.max_s:
-                break
+        steady = self._watch(
+            lambda block: detector.update(block).steady, self._block_s, step.min_s, step.max_s
+        )
         settle_s = self._bench.time_s - point.t_start_s
         evidence = {
             "steady": detector.evidence(),
@@ -427,16 +434,9 @@ class Runner:
         point = self._require_point(step)
         detector = ThermalEquilibrium(step.criteria)
         t0 = self._bench.time_s
-        reached = False
-        while True:
-            block = self._read(self._hold_block_s)
-            status = detector.update(block)
-            elapsed = self._bench.time_s - t0
-            if elapsed >= step.min_s and status.stop:
-                reached = True
-                break
-            if elapsed >= step.max_s:
-                break
+        reached = self._watch(
+            lambda block: detector.update(block).stop, self._hold_block_s, step.min_s, step.max_s
+        )
         thermal_evidence: dict[str, Any] = detector.evidence()
         evidence = {"thermal": thermal_evidence, "hold_s": self._bench.time_s - t0}
         point.evidence.update(evidence)
