@@ -1,0 +1,45 @@
+"""``drivebench run``: a sequence file to a CSV of points, with no server and no database."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from sequences import library_text
+from service.cli import main
+
+
+def test_run_writes_one_row_per_point_with_units_in_the_names(tmp_path: Path) -> None:
+    seq = tmp_path / "steps.yaml"
+    seq.write_text(library_text("step_torque"))
+    csv, js = tmp_path / "points.csv", tmp_path / "all.json"
+    assert main(["run", str(seq), "--csv", str(csv), "--json", str(js), "--seed", "2"]) == 0
+    df = pd.read_csv(csv)
+    for column in (
+        "point",
+        "speed_rpm",
+        "torque_nm",
+        "p_mech_w",
+        "p_elec_w",
+        "efficiency",
+        "winding_temp_c",
+        "steady",
+        "settle_s",
+        "measure_s",
+    ):
+        assert column in df.columns
+    assert list(df["point"]) == list(range(6))
+    report = json.loads(js.read_text())
+    assert report["outcome"]["state"] == "completed"
+    assert len(report["traces"]) == 6 and len(report["points"]) == 6
+
+
+def test_an_invalid_sequence_exits_non_zero_and_says_why(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    seq = tmp_path / "bad.yaml"
+    seq.write_text("name: bad\nversion: 1\nsteps:\n  - {type: set_point, speed_rpm: 2500}\n")
+    assert main(["run", str(seq), "--csv", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "speed_rpm" in err and "2500" in err and "2000" in err
+    assert not (tmp_path / "x.csv").exists()
