@@ -17,7 +17,7 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, RowMapping, func, select, update
+from sqlalchemy import ColumnElement, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -166,52 +166,19 @@ def _run(t: RunTable) -> RunRow:
     )
 
 
+#: PointRow field -> points column, where the names differ
+_POINT_COLUMN = {"index": "point_index"}
+
+
+def _point_from_row(r: Mapping[Any, Any]) -> PointRow:
+    """A point from a result row (the columns of the points table, by name)."""
+    values = {f.name: r[_POINT_COLUMN.get(f.name, f.name)] for f in dataclasses.fields(PointRow)}
+    values["steady"] = bool(values["steady"])
+    return PointRow(**values)
+
+
 def _point(t: PointTable) -> PointRow:
-    return PointRow(
-        id=t.id,
-        run_id=t.run_id,
-        index=t.point_index,
-        kind=t.kind,
-        label=t.label,
-        speed_target_rpm=t.speed_target_rpm,
-        torque_target_nm=t.torque_target_nm,
-        quadrant=t.quadrant,
-        stats=t.stats,
-        p_mech_w=t.p_mech_w,
-        p_elec_w=t.p_elec_w,
-        efficiency=t.efficiency,
-        steady=t.steady,
-        settle_s=t.settle_s,
-        measure_s=t.measure_s,
-        t_start_s=t.t_start_s,
-        t_end_s=t.t_end_s,
-        evidence=t.evidence,
-        created_at=t.created_at,
-    )
-
-
-def _point_from_row(r: RowMapping) -> PointRow:
-    return PointRow(
-        id=r["id"],
-        run_id=r["run_id"],
-        index=r["point_index"],
-        kind=r["kind"],
-        label=r["label"],
-        speed_target_rpm=r["speed_target_rpm"],
-        torque_target_nm=r["torque_target_nm"],
-        quadrant=r["quadrant"],
-        stats=r["stats"],
-        p_mech_w=r["p_mech_w"],
-        p_elec_w=r["p_elec_w"],
-        efficiency=r["efficiency"],
-        steady=bool(r["steady"]),
-        settle_s=r["settle_s"],
-        measure_s=r["measure_s"],
-        t_start_s=r["t_start_s"],
-        t_end_s=r["t_end_s"],
-        evidence=r["evidence"],
-        created_at=r["created_at"],
-    )
+    return _point_from_row({col.key: getattr(t, col.key) for col in PointTable.__table__.columns})
 
 
 def _trace(t: TraceTable) -> TraceRow:
