@@ -35,18 +35,3 @@ def electrical_power_w(
         + iron_loss_w(p, omega_rad_s)
         + p.p_0_w
     )
-
-
-def efficiency(p_mech_w: ArrayOrFloat, p_elec_w: ArrayOrFloat) -> ArrayOrFloat:
-    """Motoring (p_mech > 0): p_mech/p_elec; generating (p_mech < 0): p_elec/p_mech; else 0.
-
-    In generating operation the ratio is negative when the losses exceed the converted power
-    (the unit then draws power from the bus although the shaft drives it).
-    """
-    pm = np.asarray(p_mech_w, dtype=float)
-    pe = np.asarray(p_elec_w, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        eta = np.where(pm > 0, pm / pe, np.where(pm < 0, pe / pm, 0.0))
-    if eta.ndim == 0:
-        return float(eta)  # type: ignore[return-value]
-    return eta  # type: ignore[return-value]

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.losses import copper_loss_w, efficiency, electrical_power_w, iron_loss_w
+from sim.efficiency import efficiency
+from sim.losses import copper_loss_w, electrical_power_w, iron_loss_w
 from sim.params import SimParams
 from sim.thermal import thermal_steady_state
 
@@ -116,15 +117,13 @@ def true_efficiency(
 ) -> float | NDArray[np.float64]:
     """Noise-free steady-state efficiency at speed, drive torque T_M and winding temperature.
 
-    T_sh = T_M - B_M*omega; motoring (T_sh*omega > 0): T_sh*omega/P_elec, generating:
-    P_elec/(T_sh*omega). Broadcasts over arrays; returns a float for scalar inputs.
+    T_sh = T_M - B_M*omega, P_mech = T_sh*omega, and the one efficiency rule of
+    ``sim.efficiency`` (the measurement's): NaN below its power floor or where motoring and
+    generating signs disagree. Broadcasts over arrays; returns a float for scalar inputs.
     """
     omega = np.asarray(speed_rpm, dtype=float) * RPM_TO_RAD_S
     t_m = np.asarray(drive_torque_nm, dtype=float)
     tw = np.asarray(winding_temp_c, dtype=float)
     t_sh = t_m - params.b_m * omega
     p_elec = electrical_power_w(params, omega, t_m, tw)
-    eta = efficiency(t_sh * omega, p_elec)
-    if np.ndim(eta) == 0:
-        return float(eta)
-    return np.asarray(eta, dtype=float)
+    return efficiency(np.asarray(t_sh * omega, dtype=np.float64), p_elec)

@@ -6,20 +6,59 @@ engine only ever talks to this protocol; ``tests/contract/`` runs one suite agai
 Time is the bench's: ``read(duration_s)`` returns the samples covering the next ``duration_s`` of
 bench time. A simulated bench computes them (as fast as it can, or paced); a hardware bench waits
 for them. Nothing above the port sleeps or reads the wall clock.
+
+Commands are one value type (``service.bench.commands``): ``bench.command(CommandUpdate(
+drive_torque_nm=Setpoint.step(30.0)))`` changes the torque set point and nothing else. Optional
+features (raw logging, reset, fault injection, hold block length) are the small protocols of
+``service.bench.features``, checked with ``isinstance``. The efficiency rule (``efficiency``,
+``POWER_FLOOR_W``) is the simulator's truth's own (``sim.efficiency``), so measurement and truth
+cannot disagree on what "no efficiency" means.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from typing import Literal, Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-DecouplingMode = Literal["none", "p12", "full"]
+from service.bench.commands import (
+    AT_REST,
+    KEEP,
+    NO_CHANGE,
+    Commands,
+    CommandUpdate,
+    DecouplingMode,
+    Keep,
+    Setpoint,
+)
+from sim.efficiency import POWER_FLOOR_W, efficiency
+
+__all__ = [
+    "AT_REST",
+    "CHANNELS",
+    "KEEP",
+    "NO_CHANGE",
+    "POWER_FLOOR_W",
+    "RPM_TO_RAD_S",
+    "Bench",
+    "BenchClosed",
+    "BenchError",
+    "BenchFault",
+    "CommandUpdate",
+    "Commands",
+    "DecouplingMode",
+    "Keep",
+    "Ratings",
+    "SampleBlock",
+    "Setpoint",
+    "StaleData",
+    "efficiency",
+]
 
 #: Measured channels every bench delivers, with their units in their names (DESIGN.md).
 CHANNELS: tuple[str, ...] = (
@@ -92,54 +131,6 @@ class BenchClosed(BenchError):
 
 
 @dataclass(frozen=True)
-class Commands:
-    """Setpoints the bench is asked to follow. Ramps are executed by the bench, per sample."""
-
-    drive_torque_nm: float = 0.0
-    speed_rpm: float = 0.0
-    torque_ramp_nm_per_s: float | None = None  # None: step
-    speed_ramp_rpm_per_s: float | None = None  # None: step
-    decoupling: DecouplingMode = "none"
-    enabled: bool = False
-
-    def updated(
-        self,
-        *,
-        drive_torque_nm: float | None = None,
-        speed_rpm: float | None = None,
-        torque_ramp_nm_per_s: float | None = None,
-        speed_ramp_rpm_per_s: float | None = None,
-        decoupling: DecouplingMode | None = None,
-        enabled: bool | None = None,
-    ) -> Commands:
-        """These commands with ``set_commands``' arguments applied: a setpoint, the decoupling
-        mode or ``enabled`` given as ``None`` keeps its value; the ramps are replaced on every
-        call, ``None`` meaning a step (as is an infinite rate). Raises ``ValueError`` naming the
-        field and the value for a setpoint that is not finite or a ramp that is not > 0."""
-        for label, value in (("drive_torque_nm", drive_torque_nm), ("speed_rpm", speed_rpm)):
-            if value is not None and not math.isfinite(value):
-                raise ValueError(f"{label} must be finite, not {value}")
-        ramps: dict[str, float | None] = {
-            "torque_ramp_nm_per_s": torque_ramp_nm_per_s,
-            "speed_ramp_rpm_per_s": speed_ramp_rpm_per_s,
-        }
-        for label, rate in ramps.items():
-            if rate is not None and not rate > 0:
-                raise ValueError(f"{label} must be > 0 (or None for a step), not {rate}")
-            if rate == math.inf:
-                ramps[label] = None
-        return replace(
-            self,
-            drive_torque_nm=self.drive_torque_nm if drive_torque_nm is None else drive_torque_nm,
-            speed_rpm=self.speed_rpm if speed_rpm is None else speed_rpm,
-            torque_ramp_nm_per_s=ramps["torque_ramp_nm_per_s"],
-            speed_ramp_rpm_per_s=ramps["speed_ramp_rpm_per_s"],
-            decoupling=self.decoupling if decoupling is None else decoupling,
-            enabled=self.enabled if enabled is None else enabled,
-        )
-
-
-@dataclass(frozen=True)
 class SampleBlock:
     """Samples covering one span of bench time: ``t_s`` and one float64 array per channel."""
 
@@ -180,8 +171,10 @@ class Bench(Protocol):
     Contract (checked by ``tests/contract/``):
 
     * context manager; ``close()`` is idempotent and calls ``safe_stop()`` first;
-    * ``set_commands`` only stores setpoints (clamped to the ratings is the adapter's duty on
-      hardware; the engine validates before); they take effect from the next sample read;
+    * ``command`` only stores set points (clamped to the ratings is the adapter's duty on
+      hardware; the engine validates before); they take effect from the next command sample;
+      a step reaches the command channel within ``command_period_s``, a ramp moves it at its
+      rate from where it is, and a field the update keeps is not touched;
     * ``read(duration_s)`` returns a block whose ``t_s`` continues the previous block's without
       gap or overlap, covering ``duration_s`` of bench time (a hardware bench may return fewer
       samples; it raises ``StaleData`` when required data is missing);
@@ -201,16 +194,16 @@ class Bench(Protocol):
     @property
     def commands(self) -> Commands: ...
 
-    def set_commands(
-        self,
-        *,
-        drive_torque_nm: float | None = None,
-        speed_rpm: float | None = None,
-        torque_ramp_nm_per_s: float | None = None,
-        speed_ramp_rpm_per_s: float | None = None,
-        decoupling: DecouplingMode | None = None,
-        enabled: bool | None = None,
-    ) -> None: ...
+    @property
+    def command_period_s(self) -> float:
+        """How often the bench takes a new command: a step reaches the command channel within
+        one such period (the simulator: one sample; CAN: the fastest command message)."""
+        ...
+
+    def command(self, update: CommandUpdate) -> None:
+        """Apply ``update`` (``service.bench.commands``): kept fields stay exactly as they are,
+        a ramp in flight included; a new set point starts from the command's present value."""
+        ...
 
     def read(self, duration_s: float) -> SampleBlock: ...
 

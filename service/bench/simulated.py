@@ -13,17 +13,14 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from service.bench.port import (
-    BenchClosed,
-    Commands,
-    DecouplingMode,
-    Ratings,
-    SampleBlock,
-)
+from service.bench.base import BenchBase
+from service.bench.commands import KEEP, CommandUpdate, Setpoint
+from service.bench.port import Ratings, SampleBlock
 from sim import SimParams, Simulator
 
 log = logging.getLogger(__name__)
@@ -37,7 +34,13 @@ SAFE_STOP_MAX_S = 10.0
 STOPPED_RPM = 1.0
 
 
-class SimulatedBench:
+def _ramp_arg(sp: Setpoint) -> float:
+    """The simulator's ramp argument for a set point: a step is an infinite rate (the
+    simulator's own ``None`` would keep the previous ramp, which is not what a step means)."""
+    return math.inf if sp.ramp_per_s is None else sp.ramp_per_s
+
+
+class SimulatedBench(BenchBase):
     """A Bench backed by the simulator. Thread-compatible: one engine drives it at a time; the
     API may read ``commands``, ``time_s`` and ``last_sample`` from other threads."""
 
@@ -56,17 +59,17 @@ class SimulatedBench:
     ) -> None:
         if pace is not None and not pace > 0:
             raise ValueError(f"pace must be > 0 (a multiple of real time) or None, not {pace}")
-        self.name = name
-        self.params = params or SimParams()
-        self._ratings = ratings or Ratings(max_torque_nm=self.params.t_max_nm)
+        params = params or SimParams()
+        super().__init__(name, ratings or Ratings(max_torque_nm=params.t_max_nm))
+        self.params = params
         self._seed = seed
         self._noise = noise
         self._dt_s = dt_s
         self.pace = pace
         self.sim = Simulator(self.params, seed=seed, noise=noise, dt_s=dt_s)
-        self._commands = Commands()
+        # the simulator starts enabled with p12 decoupling; the bench starts at rest
+        self.sim.set_inputs(decoupling=self._commands.decoupling, enabled=False)
         self._lock = threading.Lock()
-        self._closed = False
         self._stale_after_s: float | None = None
         self._last_sample: dict[str, float] = {}
         self._wall_origin: float | None = None
@@ -75,61 +78,41 @@ class SimulatedBench:
     # --- Bench port -----------------------------------------------------------------------
 
     @property
-    def ratings(self) -> Ratings:
-        return self._ratings
-
-    @property
     def time_s(self) -> float:
         return float(self.sim.time_s)
 
     @property
-    def commands(self) -> Commands:
-        return self._commands
+    def command_period_s(self) -> float:
+        return self._dt_s
 
     @property
     def hold_block_s(self) -> float:
-        """Block length the engine should use for holds: computed as fast as possible, a 10 s
-        block is a few milliseconds of wall time (and an abort still lands within it)."""
+        """Block length the engine should use for holds (``features.HoldBlocks``): computed as
+        fast as possible, a 10 s block is a few milliseconds of wall time (and an abort still
+        lands within it)."""
         return 10.0 if self.pace is None else 1.0
 
     @property
     def last_sample(self) -> dict[str, float]:
-        """The newest sample of every channel (for ``GET /benches/{id}``)."""
+        """The newest sample of every channel (``features.LastSample``)."""
         with self._lock:
             return dict(self._last_sample)
 
-    def set_commands(
-        self,
-        *,
-        drive_torque_nm: float | None = None,
-        speed_rpm: float | None = None,
-        torque_ramp_nm_per_s: float | None = None,
-        speed_ramp_rpm_per_s: float | None = None,
-        decoupling: DecouplingMode | None = None,
-        enabled: bool | None = None,
-    ) -> None:
-        self._check_open()
-        self._commands = self._commands.updated(
-            drive_torque_nm=drive_torque_nm,
-            speed_rpm=speed_rpm,
-            torque_ramp_nm_per_s=torque_ramp_nm_per_s,
-            speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
-            decoupling=decoupling,
-            enabled=enabled,
-        )
-        self.sim.set_inputs(
-            drive_torque_cmd_nm=drive_torque_nm,
-            speed_cmd_rpm=speed_rpm,
-            torque_ramp_nm_per_s=torque_ramp_nm_per_s,
-            speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
-            decoupling=decoupling,
-            enabled=enabled,
-        )
+    def _applied(self, update: CommandUpdate) -> None:
+        kw: dict[str, Any] = {}
+        if isinstance(update.drive_torque_nm, Setpoint):
+            kw["drive_torque_cmd_nm"] = update.drive_torque_nm.value
+            kw["torque_ramp_nm_per_s"] = _ramp_arg(update.drive_torque_nm)
+        if isinstance(update.speed_rpm, Setpoint):
+            kw["speed_cmd_rpm"] = update.speed_rpm.value
+            kw["speed_ramp_rpm_per_s"] = _ramp_arg(update.speed_rpm)
+        if update.decoupling is not KEEP:
+            kw["decoupling"] = update.decoupling
+        if update.enabled is not KEEP:
+            kw["enabled"] = update.enabled
+        self.sim.set_inputs(**kw)
 
-    def read(self, duration_s: float) -> SampleBlock:
-        self._check_open()
-        if not (duration_s > 0 and math.isfinite(duration_s)):
-            raise ValueError(f"duration_s must be a positive finite number, not {duration_s}")
+    def _read(self, duration_s: float) -> SampleBlock:
         n = max(1, round(duration_s / self._dt_s))
         blk = self.sim.advance(n * self._dt_s)
         channels = dict(blk.channels)
@@ -143,33 +126,27 @@ class SimulatedBench:
         self._pace_to(block.t_end_s)
         return block
 
-    def safe_stop(self) -> None:
-        """Torque ramps to zero, then speed ramps to zero, then the drives are disabled.
-        Idempotent and never raises."""
-        if self._closed:
-            return
-        try:
-            c = self._commands
-            if c.enabled:
-                self.set_commands(
-                    drive_torque_nm=0.0, torque_ramp_nm_per_s=SAFE_TORQUE_RAMP_NM_PER_S
+    def _safe_stop(self) -> None:
+        """Torque ramps to zero, then speed ramps to zero, then the drives are disabled."""
+        if self._commands.enabled:
+            self.command(CommandUpdate(drive_torque_nm=Setpoint(0.0, SAFE_TORQUE_RAMP_NM_PER_S)))
+            self._advance_until(lambda b: abs(b["drive_torque_cmd_nm"][-1]) < 1e-9)
+            self.command(CommandUpdate(speed_rpm=Setpoint(0.0, SAFE_SPEED_RAMP_RPM_PER_S)))
+            self._advance_until(
+                lambda b: (
+                    abs(b["speed_cmd_rpm"][-1]) < 1e-9
+                    and abs(b.truth.get("speed_rpm", b["speed_rpm"])[-1]) < STOPPED_RPM
                 )
-                self._advance_until(lambda b: abs(b["drive_torque_cmd_nm"][-1]) < 1e-9)
-                self.set_commands(speed_rpm=0.0, speed_ramp_rpm_per_s=SAFE_SPEED_RAMP_RPM_PER_S)
-                self._advance_until(
-                    lambda b: (
-                        abs(b["speed_cmd_rpm"][-1]) < 1e-9
-                        and abs(b.truth.get("speed_rpm", b["speed_rpm"])[-1]) < STOPPED_RPM
-                    )
-                )
-            self.set_commands(drive_torque_nm=0.0, speed_rpm=0.0, enabled=False)
-        except Exception:  # safe_stop must never raise; log and force the drives off
-            log.exception("%s: safe stop failed; disabling the drives", self.name)
-            try:
-                self.sim.set_inputs(drive_torque_cmd_nm=0.0, speed_cmd_rpm=0.0, enabled=False)
-                self._commands = Commands()
-            except Exception:
-                log.exception("%s: could not disable the drives", self.name)
+            )
+        self.command(
+            CommandUpdate(
+                drive_torque_nm=Setpoint.step(0.0), speed_rpm=Setpoint.step(0.0), enabled=False
+            )
+        )
+
+    def _force_off(self) -> None:
+        super()._force_off()
+        self.sim.set_inputs(drive_torque_cmd_nm=0.0, speed_cmd_rpm=0.0, enabled=False)
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -183,18 +160,6 @@ class SimulatedBench:
             "pace": self.pace,
         }
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self.safe_stop()
-        self._closed = True
-
-    def __enter__(self) -> SimulatedBench:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # --- test and demo hooks ------------------------------------------------------------------
 
     def inject_stale_data(self, after_s: float | None) -> None:
@@ -204,7 +169,7 @@ class SimulatedBench:
 
     # --- internals ------------------------------------------------------------------------------
 
-    def _advance_until(self, done: Any) -> None:
+    def _advance_until(self, done: Callable[[SampleBlock], bool]) -> None:
         t_end = self.time_s + SAFE_STOP_MAX_S
         while self.time_s < t_end:
             blk = self.sim.advance(SAFE_STOP_BLOCK_S)
@@ -224,7 +189,3 @@ class SimulatedBench:
             time.sleep(due - now)  # pacing a simulator to N x real time is what it is asked for
         elif now - due > 1.0:  # fell far behind (e.g. the engine was paused): re-anchor
             self._wall_origin, self._bench_origin = now, bench_t_s
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise BenchClosed(f"bench {self.name} is closed")

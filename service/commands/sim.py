@@ -223,7 +223,7 @@ def cmd_hold(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sim import Simulator
-    from sim.losses import efficiency
+    from sim.efficiency import efficiency
 
     params = _load(args)
     _positive("--duration-s", args.duration_s)

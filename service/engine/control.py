@@ -1,7 +1,13 @@
-"""Operator requests to a running run: pause, resume, abort, stop.
+"""The channel between an operator and a run in progress.
 
-The API (or a worker polling the database) sets a request; the runner reads it once per block
-(abort) or between operating points (pause, stop). Abort wins over everything else.
+The runner reads ``requested`` once per block (``abort``) and between operating points
+(``pause``, ``stop``), after calling ``poll()``; it reports what took effect through ``paused()``
+and ``resumed()``. Which request is in force when several were made is the run lifecycle's rule
+(``service.runs.actions``: abort beats stop beats pause), applied where requests are recorded;
+this channel only carries the result. One thing it guards itself: an abort is never taken back.
+
+Subclass and override ``poll()`` to fetch the request from elsewhere (the worker reads the
+database), and ``paused()``/``resumed()`` to record those state changes.
 """
 
 from __future__ import annotations
@@ -9,18 +15,12 @@ from __future__ import annotations
 import threading
 from typing import Literal
 
+#: what the runner reacts to (``service.runs.actions`` defines their precedence)
 Request = Literal["pause", "abort", "stop"]
-
-#: abort beats stop beats pause (the repository applies the same order to stored requests)
-PRECEDENCE: dict[str, int] = {"pause": 0, "stop": 1, "abort": 2}
 
 
 class RunControl:
-    """Thread-safe holder of the pending operator request.
-
-    Subclass and override ``poll()`` to also fetch requests from elsewhere (the database, when the
-    worker runs in another process than the API); the runner calls it once per block.
-    """
+    """Thread-safe holder of the request in force."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
@@ -37,36 +37,47 @@ class RunControl:
         with self._cond:
             return self._reason
 
-    def _set(self, request: Request, reason: str | None) -> None:
+    def request(self, action: Request | None, reason: str | None = None) -> None:
+        """Put ``action`` in force (``None``: nothing is requested); an abort stays."""
         with self._cond:
-            if self._requested is not None and PRECEDENCE[request] < PRECEDENCE[self._requested]:
-                return  # a weaker request never replaces a stronger one (abort > stop > pause)
-            self._requested = request
-            self._reason = reason
-            self._cond.notify_all()
-
-    def pause(self, reason: str = "paused by operator") -> None:
-        self._set("pause", reason)
-
-    def resume(self) -> None:
-        with self._cond:
-            if self._requested == "pause":
-                self._requested = None
-                self._reason = None
+            if self._requested == "abort":
+                return
+            if (action, reason) != (self._requested, self._reason):
+                self._requested, self._reason = action, reason
                 self._cond.notify_all()
 
-    def abort(self, reason: str = "aborted by operator") -> None:
-        self._set("abort", reason)
+    def pause(self, reason: str = "paused by operator") -> None:
+        self.request("pause", reason)
 
     def stop(self, reason: str = "stopped by operator") -> None:
-        self._set("stop", reason)
+        self.request("stop", reason)
+
+    def abort(self, reason: str = "aborted by operator") -> None:
+        self.request("abort", reason)
+
+    def resume(self) -> None:
+        """Clear a pause (and only a pause)."""
+        with self._cond:
+            if self._requested == "pause":
+                self._requested, self._reason = None, None
+                self._cond.notify_all()
+
+    # --- hooks ------------------------------------------------------------------------------
 
     def poll(self) -> None:
-        """Hook for subclasses: refresh the request from an outside source."""
+        """Refresh the request from an outside source (the runner calls it once per block)."""
+
+    def paused(self, t_s: float) -> None:
+        """The run paused at bench time ``t_s`` (the drive torque is ramping to zero)."""
+
+    def resumed(self, t_s: float) -> None:
+        """The run resumed at bench time ``t_s``."""
 
     def wait_for_change(self, timeout_s: float) -> None:
-        """Block until a request changes or ``timeout_s`` passes (used only while paused: this
-        waits for an operator, not for the bench)."""
+        """Block until the request changes or ``timeout_s`` passes (used only while paused:
+        this waits for an operator, not for the bench)."""
         with self._cond:
-            current = self._requested
-            self._cond.wait_for(lambda: self._requested != current, timeout=timeout_s)
+            current = (self._requested, self._reason)
+            self._cond.wait_for(
+                lambda: (self._requested, self._reason) != current, timeout=timeout_s
+            )

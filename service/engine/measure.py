@@ -9,11 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from service.bench.port import RPM_TO_RAD_S, SampleBlock
+from service.bench.port import RPM_TO_RAD_S, SampleBlock, efficiency
 from service.engine.records import ChannelStats
-
-#: below this mechanical power (W) efficiency is not defined: losses dominate the ratio
-MIN_POWER_FOR_EFFICIENCY_W = 1.0
 
 
 def channel_stats(block: SampleBlock, channels: Iterable[str]) -> dict[str, ChannelStats]:
@@ -37,8 +34,9 @@ def channel_stats(block: SampleBlock, channels: Iterable[str]) -> dict[str, Chan
 
 def powers(block: SampleBlock) -> tuple[float, float, float]:
     """Mean mechanical power ``p_mech_w = torque_nm * omega``, mean electrical power
-    ``p_elec_w = dc_voltage_v * dc_current_a`` (DESIGN.md), and the efficiency:
-    motoring (p_mech > 0) p_mech / p_elec, generating p_elec / p_mech; NaN without power flow."""
+    ``p_elec_w = dc_voltage_v * dc_current_a`` (DESIGN.md), and the efficiency by the one rule
+    (``sim.efficiency``, through the port): motoring p_mech / p_elec, generating p_elec / p_mech,
+    NaN below the power floor or where the signs disagree."""
     ch = block.channels
     p_mech = float(np.nanmean(ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S))
     if "dc_voltage_v" in ch and "dc_current_a" in ch:
@@ -46,18 +44,6 @@ def powers(block: SampleBlock) -> tuple[float, float, float]:
     else:
         p_elec = math.nan
     return p_mech, p_elec, efficiency(p_mech, p_elec)
-
-
-def efficiency(p_mech_w: float, p_elec_w: float) -> float:
-    if not (math.isfinite(p_mech_w) and math.isfinite(p_elec_w)):
-        return math.nan
-    if abs(p_mech_w) < MIN_POWER_FOR_EFFICIENCY_W:
-        return math.nan
-    if p_mech_w > 0 and p_elec_w > 0:
-        return p_mech_w / p_elec_w  # motoring
-    if p_mech_w < 0 and p_elec_w < 0:
-        return p_elec_w / p_mech_w  # generating: electrical power returned / shaft power in
-    return math.nan  # the losses exceed the power converted: no meaningful ratio
 
 
 def step_metrics(

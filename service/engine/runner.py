@@ -13,7 +13,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from sequences.steps import (
     BeginPoint,
@@ -27,11 +27,19 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from service.bench.port import Bench, BenchError, BenchFault, SampleBlock
+from service.bench.features import HoldBlocks
+from service.bench.port import (
+    KEEP,
+    Bench,
+    BenchError,
+    BenchFault,
+    CommandUpdate,
+    SampleBlock,
+    Setpoint,
+)
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
 from service.engine.records import EventRecord, PointRecord, Progress, Sink, TraceRecord
-from service.engine.states import RunState
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
 from service.engine.thermal import ThermalEquilibrium
@@ -51,9 +59,14 @@ UNLOAD_RAMP_NM_PER_S = 100.0
 DEFAULT_HOLD_BLOCK_S = 1.0
 
 
+#: how a run can end, as far as the engine knows (the run lifecycle, ``service.runs``, maps it to
+#: a run state: a service shutdown, for example, makes an aborted run ``interrupted``)
+Ending = Literal["completed", "failed", "aborted"]
+
+
 @dataclass(frozen=True)
 class RunOutcome:
-    state: RunState
+    state: Ending
     reason: str | None
     points_done: int
     points_total: int
@@ -108,11 +121,14 @@ class Runner:
         block_s: float = 0.1,
         hold_block_s: float | None = None,
         run_label: str = "run",
+        on_block: Callable[[SampleBlock], None] | None = None,
     ) -> None:
         if hold_block_s is None:
             # holds read longer blocks: abort latency is one block of bench time, so a bench that
-            # computes faster than real time may ask for longer ones (``hold_block_s``)
-            hold_block_s = float(getattr(bench, "hold_block_s", DEFAULT_HOLD_BLOCK_S))
+            # computes faster than real time may ask for longer ones (``features.HoldBlocks``)
+            hold_block_s = (
+                float(bench.hold_block_s) if isinstance(bench, HoldBlocks) else DEFAULT_HOLD_BLOCK_S
+            )
         if not (block_s > 0 and hold_block_s > 0):
             raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
         self._bench = bench
@@ -124,9 +140,9 @@ class Runner:
         self._block_s = block_s
         self._hold_block_s = hold_block_s
         self._label = run_label
+        self._on_block = on_block
         self._point: _PointState | None = None
         self._last_block: SampleBlock | None = None
-        self._state = RunState.RUNNING
         self._points_done = 0
         self._executed_bench_s = 0.0
         self._executed_points = 0
@@ -149,9 +165,11 @@ class Runner:
     # --- the run ---------------------------------------------------------------------------
 
     def run(self) -> RunOutcome:
-        state, reason = RunState.COMPLETED, None
+        """Execute every step; whatever happens, the bench ends in ``safe_stop()`` (once)."""
+        state: Ending = "completed"
+        reason: str | None = None
         try:
-            self._bench.set_commands(enabled=True)
+            self._bench.command(CommandUpdate(enabled=True))
             for step in self._setup:
                 self._execute(step)
             # skipped points (committed before an interruption) are not driven through: only the
@@ -180,30 +198,24 @@ class Runner:
             reason = self._control.reason or "stopped by operator"
             reason = f"{reason} after {self._points_done} of {self.points_total} points"
         except _Aborted:
-            state, reason = RunState.ABORTED, self._control.reason or "aborted by operator"
+            state, reason = "aborted", self._control.reason or "aborted by operator"
         except LimitAlarm as alarm:
-            state, reason = RunState.ABORTED, str(alarm)
+            state, reason = "aborted", str(alarm)
             self._event("limit_alarm", str(alarm), alarm.data())
         except BenchFault as fault:
-            state, reason = RunState.ABORTED, f"bench fault {fault.limit}: {fault}"
+            state, reason = "aborted", f"bench fault {fault.limit}: {fault}"
             self._event(
                 "fault", reason, {"limit": fault.limit, "value": fault.value, "t_s": fault.t_s}
             )
         except StepFailed as exc:
-            state, reason = RunState.FAILED, str(exc)
+            state, reason = "failed", str(exc)
         except BenchError as exc:
-            state, reason = RunState.FAILED, f"bench error: {exc}"
+            state, reason = "failed", f"bench error: {exc}"
         except Exception as exc:  # a bug must still end in a safe stop and a recorded failure
             log.exception("%s: internal error", self._label)
-            state, reason = RunState.FAILED, f"internal error: {exc!r}"
+            state, reason = "failed", f"internal error: {exc!r}"
         finally:
             self._bench.safe_stop()
-        self._event(
-            "state",
-            f"run {state.value}" + (f": {reason}" if reason else ""),
-            {"from": self._state.value, "to": state.value, "reason": reason},
-        )
-        self._state = state
         return RunOutcome(state, reason, self._points_done, self.points_total, self._bench.time_s)
 
     def _execute(self, step: Step) -> None:
@@ -219,6 +231,8 @@ class Runner:
         if self._control.requested == "abort":
             raise _Aborted
         block = self._bench.read(duration_s)
+        if self._on_block is not None:
+            self._on_block(block)
         for warning in self._supervisor.check(block):
             self._event("limit_warning", warning.message(), warning.data())
         self._last_block = block
@@ -243,10 +257,9 @@ class Runner:
             raise _Stopped
         if req != "pause":
             return
-        self._event("state", self._control.reason or "paused", {"from": "running", "to": "paused"})
-        self._state = RunState.PAUSED
-        held = self._bench.commands
-        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S)
+        self._control.paused(self._bench.time_s)
+        held = self._bench.commands.drive_torque_nm.value
+        self._bench.command(CommandUpdate(drive_torque_nm=Setpoint(0.0, UNLOAD_RAMP_NM_PER_S)))
         while True:
             # the bench stays supervised while paused; we wait for the operator, not the bench
             self._read(self._block_s)
@@ -257,11 +270,8 @@ class Runner:
                 raise _Aborted
             if req != "pause":
                 break
-        self._bench.set_commands(
-            drive_torque_nm=held.drive_torque_nm, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S
-        )
-        self._event("state", "resumed", {"from": "paused", "to": "running"})
-        self._state = RunState.RUNNING
+        self._bench.command(CommandUpdate(drive_torque_nm=Setpoint(held, UNLOAD_RAMP_NM_PER_S)))
+        self._control.resumed(self._bench.time_s)
         if req == "stop":
             raise _Stopped
 
@@ -293,22 +303,26 @@ class Runner:
         self._report_progress(step.label)
 
     def _set_decoupling(self, step: SetDecoupling) -> None:
-        self._bench.set_commands(decoupling=step.mode)
+        self._bench.command(CommandUpdate(decoupling=step.mode))
 
     def _set_point(self, step: SetPoint) -> None:
         before = self._bench.commands
-        self._bench.set_commands(
-            speed_rpm=step.speed_rpm,
-            drive_torque_nm=step.torque_nm,
-            speed_ramp_rpm_per_s=step.speed_ramp_rpm_per_s,
-            torque_ramp_nm_per_s=step.torque_ramp_nm_per_s,
+        self._bench.command(
+            CommandUpdate(
+                speed_rpm=KEEP
+                if step.speed_rpm is None
+                else Setpoint.of(step.speed_rpm, step.speed_ramp_rpm_per_s),
+                drive_torque_nm=KEEP
+                if step.torque_nm is None
+                else Setpoint.of(step.torque_nm, step.torque_ramp_nm_per_s),
+            )
         )
         ratings = self._bench.ratings
         targets = {
-            "speed_cmd_rpm": (step.speed_rpm, before.speed_rpm, step.speed_ramp_rpm_per_s),
+            "speed_cmd_rpm": (step.speed_rpm, before.speed_rpm.value, step.speed_ramp_rpm_per_s),
             "drive_torque_cmd_nm": (
                 step.torque_nm,
-                before.drive_torque_nm,
+                before.drive_torque_nm.value,
                 step.torque_ramp_nm_per_s,
             ),
         }
@@ -471,7 +485,7 @@ class Runner:
             f"zero torque until below {step.below_c:g} C",
             {"channel": step.channel, "value_c": temp},
         )
-        self._bench.set_commands(drive_torque_nm=0.0, torque_ramp_nm_per_s=UNLOAD_RAMP_NM_PER_S)
+        self._bench.command(CommandUpdate(drive_torque_nm=Setpoint(0.0, UNLOAD_RAMP_NM_PER_S)))
         t0 = self._bench.time_s
         while temp > step.below_c:
             if self._bench.time_s - t0 > step.max_s:
@@ -493,10 +507,10 @@ class Runner:
         blocks = list(self._blocks(step.pre_s, self._block_s))
         t_step = self._bench.time_s
         if step.kind == "torque":  # Fig. 5: the speed's answer to a drive torque step
-            self._bench.set_commands(drive_torque_nm=step.to_value, torque_ramp_nm_per_s=None)
+            self._bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(step.to_value)))
             watched, unit = "speed_rpm", "rpm"
         else:  # Fig. 6: the shaft torque's answer to a speed step
-            self._bench.set_commands(speed_rpm=step.to_value, speed_ramp_rpm_per_s=None)
+            self._bench.command(CommandUpdate(speed_rpm=Setpoint.step(step.to_value)))
             watched, unit = "torque_nm", "nm"
         blocks += list(self._blocks(step.capture_s, self._block_s))
         trace = SampleBlock.concat(blocks)

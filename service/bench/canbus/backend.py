@@ -51,18 +51,16 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
+from service.bench.base import BenchBase
 from service.bench.canbus.codec import MessageCodec, ProfileCodec, rated_limits
 from service.bench.canbus.profile import Profile
 from service.bench.canbus.rawlog import RawLog
 from service.bench.canbus.realtime import promote_current_thread
+from service.bench.commands import AT_REST, Commands, CommandUpdate, Setpoint, toward
 from service.bench.port import (
     CHANNELS,
-    BenchClosed,
     BenchError,
     BenchFault,
-    Commands,
-    DecouplingMode,
-    Ratings,
     SampleBlock,
     StaleData,
 )
@@ -127,7 +125,7 @@ class _Series:
             del self.v[:k]
 
 
-class CanBench:
+class CanBench(BenchBase):
     """A Bench on a CAN bus, described by a resolved :class:`Profile`.
 
     ``bus`` is any python-can bus (``virtual`` in tests and with the emulator). The bench owns
@@ -147,9 +145,9 @@ class CanBench:
         on_close: list[Callable[[], None]] | None = None,
         realtime: bool = False,
     ) -> None:
+        super().__init__(name or profile.name, profile.ratings)
         self.profile = profile
         self._realtime = realtime
-        self.name = name or profile.name
         self.bus = bus
         self._owns_bus = owns_bus
         self._on_close = list(on_close or [])
@@ -160,16 +158,16 @@ class CanBench:
         self._dt_s = profile.model.sample_period_s
         self._sup = profile.model.supervision
         self._stop_cfg = profile.model.safe_stop
+        self._stop_torque = Setpoint(0.0, self._stop_cfg.torque_ramp_nm_per_s)
+        self._stop_speed = Setpoint(0.0, self._stop_cfg.speed_ramp_rpm_per_s)
 
-        self._lock = threading.RLock()
+        self._lock = self._command_lock  # one lock: commands, ramps, received data, faults
         self._fault_event = threading.Event()
         self._stopped_event = threading.Event()
         self._wake_tx = threading.Event()
         self._closing = False
-        self._closed = False
 
-        # setpoints and ramp state (channel units, as sent)
-        self._commands = Commands()
+        # set points (self._commands, BenchBase) and ramp state (channel units, as sent)
         self._mode = Mode.STOPPED
         self._torque_now = 0.0
         self._speed_now = 0.0
@@ -225,16 +223,12 @@ class CanBench:
     # --- Bench port ---------------------------------------------------------------------------
 
     @property
-    def ratings(self) -> Ratings:
-        return self.profile.ratings
-
-    @property
     def time_s(self) -> float:
         return self._t_read_s
 
     @property
-    def commands(self) -> Commands:
-        return self._commands
+    def command_period_s(self) -> float:
+        return min(spec.period_s for spec in self.profile.tx.values())
 
     @property
     def fault(self) -> BenchFault | None:
@@ -250,36 +244,25 @@ class CanBench:
         with self._lock:
             return dict(self._last_sample)
 
-    def set_commands(
-        self,
-        *,
-        drive_torque_nm: float | None = None,
-        speed_rpm: float | None = None,
-        torque_ramp_nm_per_s: float | None = None,
-        speed_ramp_rpm_per_s: float | None = None,
-        decoupling: DecouplingMode | None = None,
-        enabled: bool | None = None,
-    ) -> None:
-        self._check_open()
-        if decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
+    def _check(self, new: Commands, update: CommandUpdate) -> None:
+        if new.decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
             raise BenchError(
-                f"bench {self.name}: decoupling {decoupling!r} needs the dynamometer torque "
+                f"bench {self.name}: decoupling {new.decoupling!r} needs the dynamometer torque "
                 f"feed-forward, and profile {self.profile.path} maps no "
                 "commands.dyno_torque_ff_nm"
             )
-        with self._lock:  # updated() raises ValueError for a value that is not finite
-            self._commands = self._commands.updated(
-                drive_torque_nm=drive_torque_nm,
-                speed_rpm=speed_rpm,
-                torque_ramp_nm_per_s=torque_ramp_nm_per_s,
-                speed_ramp_rpm_per_s=speed_ramp_rpm_per_s,
-                decoupling=decoupling,
-                enabled=enabled,
-            )
-            if self._mode is Mode.STOPPED and self._fault is None:
-                self._mode = Mode.RUN
-                self._stopped_event.clear()
-        if decoupling == "full" and not self._warned_full:
+
+    def _applied(self, update: CommandUpdate) -> None:
+        """Called with the lock held. The transmit loop ramps from the values it sends; a new
+        set point is sent at once (not at the next period), so a step reaches the bus within
+        one command period."""
+        if self._mode is Mode.STOPPED and self._fault is None:
+            self._mode = Mode.RUN
+            self._stopped_event.clear()
+        if update.changes("drive_torque_nm") or update.changes("speed_rpm"):
+            self._tx_now = True
+            self._wake_tx.set()
+        if update.decoupling == "full" and not self._warned_full:
             self._warned_full = True
             log.warning(
                 "%s: 'full' decoupling over CAN realises P12 only (the dynamometer torque "
@@ -287,10 +270,7 @@ class CanBench:
                 self.name,
             )
 
-    def read(self, duration_s: float) -> SampleBlock:
-        self._check_open()
-        if not (duration_s > 0 and math.isfinite(duration_s)):
-            raise ValueError(f"duration_s must be a positive finite number, not {duration_s}")
+    def _read(self, duration_s: float) -> SampleBlock:
         n = max(1, round(duration_s / self._dt_s))
         t0 = self._t_read_s
         t_end = t0 + n * self._dt_s
@@ -326,44 +306,39 @@ class CanBench:
         ordered.update({k: v for k, v in channels.items() if k not in ordered})
         return SampleBlock(grid, ordered)
 
-    def safe_stop(self) -> None:
+    def _safe_stop(self) -> None:
         """Torque ramps to zero, then speed, then the drives are disabled; the transmit thread
-        executes the ramp and this waits for it. Idempotent, never raises."""
-        try:
-            if self._closed:
-                return
-            with self._lock:
-                if self._mode in (Mode.RUN, Mode.STOPPING):
-                    if self._mode is Mode.RUN:
-                        self._begin_stop_locked()
-                    bound = (
-                        abs(self._torque_now) / self._stop_cfg.torque_ramp_nm_per_s
-                        + abs(self._speed_now) / self._stop_cfg.speed_ramp_rpm_per_s
-                        + self._stop_cfg.max_settle_s
-                        + 1.0
-                    )
-                else:
-                    bound = 0.0
-            if bound and not self._stopped_event.wait(bound):
-                log.error(
-                    "%s: safe-stop ramp did not finish within %.1f s; stop transmitting",
-                    self.name,
-                    bound,
+        executes the ramp and this waits for it."""
+        with self._lock:
+            if self._mode in (Mode.RUN, Mode.STOPPING):
+                if self._mode is Mode.RUN:
+                    self._begin_stop_locked()
+                bound = (
+                    abs(self._torque_now) / self._stop_cfg.torque_ramp_nm_per_s
+                    + abs(self._speed_now) / self._stop_cfg.speed_ramp_rpm_per_s
+                    + self._stop_cfg.max_settle_s
+                    + 1.0
                 )
-                with self._lock:
-                    self._mode = Mode.SILENT
+            else:
+                bound = 0.0
+        if bound and not self._stopped_event.wait(bound):
+            log.error(
+                "%s: safe-stop ramp did not finish within %.1f s; stop transmitting",
+                self.name,
+                bound,
+            )
             with self._lock:
-                self._commands = Commands()
-                if bound:  # the ramp took bench time, as on the simulator: skip past it
-                    k = math.floor(self.bench_now_s() / self._dt_s)
-                    self._t_read_s = max(self._t_read_s, k * self._dt_s)
-        except Exception:  # safe_stop must never raise
-            log.exception("%s: safe stop failed; stop transmitting", self.name)
-            try:
                 self._mode = Mode.SILENT
-                self._commands = Commands()
-            except Exception:
-                log.exception("%s: could not silence the transmitter", self.name)
+        with self._lock:
+            self._commands = AT_REST
+            if bound:  # the ramp took bench time, as on the simulator: skip past it
+                k = math.floor(self.bench_now_s() / self._dt_s)
+                self._t_read_s = max(self._t_read_s, k * self._dt_s)
+
+    def _force_off(self) -> None:
+        """Stop transmitting: the drives' own command timeouts take them to zero torque."""
+        self._mode = Mode.SILENT
+        self._commands = AT_REST
 
     def reset(self) -> None:
         """Operator reset: clear a latched fault and start over from stopped (drives disabled,
@@ -380,7 +355,7 @@ class CanBench:
                 log.warning("%s: operator reset clears fault %s", self.name, self._fault.limit)
             self._fault = None
             self._fault_event.clear()
-            self._commands = Commands()
+            self._commands = AT_REST
             self._torque_now = self._speed_now = 0.0
             self._mode = Mode.STOPPED
             self._stopped_event.set()
@@ -400,37 +375,25 @@ class CanBench:
             "channel": str(getattr(self.bus, "channel_info", "")),
         }
 
-    def close(self) -> None:
-        if self._closed:
-            return
+    def _release(self) -> None:
+        self._closing = True
+        self._wake_tx.set()
+        self._tx_thread.join(timeout=2.0)
         try:
-            self.safe_stop()
-        finally:
-            self._closed = True
-            self._closing = True
-            self._wake_tx.set()
-            self._tx_thread.join(timeout=2.0)
+            self._notifier.stop(timeout=1.0)
+        except Exception:
+            log.exception("%s: stopping the receive thread failed", self.name)
+        self.stop_raw_log()
+        if self._owns_bus:
             try:
-                self._notifier.stop(timeout=1.0)
+                self.bus.shutdown()
             except Exception:
-                log.exception("%s: stopping the receive thread failed", self.name)
-            self.stop_raw_log()
-            if self._owns_bus:
-                try:
-                    self.bus.shutdown()
-                except Exception:
-                    log.exception("%s: bus shutdown failed", self.name)
-            for cb in self._on_close:
-                try:
-                    cb()
-                except Exception:
-                    log.exception("%s: close callback failed", self.name)
-
-    def __enter__(self) -> CanBench:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+                log.exception("%s: bus shutdown failed", self.name)
+        for cb in self._on_close:
+            try:
+                cb()
+            except Exception:
+                log.exception("%s: close callback failed", self.name)
 
     # --- test and demo hooks ------------------------------------------------------------------
 
@@ -713,16 +676,16 @@ class CanBench:
         self._ramp_t = now
         if self._mode is Mode.RUN:
             c = self._commands
-            tq = self.codec.clamp_command("drive_torque_nm", c.drive_torque_nm)
-            sp = self.codec.clamp_command("speed_rpm", c.speed_rpm)
-            self._torque_now = _toward(self._torque_now, tq, c.torque_ramp_nm_per_s, dt)
-            self._speed_now = _toward(self._speed_now, sp, c.speed_ramp_rpm_per_s, dt)
+            tq = self.codec.clamp_setpoint("drive_torque_nm", c.drive_torque_nm)
+            sp = self.codec.clamp_setpoint("speed_rpm", c.speed_rpm)
+            self._torque_now = toward(self._torque_now, tq, dt)
+            self._speed_now = toward(self._speed_now, sp, dt)
         elif self._mode is Mode.STOPPING:
             cfg = self._stop_cfg
             if self._torque_now != 0.0:
-                self._torque_now = _toward(self._torque_now, 0.0, cfg.torque_ramp_nm_per_s, dt)
+                self._torque_now = toward(self._torque_now, self._stop_torque, dt)
             elif self._speed_now != 0.0:
-                self._speed_now = _toward(self._speed_now, 0.0, cfg.speed_ramp_rpm_per_s, dt)
+                self._speed_now = toward(self._speed_now, self._stop_speed, dt)
             else:
                 if self._settle_since is None:
                     self._settle_since = now
@@ -872,10 +835,6 @@ class CanBench:
             for s in (*self._series.values(), *self._cmd_series.values()):
                 s.t = [t - shift for t in s.t]
 
-    def _check_open(self) -> None:
-        if self._closed:
-            raise BenchClosed(f"bench {self.name} is closed")
-
 
 class _Listener(can.Listener):
     """The Notifier's one listener: decode, store, supervise (``on_error``)."""
@@ -897,12 +856,3 @@ class _Listener(can.Listener):
 
     def stop(self) -> None:
         pass
-
-
-def _toward(cur: float, target: float, rate_per_s: float | None, dt_s: float) -> float:
-    if rate_per_s is None:
-        return target
-    step = rate_per_s * dt_s
-    if abs(target - cur) <= step:
-        return target
-    return cur + math.copysign(step, target - cur)

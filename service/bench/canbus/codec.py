@@ -21,6 +21,7 @@ import can
 from cantools.database.can import Message
 
 from service.bench.canbus.profile import ChannelSignal, EnableSignal, Profile, signal_range
+from service.bench.commands import Setpoint
 from service.bench.port import Ratings
 
 
@@ -190,3 +191,8 @@ class ProfileCodec:
         if cs is None:
             return value
         return self.tx[cs.message.name].clamp(channel, value)
+
+    def clamp_setpoint(self, channel: str, sp: Setpoint) -> Setpoint:
+        """The set point with its value as it reaches the bus (its ramp unchanged)."""
+        value = self.clamp_command(channel, sp.value)
+        return sp if value == sp.value else Setpoint(value, sp.ramp_per_s)

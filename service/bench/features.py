@@ -1,0 +1,59 @@
+"""Optional bench features: small protocols, checked with ``isinstance`` (never ``getattr``).
+
+A bench implements the ones it has; the engine and the worker ask::
+
+    if isinstance(bench, RawLogging):
+        bench.start_raw_log(path)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class HoldBlocks(Protocol):
+    """The block length the engine should read during holds (thermal holds, cool-downs).
+
+    A simulated bench computing as fast as it can asks for long blocks: a 10 s block costs a few
+    milliseconds, and an abort still lands within one block of bench time."""
+
+    @property
+    def hold_block_s(self) -> float: ...
+
+
+@runtime_checkable
+class RawLogging(Protocol):
+    """Records every frame sent and received (a CAN bench) to a file per run."""
+
+    def start_raw_log(self, path: Path | str) -> Path: ...
+
+    def stop_raw_log(self) -> Path | None: ...
+
+    @property
+    def raw_log_error(self) -> str | None:
+        """Why the current (or last) log stopped early; ``None`` while it records every frame."""
+        ...
+
+
+@runtime_checkable
+class Resettable(Protocol):
+    """An operator reset clears a latched fault and starts over from stopped."""
+
+    def reset(self) -> None: ...
+
+
+@runtime_checkable
+class StaleDataInjection(Protocol):
+    """For tests and demonstrations: from bench time ``after_s`` the measurements stop."""
+
+    def inject_stale_data(self, after_s: float | None) -> None: ...
+
+
+@runtime_checkable
+class LastSample(Protocol):
+    """The newest value of every channel, readable from other threads."""
+
+    @property
+    def last_sample(self) -> dict[str, float]: ...
