@@ -4,7 +4,7 @@ Wall time of the whole map (load, expand, run with the shipped ``Runner`` into a
 and where it goes, measured three ways in one run:
 
 1. timers: the bench is wrapped in ``TimedBench``, which times every call into the simulated
-   bench (``read``, ``set_commands``, ``safe_stop``); the engine is the rest of the run's wall
+   bench (``read``, ``command``, ``safe_stop``); the engine is the rest of the run's wall
    time. Best and median of ``--repeat`` runs.
 2. replay: the blocks the engine saw are recorded once, then fed again, with the same criteria,
    to fresh ``SteadyDetector``s (the blocks of each ``wait_steady``) and a fresh ``Supervisor``
@@ -33,9 +33,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sequences import expand, load_sequence
+from sequences import compile_sequence, load_sequence
 from sequences.steps import SteadyCriteria, Step, WaitSteady
-from service.bench.port import Commands, Ratings, SampleBlock
+from service.bench.port import CommandUpdate, Commands, Ratings, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
@@ -67,6 +67,10 @@ class TimedBench:
     def commands(self) -> Commands:
         return self._bench.commands
 
+    @property
+    def command_period_s(self) -> float:
+        return self._bench.command_period_s
+
     def read(self, duration_s: float) -> SampleBlock:
         t0 = time.perf_counter()
         try:
@@ -75,10 +79,10 @@ class TimedBench:
             self.sim_s += time.perf_counter() - t0
             self.reads += 1
 
-    def set_commands(self, **kwargs: Any) -> None:
+    def command(self, update: CommandUpdate) -> None:
         t0 = time.perf_counter()
         try:
-            self._bench.set_commands(**kwargs)
+            self._bench.command(update)
         finally:
             self.sim_s += time.perf_counter() - t0
 
@@ -119,7 +123,7 @@ class RecordingRunner(Runner):
 
 
 def load_steps() -> list[Step]:
-    return list(expand(load_sequence(SEQUENCE), SimulatedBench("ratings").ratings))
+    return list(compile_sequence(load_sequence(SEQUENCE), SimulatedBench("ratings").ratings).steps)
 
 
 def timed_run(seed: int) -> tuple[float, float, int, float, float]:
@@ -163,9 +167,9 @@ def replay(seed: int) -> tuple[float, float, int, int]:
 
 
 PROFILED = {
-    "simulated bench (read, set_commands, safe_stop)": (
+    "simulated bench (read, command, safe_stop)": (
         "simulated.py",
-        ("read", "set_commands", "_advance_until"),  # safe_stop = set_commands + _advance_until
+        ("read", "command", "_advance_until"),  # safe_stop = command + _advance_until
     ),
     "steady detector (SteadyDetector.update)": ("steady.py", ("update",)),
     "supervisor (Supervisor.check)": ("supervisor.py", ("check",)),

@@ -1,9 +1,6 @@
-"""The service's use of the sequence language: parse a JSON document, check it against a bench,
-expand it, preview it, list the shipped library.
-
-One small seam between ``sequences`` (pure: pydantic models, expansion, validation) and its two
-users in the service, the API (validate before queueing) and the worker (expand the snapshot
-stored with the run). Every problem is a ``SequenceError`` with structured details (API: 422).
+"""The service's use of the sequence language: parse a JSON document, compile it for a bench
+(once: the plan is stored with the run and the worker executes it), preview it, list the shipped
+library. Every problem is a ``SequenceError`` with structured details (API: 422).
 """
 
 from __future__ import annotations
@@ -15,19 +12,20 @@ from typing import Any
 import sequences as sq
 from sequences.errors import ErrorDetail, SequenceError, SequenceSchemaError
 from sequences.models import Sequence
-from sequences.steps import BeginPoint
 from service.bench.port import Ratings
 
 
 @dataclass(frozen=True)
-class Checked:
-    """A sequence that fits a bench: the model, its expansion, its own limits."""
+class Compiled:
+    """A sequence that fits a bench: the model, the document as submitted, its compiled plan."""
 
     sequence: Sequence
     document: dict[str, Any]
-    steps: list[Any]
-    points_total: int
-    limits: dict[str, float] | None
+    plan: sq.Plan
+
+    @property
+    def points_total(self) -> int:
+        return self.plan.points_total
 
 
 def parse(document: Mapping[str, Any]) -> Sequence:
@@ -35,12 +33,6 @@ def parse(document: Mapping[str, Any]) -> Sequence:
     if not isinstance(document, Mapping):
         raise SequenceSchemaError("sequence: the document must be a JSON object")
     return sq.parse_sequence(dict(document), "sequence")
-
-
-def _limits(seq: Sequence) -> dict[str, float] | None:
-    if seq.limits is None:
-        return None
-    return {k: float(v) for k, v in seq.limits.model_dump().items() if v is not None}
 
 
 def _located(exc: SequenceError, loc: tuple[str | int, ...]) -> SequenceError:
@@ -57,49 +49,25 @@ def _located(exc: SequenceError, loc: tuple[str | int, ...]) -> SequenceError:
     )
 
 
-def check(
+def compile_document(
     document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
-) -> Checked:
-    """Parse, validate against ``ratings`` and expand; raises ``SequenceError`` whose details
-    sit under ``loc`` (the document's place in the request body)."""
+) -> Compiled:
+    """Parse and compile against ``ratings``, once; raises ``SequenceError`` whose details sit
+    under ``loc`` (the document's place in the request body)."""
     try:
-        return _check(document, ratings)
+        seq = parse(document)
+        return Compiled(seq, dict(document), sq.compile_sequence(seq, ratings))
     except SequenceError as exc:
         raise _located(exc, loc) from None
-
-
-def _check(document: Mapping[str, Any], ratings: Ratings) -> Checked:
-    seq = parse(document)
-    sq.validate(seq, ratings)
-    steps = list(sq.expand(seq, ratings))
-    points = sum(1 for s in steps if isinstance(s, BeginPoint))
-    return Checked(seq, seq.model_dump(mode="json", exclude_none=True), steps, points, _limits(seq))
-
-
-def expand_snapshot(
-    snapshot: Mapping[str, Any], ratings: Ratings
-) -> tuple[list[Any], dict[str, float] | None]:
-    """The steps and own limits of a run's stored sequence snapshot (the worker's view)."""
-    checked = check(snapshot, ratings)
-    return checked.steps, checked.limits
 
 
 def preview(
     document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
 ) -> dict[str, Any]:
     """What the sequence will do on a bench with ``ratings`` (points, estimated bench time)."""
-    try:
-        seq = parse(document)
-        sq.validate(seq, ratings)
-        result = sq.preview(seq, ratings)
-    except SequenceError as exc:
-        raise _located(exc, loc) from None
-    if hasattr(result, "model_dump"):
-        dumped: dict[str, Any] = result.model_dump(mode="json")
-        return dumped
-    if hasattr(result, "to_dict"):
-        return dict(result.to_dict())
-    return dict(result)
+    compiled = compile_document(document, ratings, loc=loc)
+    result: dict[str, Any] = sq.preview_plan(compiled.plan).model_dump(mode="json")
+    return result
 
 
 def library() -> dict[str, Sequence]:

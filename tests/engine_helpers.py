@@ -64,12 +64,20 @@ class ScriptedControl(RunControl):
         self._bench = bench
         self._actions = sorted(actions, key=lambda a: a[0])
         self.fired: list[float] = []
+        #: what the runner reported: ("paused" | "resumed", bench time)
+        self.reported: list[tuple[str, float]] = []
 
     def poll(self) -> None:
         while self._actions and self._bench.time_s >= self._actions[0][0]:
             _t, action = self._actions.pop(0)
             self.fired.append(self._bench.time_s)
             action(self)
+
+    def paused(self, t_s: float) -> None:
+        self.reported.append(("paused", t_s))
+
+    def resumed(self, t_s: float) -> None:
+        self.reported.append(("resumed", t_s))
 
     def wait_for_change(self, timeout_s: float) -> None:
         return

@@ -13,7 +13,6 @@ import importlib.util
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -25,7 +24,8 @@ from fastapi.staticfiles import StaticFiles
 from service.api.auth import TokenCache
 from service.api.cache import PointsCache
 from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
-from service.composition import BenchSlot, build_benches
+from service.api.services import Services
+from service.composition import build_benches
 from service.live import Broker
 from service.settings import Settings
 from service.store import Repository, connect
@@ -55,20 +55,6 @@ TAGS = [
     {"name": "tokens", "description": "API tokens (admin role)"},
     {"name": "health", "description": "liveness of the service and its database"},
 ]
-
-
-@dataclass
-class Services:
-    """What the routes need, on ``app.state.services`` (see ``service.api.deps``)."""
-
-    settings: Settings
-    repo: Repository
-    broker: Broker
-    benches: dict[str, BenchSlot]
-    points: PointsCache
-    tokens: TokenCache
-    workers: dict[str, Worker] = field(default_factory=dict)
-    version: str = "unknown"
 
 
 def _swagger_assets_dir() -> str:

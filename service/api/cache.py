@@ -16,7 +16,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from service.api.schemas import PointPublic
+from service.api.schemas import point_public
 from service.live import Message
 from service.store import Repository
 
@@ -78,9 +78,7 @@ class PointsCache:
             entry.read_at = self._clock()
             new = self._repo.list_points(run_id, after_id=entry.last_id)
             if new:
-                entry.fragments.extend(
-                    PointPublic.model_validate(p).model_dump_json().encode() for p in new
-                )
+                entry.fragments.extend(point_public(p).model_dump_json().encode() for p in new)
                 entry.last_id = new[-1].id
                 entry.body = b"[" + b",".join(entry.fragments) + b"]"
             return entry.body

@@ -6,8 +6,8 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from service.api.app import Services
 from service.api.auth import Admin, Caller, Operator, Principal, Viewer
+from service.api.services import Services
 from service.store import Repository
 
 

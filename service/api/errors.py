@@ -26,22 +26,12 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from sequences import SequenceError
-from service.engine.states import InvalidTransition
+from service.jsonsafe import json_safe
+from service.runs.operations import BenchBusy
+from service.runs.states import InvalidTransition
 from service.store.errors import DatabaseUnavailable, NotFound
 
 log = logging.getLogger(__name__)
-
-
-class BenchBusy(Exception):
-    """``start: "now"`` asked for a bench that is running another run."""
-
-    def __init__(self, bench_id: str, run_id: int | None) -> None:
-        busy = f"run {run_id}" if run_id is not None else "another run"
-        super().__init__(
-            f"bench {bench_id!r} is busy with {busy}; send start='queue' to queue behind it"
-        )
-        self.bench_id = bench_id
-        self.run_id = run_id
 
 
 class UnknownBench(Exception):
@@ -66,12 +56,8 @@ def sequence_error_items(exc: SequenceError) -> list[dict[str, Any]]:
 
 
 def _json_plain(value: Any) -> Any:
-    """Make a detail item JSON-serialisable (tuples -> lists, NaN -> its text)."""
-    try:
-        json.dumps(value, allow_nan=False)
-        return value
-    except (TypeError, ValueError):
-        return json.loads(json.dumps(value, default=str).replace("NaN", '"NaN"'))
+    """A detail item as plain JSON (the one helper: NaN -> null, tuples -> lists)."""
+    return json_safe(value)
 
 
 def install_error_handlers(app: FastAPI) -> None:

@@ -1,7 +1,7 @@
-"""What the routes do, one function per operation: resolve and check a sequence, start a run,
-hand an operator request to the run. Routes validate the request, call one of these and map
-domain errors to status codes (``service.api.errors``). Operator actions are audited here,
-refusals included.
+"""What the routes do, one function per operation: find the sequence and the bench's ratings,
+compile once, then one use case of the run lifecycle (``service.runs.operations``: the change, its
+event and its audit row in one transaction). Routes validate the request, call one of these and
+map domain errors to status codes (``service.api.errors``).
 """
 
 from __future__ import annotations
@@ -9,19 +9,24 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from sequences import plan_to_json
 from service import sequencing
-from service.api.app import Services
 from service.api.auth import Principal
-from service.api.errors import BenchBusy, UnknownBench
+from service.api.errors import UnknownBench
 from service.api.schemas import RunCreate, SequenceCheck
+from service.api.services import Services
 from service.bench.port import Ratings
-from service.engine.states import TERMINAL, InvalidTransition, RunState
+from service.runs import operations
+from service.runs.actions import Action
+from service.runs.operations import Actor
+from service.runs.states import RunState
 from service.store.rows import RunRow
 
 log = logging.getLogger(__name__)
 
-#: a bench with a run in one of these states is busy (``start: "now"`` is refused)
-ACTIVE = (RunState.QUEUED, RunState.RUNNING, RunState.PAUSED)
+
+def actor(who: Principal) -> Actor:
+    return Actor(who.name, who.role.name)
 
 
 def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str, Any], int | None]:
@@ -55,54 +60,30 @@ def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]
     return bench_id, Ratings.model_validate(ratings)
 
 
-def audit(
-    services: Services,
-    who: Principal,
-    action: str,
-    run_id: int | None,
-    outcome: str,
-    detail: str | None = None,
-) -> None:
-    try:
-        services.repo.audit(
-            action,
-            outcome,
-            actor_name=who.name,
-            actor_role=who.role.name,
-            run_id=run_id,
-            detail=detail,
-        )
-    except Exception:  # the audit must never turn an accepted abort into an error
-        log.exception("audit of %s on run %s failed", action, run_id)
-
-
 def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
-    """Check the sequence against the bench, refuse ``start: "now"`` on a busy bench, store the
-    sequence (content-hashed) and queue the run; the bench's worker is woken."""
+    """Compile the sequence for the bench (once), then queue the run with its plan; with
+    ``start: "now"`` refuse a busy bench. The bench's worker is woken."""
+    who = actor(caller)
     try:
-        # a bench of this process, or one a worker elsewhere registered in the database
         bench_id, ratings = ratings_for(services, body.bench)
         document, sequence_id = resolve_document(services, body)
-        checked = sequencing.check(document, ratings, loc=document_loc(body))
-        if body.start == "now":
-            busy = services.repo.list_runs(state=ACTIVE, bench_id=bench_id, limit=1)
-            if busy.total:
-                raise BenchBusy(bench_id, busy.items[0].id)
-        if sequence_id is None:
-            sequence_id = services.repo.put_sequence(checked.sequence.name, document).id
-        slot = services.benches.get(bench_id)
-        row = services.repo.create_run(
-            bench_id=bench_id,
-            sequence_snapshot=document,
-            sequence_id=sequence_id,
-            bench_snapshot=slot.snapshot if slot is not None else None,  # None: as registered
-            created_by=caller.name,
-            points_total=checked.points_total,
-        )
+        compiled = sequencing.compile_document(document, ratings, loc=document_loc(body))
     except Exception as exc:
-        audit(services, caller, "start", None, "refused", f"bench {body.bench}: {exc}")
+        operations.refuse(services.repo, who, "start", None, f"bench {body.bench}: {exc}")
         raise
-    audit(services, caller, "start", row.id, "allowed", f"bench {bench_id}")
+    slot = services.benches.get(bench_id)
+    row = operations.start(
+        services.repo,
+        who,
+        bench_id=bench_id,
+        document=compiled.document,
+        sequence_name=compiled.sequence.name,
+        plan=plan_to_json(compiled.plan),
+        points_total=compiled.points_total,
+        sequence_id=sequence_id,
+        bench_snapshot=slot.snapshot if slot is not None else None,  # None: as registered
+        now=body.start == "now",
+    )
     worker = services.workers.get(bench_id)
     if worker is not None:
         worker.wake()
@@ -110,37 +91,27 @@ def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
 
 
 def request_action(
-    services: Services, caller: Principal, run_id: int, action: str, reason: str | None
+    services: Services, caller: Principal, run_id: int, action: Action, reason: str | None
 ) -> RunRow:
     """Pause, stop or abort: recorded on the run (a worker in any process reads it) and handed
     to this process's worker at once if it executes the run."""
-    try:
-        row = services.repo.request_action(run_id, action, requested_by=caller.name)
-    except InvalidTransition as exc:
-        audit(services, caller, action, run_id, "refused", str(exc))
-        raise
+    row = operations.request(services.repo, actor(caller), run_id, action, reason)
     worker = services.workers.get(row.bench_id)
-    if worker is not None:
+    if worker is not None and row.state not in (RunState.QUEUED, RunState.INTERRUPTED):
         worker.notify(run_id, action, reason or f"{action} requested by {caller.name}")
-    audit(services, caller, action, run_id, "allowed", reason)
     return row
 
 
 def resume_run(services: Services, caller: Principal, run_id: int, reason: str | None) -> RunRow:
     """A paused run continues; an interrupted one is queued again (its worker skips the points
     that already have a committed result)."""
-    try:
-        row = services.repo.resume_run(run_id, requested_by=caller.name)
-    except InvalidTransition as exc:
-        audit(services, caller, "resume", run_id, "refused", str(exc))
-        raise
+    row = operations.resume(services.repo, actor(caller), run_id, reason)
     worker = services.workers.get(row.bench_id)
     if worker is not None:
         if row.state == RunState.QUEUED:
             worker.wake()
         else:
             worker.notify(run_id, None)
-    audit(services, caller, "resume", run_id, "allowed", reason)
     return row
 
 
@@ -153,12 +124,5 @@ def signal_abort(services: Services, run_id: int, reason: str) -> bool:
 def abort_run(
     services: Services, caller: Principal, run_id: int, reason: str
 ) -> tuple[RunRow, bool]:
-    """Abort; never refused (a run that has ended already is returned as it is: ``True``).
-    Records the request for a worker in any process and audits it (``signal_abort`` first)."""
-    try:
-        return request_action(services, caller, run_id, "abort", reason), False
-    except InvalidTransition:
-        row = services.repo.get_run(run_id)
-        if row.state not in TERMINAL:
-            raise
-        return row, True
+    """Abort; never refused (a run that has ended already is returned as it is: ``True``)."""
+    return operations.abort(services.repo, actor(caller), run_id, reason)

@@ -7,12 +7,15 @@ and non-finite numbers.
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import datetime
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
-from service.engine.states import RunState
+from service.engine.records import ChannelStats, PointRecord
+from service.runs.states import RunState
+from service.store.rows import StoredPoint
 
 T = TypeVar("T")
 
@@ -27,6 +30,12 @@ EXAMPLE_RUN_CREATE: dict[str, Any] = {
     "library": "efficiency_map",
     "start": "queue",
 }
+
+
+def _describe(f: dataclasses.Field[Any]) -> str:
+    doc = str(f.metadata.get("doc", ""))
+    unit = str(f.metadata.get("unit", ""))
+    return f"{doc} ({unit})" if unit else doc
 
 
 class Strict(BaseModel):
@@ -229,26 +238,48 @@ class Page(BaseModel, Generic[T]):
     limit: int
 
 
-class PointPublic(Public):
-    index: int = Field(description="the point's index in the expansion")
-    kind: str
-    label: str
-    speed_target_rpm: float | None
-    torque_target_nm: float | None
-    quadrant: str | None
-    stats: dict[str, dict[str, float | int | None]] = Field(
-        description="channel -> window statistics {mean, std, min, max, n}"
+def _public_type(hint: Any) -> Any:
+    """The API type of a ``PointRecord`` field: JSON has no NaN, so a float may be null."""
+    if hint is float:
+        return float | None
+    if hint == dict[str, ChannelStats]:
+        return dict[str, ChannelStatsPublic]  # type: ignore[valid-type]
+    return hint
+
+
+ChannelStatsPublic = create_model(
+    "ChannelStatsPublic",
+    __base__=Public,
+    **{
+        f.name: (_public_type(t), ...)
+        for f, t in (
+            (f, get_type_hints(ChannelStats)[f.name]) for f in dataclasses.fields(ChannelStats)
+        )
+    },  # type: ignore[call-overload]
+)
+
+#: a stored point, as the API, the stream and the points cache send it: derived field by field
+#: from the one definition, ``service.engine.records.PointRecord`` (and its metadata)
+PointPublic = create_model(
+    "PointPublic",
+    __base__=Public,
+    id=(int, Field(description="the stored point's id (commit order)")),
+    **{
+        f.name: (
+            _public_type(get_type_hints(PointRecord)[f.name]),
+            Field(description=_describe(f)),
+        )
+        for f in dataclasses.fields(PointRecord)
+    },  # type: ignore[call-overload]
+    created_at=(datetime, Field(description="when the point was committed")),
+)
+
+
+def point_public(point: StoredPoint) -> BaseModel:
+    """A stored point as ``PointPublic``."""
+    return PointPublic.model_validate(
+        {"id": point.id, "created_at": point.created_at, **point.record.to_json()}
     )
-    p_mech_w: float | None
-    p_elec_w: float | None
-    efficiency: float | None = Field(description="null where undefined (no power flow)")
-    steady: bool
-    settle_s: float | None
-    measure_s: float | None
-    t_start_s: float | None
-    t_end_s: float | None
-    evidence: dict[str, Any] = Field(description="which steady criterion passed, statistics")
-    created_at: datetime
 
 
 class EventPublic(Public):

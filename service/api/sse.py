@@ -14,12 +14,12 @@ from typing import Any
 
 from fastapi import Request
 
-from service.api.schemas import EventPublic, PointPublic
-from service.engine.states import TERMINAL
-from service.live import Broker, json_safe
+from service.api.schemas import EventPublic, point_public
+from service.jsonsafe import json_safe
+from service.live import Broker
+from service.runs.states import TERMINAL
 from service.store import Repository
 from service.store.rows import RunRow
-from service.worker import run_message
 
 #: how often an open stream re-reads the run from the database (a worker in another process)
 STREAM_POLL_S = 1.0
@@ -55,7 +55,7 @@ async def run_stream(
                 last["point"] = p.id
                 if p.index not in sent_points:
                     sent_points.add(p.index)
-                    yield format_sse("point", PointPublic.model_validate(p).model_dump(mode="json"))
+                    yield format_sse("point", point_public(p).model_dump(mode="json"))
         else:
             for e in await asyncio.to_thread(repo.list_events, run_id, after_id=last["event"]):
                 last["event"] = e.id
@@ -123,6 +123,18 @@ async def run_stream(
                 yield format_sse(msg.type, msg.data)
     finally:
         broker.unsubscribe(sub)
+
+
+def run_message(row: RunRow) -> dict[str, Any]:
+    """The ``state`` message of a stream."""
+    return {
+        "id": row.id,
+        "state": row.state.value,
+        "reason": row.reason,
+        "points_done": row.points_done,
+        "points_total": row.points_total,
+        "bench_time_s": row.bench_time_s,
+    }
 
 
 def _progress(row: RunRow) -> dict[str, Any]:

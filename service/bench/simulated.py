@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 #: safe-stop ramps: torque first, then speed (DESIGN.md "safe_stop")
 SAFE_TORQUE_RAMP_NM_PER_S = 200.0
 SAFE_SPEED_RAMP_RPM_PER_S = 2000.0
-SAFE_STOP_BLOCK_S = 0.05
+SAFE_STOP_BLOCK_S = 0.1
 SAFE_STOP_MAX_S = 10.0
 #: below this speed the shaft counts as stopped
 STOPPED_RPM = 1.0
@@ -132,10 +132,14 @@ class SimulatedBench(BenchBase):
             self.command(CommandUpdate(drive_torque_nm=Setpoint(0.0, SAFE_TORQUE_RAMP_NM_PER_S)))
             self._advance_until(lambda b: abs(b["drive_torque_cmd_nm"][-1]) < 1e-9)
             self.command(CommandUpdate(speed_rpm=Setpoint(0.0, SAFE_SPEED_RAMP_RPM_PER_S)))
+            # at rest: the speed command is zero and the shaft has stayed within STOPPED_RPM
+            # for a whole block (not just crossing zero while the dynamometer still brakes it)
             self._advance_until(
                 lambda b: (
                     abs(b["speed_cmd_rpm"][-1]) < 1e-9
-                    and abs(b.truth.get("speed_rpm", b["speed_rpm"])[-1]) < STOPPED_RPM
+                    and bool(
+                        np.all(np.abs(b.truth.get("speed_rpm", b["speed_rpm"])) < STOPPED_RPM)
+                    )
                 )
             )
         self.command(

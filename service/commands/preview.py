@@ -59,7 +59,9 @@ def main(args: argparse.Namespace) -> int:
     except SequenceError as exc:
         print(f"drivebench preview: {exc}", file=sys.stderr)
         if args.json:
-            print(json.dumps(exc.to_dict(), indent=1))
+            from service.jsonsafe import json_safe
+
+            print(json.dumps(json_safe(exc.to_dict()), indent=1))
         return 1
     if args.json:
         print(json.dumps(result.model_dump(mode="json"), indent=1))

@@ -1,88 +1,22 @@
 """``drivebench run SEQUENCE_FILE``: run a sequence on a bench with no server and no database.
 
 Shows a progress bar on a terminal (points done / total, bench time, ETA), writes one CSV row per
-measured point and, with ``--json``, everything the run produced (points, traces, events, outcome).
+measured point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
+everything the run produced: the compiled plan, the points, traces, events and the outcome.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import sys
 import time
-from collections.abc import Iterable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
 
-from service.engine.records import (
-    EventRecord,
-    MemorySink,
-    PointRecord,
-    Progress,
-    TraceRecord,
-)
-
-#: CSV columns: means over the measuring window, units in the names
-CSV_COLUMNS: tuple[str, ...] = (
-    "point",
-    "label",
-    "kind",
-    "quadrant",
-    "speed_target_rpm",
-    "torque_target_nm",
-    "speed_rpm",
-    "torque_nm",
-    "dc_voltage_v",
-    "dc_current_a",
-    "p_mech_w",
-    "p_elec_w",
-    "efficiency",
-    "winding_temp_c",
-    "housing_temp_c",
-    "steady",
-    "settle_s",
-    "measure_s",
-    "t_end_s",
-)
-
-
-def point_row(p: PointRecord) -> dict[str, Any]:
-    """One CSV row: plain numbers (empty where undefined)."""
-
-    def num(x: float | None) -> str:
-        return "" if x is None or not math.isfinite(x) else repr(float(x))
-
-    return {
-        "point": p.index,
-        "label": p.label,
-        "kind": p.kind,
-        "quadrant": p.quadrant or "",
-        "speed_target_rpm": num(p.speed_target_rpm),
-        "torque_target_nm": num(p.torque_target_nm),
-        "speed_rpm": num(p.mean("speed_rpm")),
-        "torque_nm": num(p.mean("torque_nm")),
-        "dc_voltage_v": num(p.mean("dc_voltage_v")),
-        "dc_current_a": num(p.mean("dc_current_a")),
-        "p_mech_w": num(p.p_mech_w),
-        "p_elec_w": num(p.p_elec_w),
-        "efficiency": num(p.efficiency),
-        "winding_temp_c": num(p.mean("winding_temp_c")),
-        "housing_temp_c": num(p.mean("housing_temp_c")),
-        "steady": int(p.steady),
-        "settle_s": num(p.settle_s),
-        "measure_s": num(p.measure_s),
-        "t_end_s": num(p.t_end_s),
-    }
-
-
-def write_points_csv(points: Iterable[PointRecord], out: TextIO) -> None:
-    writer = csv.DictWriter(out, fieldnames=list(CSV_COLUMNS), lineterminator="\n")
-    writer.writeheader()
-    for p in points:
-        writer.writerow(point_row(p))
+from service.engine.records import EventRecord, MemorySink, Progress
+from service.jsonsafe import json_safe
 
 
 class ProgressSink(MemorySink):
@@ -142,10 +76,10 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sequences import SequenceError, expand, load_sequence
+    from sequences import SequenceError, compile_sequence, load_sequence, plan_to_json
     from service.bench.simulated import SimulatedBench
-    from service.engine.runner import Runner
-    from service.engine.supervisor import Limits
+    from service.engine.execute import execute
+    from service.store.exports import efficiency_map_csv
     from sim import ParamError, SimParams
 
     if args.bench != "sim":
@@ -162,8 +96,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     bench = SimulatedBench("sim-1", params, seed=args.seed, noise=not args.no_noise)
     try:
-        sequence = load_sequence(args.sequence)
-        steps = list(expand(sequence, bench.ratings))
+        plan = compile_sequence(load_sequence(args.sequence), bench.ratings)
     except SequenceError as exc:
         print(f"drivebench run: {args.sequence}: {exc}", file=sys.stderr)
         return 2
@@ -171,22 +104,24 @@ def main(args: argparse.Namespace) -> int:
         print(f"drivebench run: cannot read {args.sequence}: {exc}", file=sys.stderr)
         return 2
     sink = ProgressSink(sys.stderr, enabled=sys.stderr.isatty() and not args.no_progress)
-    limits = Limits.from_ratings(
-        bench.ratings, sequence.limits.as_dict() if sequence.limits else None
-    )
     wall0 = time.monotonic()
     with bench:
-        outcome = Runner(bench, steps, sink, limits=limits, run_label=str(args.sequence)).run()
+        outcome = execute(bench, plan, sink, label=str(args.sequence))
     wall_s = time.monotonic() - wall0
-    with args.csv.open("w", newline="") as f:
-        write_points_csv(sink.points, f)
+    args.csv.write_text(efficiency_map_csv(sink.points))
     if args.json:
-        report = _clean(_report(outcome, sink, wall_s))
-        args.json.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+        report = {
+            "outcome": {**asdict(outcome), "wall_s": wall_s},
+            "plan": plan_to_json(plan),
+            "points": [p.to_json() for p in sink.points],
+            "traces": [json_safe(t) for t in sink.traces],
+            "events": [json_safe(e) for e in sink.events],
+        }
+        args.json.write_text(json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
     if sink.progress_updates and sink._enabled:
         sys.stderr.write("\n")
     print(
-        f"{outcome.state.value}: {outcome.points_done}/{outcome.points_total} points, "
+        f"{outcome.state}: {outcome.points_done}/{outcome.points_total} points, "
         f"bench time {_hms(outcome.bench_time_s)} in {wall_s:.2f} s wall"
         + (f" ({outcome.reason})" if outcome.reason else "")
     )
@@ -194,33 +129,4 @@ def main(args: argparse.Namespace) -> int:
         f"wrote {len(sink.points)} points to {args.csv}"
         + (f" and the full record to {args.json}" if args.json else "")
     )
-    return 0 if outcome.state.value == "completed" else 1
-
-
-def _report(outcome: Any, sink: MemorySink, wall_s: float) -> dict[str, Any]:
-    return {
-        "outcome": {
-            "state": outcome.state.value,
-            "reason": outcome.reason,
-            "points_done": outcome.points_done,
-            "points_total": outcome.points_total,
-            "bench_time_s": outcome.bench_time_s,
-            "wall_s": wall_s,
-        },
-        "points": [asdict(p) for p in sink.points],
-        "traces": [asdict(t) for t in sink.traces if isinstance(t, TraceRecord)],
-        "events": [asdict(e) for e in sink.events],
-    }
-
-
-def _clean(x: Any) -> Any:
-    """JSON has no NaN: undefined numbers become null."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if hasattr(x, "tolist"):
-        return _clean(x.tolist())
-    return x
+    return 0 if outcome.state == "completed" else 1

@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     from service.store import DatabaseUnavailable, MigrationsNotFound, Repository, connect
     from service.store.db import safe_url
     from service.store.migrations import migrate
-    from service.worker import recover_interrupted
+    from service.runs.operations import mark_interrupted
 
     try:
         revision = migrate(settings.database_url)
@@ -143,7 +143,15 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(exc), EXIT_DATABASE)
 
     bench_ids = list(app.state.services.benches)
-    for row in recover_interrupted(repo, bench_ids):
+    interrupted = []
+    for bench_id in bench_ids:
+        interrupted += mark_interrupted(
+            repo,
+            "the service stopped while the run was executing (found at start-up); "
+            "POST /runs/{id}/resume continues at the first point without a result",
+            bench_id=bench_id,
+        )
+    for row in interrupted:
         print(
             f"run {row.id} on {row.bench_id} was interrupted; resume it with "
             f"POST /runs/{row.id}/resume",

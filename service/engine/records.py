@@ -7,9 +7,18 @@ committing every point when it is measured.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
+
+from service.jsonsafe import json_safe
+
+#: how a run can end, as far as the engine knows (the run lifecycle, ``service.runs``, maps it to
+#: a run state: a service shutdown, for example, makes an aborted run ``interrupted``)
+Ending = Literal["completed", "failed", "aborted"]
 
 EventKind = Literal[
     "state",  # run state changed
@@ -25,37 +34,124 @@ EventKind = Literal[
 
 @dataclass(frozen=True)
 class ChannelStats:
+    """Statistics of one channel over a point's measuring window."""
+
     mean: float
     std: float
     min: float
     max: float
     n: int
 
+    @staticmethod
+    def from_json(data: Mapping[str, Any]) -> ChannelStats:
+        return ChannelStats(
+            mean=_num(data.get("mean")),
+            std=_num(data.get("std")),
+            min=_num(data.get("min")),
+            max=_num(data.get("max")),
+            n=int(data.get("n") or 0),
+        )
+
+
+def quantity(
+    doc: str,
+    *,
+    unit: str = "",
+    csv: str | None = "",
+    csv_scale: float = 1.0,
+    default: Any = dataclasses.MISSING,
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A field of :class:`PointRecord` with what every output derives from it: ``doc`` (API
+    schema description), ``unit``, and its CSV column (``""``: the field's own name, ``None``:
+    not in the CSV) with a scale (``efficiency`` -> ``efficiency_pct``, x 100)."""
+    meta = {"doc": doc, "unit": unit, "csv": csv, "csv_scale": csv_scale}
+    if default_factory is not dataclasses.MISSING:
+        return field(default_factory=default_factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
 
 @dataclass(frozen=True)
 class PointRecord:
-    """One measured operating point. ``index`` is the point's index in the expansion."""
+    """One measured operating point: **the** definition of a point.
 
-    index: int
-    kind: str
-    label: str
-    speed_target_rpm: float | None
-    torque_target_nm: float | None
-    quadrant: str | None
-    stats: dict[str, ChannelStats]
-    p_mech_w: float
-    p_elec_w: float
-    efficiency: float  # NaN where undefined (no power flow)
-    steady: bool
-    settle_s: float  # bench time from the point's start to the steady decision (or timeout)
-    measure_s: float  # length of the measuring window
-    t_start_s: float  # bench time at the point's start
-    t_end_s: float  # bench time at the end of the measuring window
-    evidence: dict[str, Any] = field(default_factory=dict)
+    The database row (``points.record``, JSON), the API model (``PointPublic``), the live
+    stream's point message, the CSV export and ``drivebench run --json`` are all derived from
+    these fields and their metadata (``quantity``): to add a measured quantity, add a field here
+    (with a default, so points stored before it still load) and set it where the point is made.
+    Undefined numbers are NaN here and ``null`` in every JSON form.
+    """
+
+    index: int = quantity("the point's index in the expansion", csv="point_index")
+    kind: str = quantity("map, reference, setpoint, thermal or step")
+    label: str = quantity("shown in records and plots")
+    speed_target_rpm: float | None = quantity("commanded speed", unit="rpm")
+    torque_target_nm: float | None = quantity("commanded drive torque", unit="N m")
+    quadrant: str | None = quantity("motoring or generating (none at zero power)")
+    stats: dict[str, ChannelStats] = quantity(
+        "channel -> window statistics {mean, std, min, max, n}", csv=None
+    )
+    p_mech_w: float = quantity("mean shaft power torque_nm x omega", unit="W")
+    p_elec_w: float = quantity("mean DC power dc_voltage_v x dc_current_a", unit="W")
+    efficiency: float = quantity(
+        "motoring p_mech/p_elec, generating p_elec/p_mech; null where undefined "
+        "(below the power floor or when the losses exceed the converted power)",
+        csv="efficiency_pct",
+        csv_scale=100.0,
+    )
+    steady: bool = quantity("steady state was detected before measuring")
+    settle_s: float = quantity("bench time from the point's start to the steady decision", unit="s")
+    measure_s: float = quantity("length of the measuring window", unit="s")
+    t_start_s: float = quantity("bench time at the point's start", unit="s")
+    t_end_s: float = quantity("bench time at the end of the measuring window", unit="s")
+    evidence: dict[str, Any] = field(
+        default_factory=dict,
+        metadata={
+            "doc": "which steady criterion passed, window statistics",
+            "unit": "",
+            "csv": None,
+            "csv_scale": 1.0,
+        },
+    )
 
     def mean(self, channel: str) -> float:
         s = self.stats.get(channel)
         return s.mean if s is not None else math.nan
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON (NaN -> null): what the database stores and the API sends."""
+        out: dict[str, Any] = json_safe(self)
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PointRecord:
+        """The record back from :meth:`to_json` (null -> NaN for numbers; a field missing from
+        older data gets its default, or NaN / None)."""
+        values: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            hint = _HINTS[f.name]
+            if f.name not in data:
+                if (
+                    f.default is not dataclasses.MISSING
+                    or f.default_factory is not dataclasses.MISSING
+                ):
+                    continue
+                values[f.name] = math.nan if hint is float else None
+                continue
+            raw = data[f.name]
+            if f.name == "stats":
+                values[f.name] = {k: ChannelStats.from_json(v) for k, v in (raw or {}).items()}
+            elif hint is float:
+                values[f.name] = _num(raw)
+            elif hint is bool:
+                values[f.name] = bool(raw)
+            else:
+                values[f.name] = raw
+        return cls(**values)
+
+
+def _num(value: Any) -> float:
+    return math.nan if value is None else float(value)
 
 
 @dataclass(frozen=True)
@@ -138,3 +234,7 @@ class FanoutSink:
     def progress(self, progress: Progress) -> None:
         for s in self._sinks:
             s.progress(progress)
+
+
+#: field name -> resolved annotation of PointRecord (``from __future__`` makes them strings)
+_HINTS: dict[str, Any] = typing.get_type_hints(PointRecord)

@@ -13,7 +13,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 from sequences.steps import (
     BeginPoint,
@@ -39,7 +39,14 @@ from service.bench.port import (
 )
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
-from service.engine.records import EventRecord, PointRecord, Progress, Sink, TraceRecord
+from service.engine.records import (
+    Ending,
+    EventRecord,
+    PointRecord,
+    Progress,
+    Sink,
+    TraceRecord,
+)
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
 from service.engine.thermal import ThermalEquilibrium
@@ -57,11 +64,6 @@ RAMP_MARGIN_S = 2.0
 UNLOAD_RAMP_NM_PER_S = 100.0
 #: block length (bench time) of holds, thermal holds and cool-downs, unless the bench says
 DEFAULT_HOLD_BLOCK_S = 1.0
-
-
-#: how a run can end, as far as the engine knows (the run lifecycle, ``service.runs``, maps it to
-#: a run state: a service shutdown, for example, makes an aborted run ``interrupted``)
-Ending = Literal["completed", "failed", "aborted"]
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The store's exceptions: one hierarchy for the database boundary (STYLE 9).
 
-``InvalidTransition`` is the engine's (``service.engine.states``); the repository raises it
+``InvalidTransition`` is the engine's (``service.runs.states``); the repository raises it
 unchanged so the API maps it to 409 in one place.
 """
 

@@ -1,5 +1,8 @@
 """Exports of a run's results: efficiency-map CSV and PNG, trace CSV.
 
+The point CSV's columns are derived from the point definition (``PointRecord``): a new measured
+quantity appears here without an edit.
+
 The CSVs open with ``pandas.read_csv`` unmodified: one header row whose names carry their units,
 one row per point (or trace sample), numbers as plain decimals (never ``1e-05``), an empty cell
 where a value is undefined. The PNG is drawn with matplotlib's Agg backend on a ``Figure`` of its
@@ -9,6 +12,7 @@ own (no pyplot state), so it is safe to call from request handlers in threads.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from collections.abc import Callable, Sequence
@@ -16,39 +20,63 @@ from typing import Any
 
 import numpy as np
 
-from service.store.rows import PointRow, TraceRow
+from service.bench.port import CHANNELS
+from service.engine.records import PointRecord
+from service.store.rows import TraceRow
 
-#: (column name with unit, how to get it from a point), in CSV order
-_COLUMNS: tuple[tuple[str, Callable[[PointRow], Any]], ...] = (
-    ("point_index", lambda p: p.index),
-    ("label", lambda p: p.label),
-    ("kind", lambda p: p.kind),
-    ("quadrant", lambda p: p.quadrant),
-    ("speed_target_rpm", lambda p: p.speed_target_rpm),
-    ("torque_target_nm", lambda p: p.torque_target_nm),
-    ("speed_rpm", lambda p: p.mean("speed_rpm")),
-    ("speed_std_rpm", lambda p: _stat(p, "speed_rpm", "std")),
-    ("torque_nm", lambda p: p.mean("torque_nm")),
-    ("torque_std_nm", lambda p: _stat(p, "torque_nm", "std")),
-    ("dc_voltage_v", lambda p: p.mean("dc_voltage_v")),
-    ("dc_current_a", lambda p: p.mean("dc_current_a")),
-    ("winding_temp_c", lambda p: p.mean("winding_temp_c")),
-    ("housing_temp_c", lambda p: p.mean("housing_temp_c")),
-    ("p_mech_w", lambda p: p.p_mech_w),
-    ("p_elec_w", lambda p: p.p_elec_w),
-    ("efficiency_pct", lambda p: None if p.efficiency is None else 100.0 * p.efficiency),
-    ("steady", lambda p: p.steady),
-    ("settle_s", lambda p: p.settle_s),
-    ("measure_s", lambda p: p.measure_s),
-    ("t_start_s", lambda p: p.t_start_s),
-    ("t_end_s", lambda p: p.t_end_s),
+#: channels whose window statistics are CSV columns, in this order (mean and std of each)
+CSV_CHANNELS: tuple[str, ...] = tuple(
+    c for c in CHANNELS if c not in ("drive_torque_cmd_nm", "speed_cmd_rpm")
 )
+
+
+def _std_name(channel: str) -> str:
+    """``speed_rpm`` -> ``speed_std_rpm``: the unit stays last."""
+    base, _, unit = channel.rpartition("_")
+    return f"{base}_std_{unit}"
+
+
+Getter = Callable[[PointRecord], Any]
+
+
+def _field(name: str, scale: float = 1.0) -> Getter:
+    if scale == 1.0:
+        return lambda p: getattr(p, name)
+
+    def scaled(p: PointRecord) -> float | None:
+        value = getattr(p, name)
+        return None if value is None else scale * float(value)
+
+    return scaled
+
+
+def _stat(channel: str, key: str) -> Getter:
+    def get(p: PointRecord) -> float | None:
+        s = p.stats.get(channel)
+        return None if s is None else float(getattr(s, key))
+
+    return get
+
+
+def _record_columns() -> list[tuple[str, Getter]]:
+    """The CSV columns, derived from the point definition (``PointRecord`` and its metadata):
+    every field with a CSV name in order, the window statistics (mean and standard deviation of
+    each channel) in place of ``stats``."""
+    columns: list[tuple[str, Getter]] = []
+    for f in dataclasses.fields(PointRecord):
+        if f.name == "stats":
+            for ch in CSV_CHANNELS:
+                columns.append((ch, _stat(ch, "mean")))
+                columns.append((_std_name(ch), _stat(ch, "std")))
+            continue
+        name = f.metadata.get("csv", "")
+        if name is not None:
+            columns.append((name or f.name, _field(f.name, float(f.metadata.get("csv_scale", 1)))))
+    return columns
+
+
+_COLUMNS = _record_columns()
 EFFICIENCY_MAP_COLUMNS: tuple[str, ...] = tuple(name for name, _ in _COLUMNS)
-
-
-def _stat(point: PointRow, channel: str, key: str) -> float | None:
-    value = point.stats.get(channel, {}).get(key)
-    return None if value is None else float(value)
 
 
 def plain(value: Any) -> str:
@@ -66,7 +94,7 @@ def plain(value: Any) -> str:
     return str(value)
 
 
-def efficiency_map_csv(points: Sequence[PointRow]) -> str:
+def efficiency_map_csv(points: Sequence[PointRecord]) -> str:
     """The efficiency map as CSV text: ``EFFICIENCY_MAP_COLUMNS``, one row per point, in index
     order. Efficiency is in percent (motoring p_mech/p_elec, generating p_elec/p_mech)."""
     out = io.StringIO()
@@ -91,7 +119,7 @@ def trace_csv(trace: TraceRow) -> str:
     return out.getvalue()
 
 
-def _axis_values(points: Sequence[PointRow]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _axis_values(points: Sequence[PointRecord]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Measured speed (rpm), torque (N m) and efficiency (%) of the points, targets where the
     measurement is missing; efficiency NaN where undefined."""
     speed, torque, eff = [], [], []
@@ -100,7 +128,7 @@ def _axis_values(points: Sequence[PointRow]) -> tuple[np.ndarray, np.ndarray, np
         t = p.mean("torque_nm")
         speed.append(s if math.isfinite(s) else (p.speed_target_rpm or math.nan))
         torque.append(t if math.isfinite(t) else (p.torque_target_nm or math.nan))
-        eff.append(math.nan if p.efficiency is None else 100.0 * p.efficiency)
+        eff.append(100.0 * p.efficiency)
     return np.asarray(speed, float), np.asarray(torque, float), np.asarray(eff, float)
 
 
@@ -115,7 +143,7 @@ def _spans_area(x: np.ndarray, y: np.ndarray) -> bool:
     return bool(np.linalg.matrix_rank(pts / scale, tol=1e-9) == 2)
 
 
-def efficiency_map_png(points: Sequence[PointRow], *, title: str = "Efficiency map") -> bytes:
+def efficiency_map_png(points: Sequence[PointRecord], *, title: str = "Efficiency map") -> bytes:
     """PNG: filled contours of efficiency (%) over speed x torque, motoring and generating
     regions contoured separately (efficiency is not interpolated across zero power), with the
     measured points marked. Fewer than three usable points: the points alone, and a note."""

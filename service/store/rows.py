@@ -5,12 +5,12 @@ The API builds its pydantic schemas from these; nothing here lazily touches the 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Generic, TypeVar
 
-from service.engine.states import TERMINAL, RunState
+from service.engine.records import PointRecord
+from service.runs.states import TERMINAL, RunState
 
 T = TypeVar("T")
 
@@ -48,10 +48,12 @@ class RunRow:
     bench_id: str
     sequence_id: int | None
     sequence_snapshot: dict[str, Any]
+    plan: dict[str, Any] | None
     bench_snapshot: dict[str, Any]
     state: RunState
     requested_action: str | None  # "pause" | "abort" | "stop" | None
     requested_by: str | None
+    request_reason: str | None
     created_by: str | None
     created_at: datetime
     queued_at: datetime
@@ -71,31 +73,17 @@ class RunRow:
 
 
 @dataclass(frozen=True, slots=True)
-class PointRow:
+class StoredPoint:
+    """A committed point: its row id, run and commit time, and the point itself."""
+
     id: int
     run_id: int
-    index: int
-    kind: str
-    label: str
-    speed_target_rpm: float | None
-    torque_target_nm: float | None
-    quadrant: str | None
-    stats: dict[str, dict[str, float | int | None]]  # channel -> {mean, std, min, max, n}
-    p_mech_w: float | None
-    p_elec_w: float | None
-    efficiency: float | None
-    steady: bool
-    settle_s: float | None
-    measure_s: float | None
-    t_start_s: float | None
-    t_end_s: float | None
-    evidence: dict[str, Any]
     created_at: datetime
+    record: PointRecord
 
-    def mean(self, channel: str) -> float:
-        """The channel's window mean, NaN if the channel was not measured."""
-        value = self.stats.get(channel, {}).get("mean")
-        return float(value) if value is not None else math.nan
+    @property
+    def index(self) -> int:
+        return self.record.index
 
 
 @dataclass(frozen=True, slots=True)

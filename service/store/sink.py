@@ -1,4 +1,5 @@
-"""``DbSink``: the engine's ``Sink`` over the database, for one run.
+"""``DbSink``: the engine's ``Sink`` over the database, for one run. It stores; it changes no
+state (state changes are the run lifecycle's, ``service.runs.operations``).
 
 Every point is committed in its own transaction the moment the engine reports it, so a crash
 loses at most the point being measured. Traces, events and progress are committed as they come.

@@ -29,10 +29,11 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-from service.engine.states import RunState
+from service.runs.actions import ACTIONS as _ACTIONS
+from service.runs.states import RunState
 
 ROLES: tuple[str, ...] = ("viewer", "operator", "admin")
-ACTIONS: tuple[str, ...] = ("pause", "abort", "stop")
+ACTIONS: tuple[str, ...] = tuple(_ACTIONS)
 OUTCOMES: tuple[str, ...] = ("allowed", "refused")
 STATES: tuple[str, ...] = tuple(s.value for s in RunState)
 
@@ -126,11 +127,13 @@ class RunTable(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"))
     sequence_id: Mapped[int | None] = mapped_column(ForeignKey("sequences.id"))
-    sequence_snapshot: Mapped[dict[str, Any]]
+    sequence_snapshot: Mapped[dict[str, Any]]  # the document as submitted
+    plan: Mapped[dict[str, Any] | None]  # the compiled plan the worker executes (sequences.codec)
     bench_snapshot: Mapped[dict[str, Any]]
     state: Mapped[str] = mapped_column(String(16))
     requested_action: Mapped[str | None] = mapped_column(String(16))
     requested_by: Mapped[str | None] = mapped_column(String(200))
+    request_reason: Mapped[str | None] = mapped_column(Text)  # the operator's words, if any
     created_by: Mapped[str | None] = mapped_column(String(200))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     queued_at: Mapped[datetime] = mapped_column(default=utcnow)  # re-set when a run is resumed
@@ -146,7 +149,12 @@ class RunTable(Base):
 
 
 class PointTable(Base):
-    """One measured operating point; committed in its own transaction when measured."""
+    """One measured operating point, committed when it is measured.
+
+    ``record`` is the point as ``service.engine.records.PointRecord.to_json()`` gives it: the one
+    definition of a point, so a new measured quantity needs no new column (nor a migration).
+    ``point_index`` is a column of its own: a point is stored once per run (resume skips it).
+    """
 
     __tablename__ = "points"
     __table_args__ = (UniqueConstraint("run_id", "point_index"),)
@@ -154,21 +162,7 @@ class PointTable(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
     point_index: Mapped[int] = mapped_column(Integer)
-    kind: Mapped[str] = mapped_column(String(32))
-    label: Mapped[str] = mapped_column(String(200))
-    speed_target_rpm: Mapped[float | None]
-    torque_target_nm: Mapped[float | None]
-    quadrant: Mapped[str | None] = mapped_column(String(16))
-    stats: Mapped[dict[str, Any]]  # channel -> {mean, std, min, max, n}
-    p_mech_w: Mapped[float | None]  # null only if the measurement had no finite value
-    p_elec_w: Mapped[float | None]
-    efficiency: Mapped[float | None]  # null where undefined (no power flow)
-    steady: Mapped[bool]
-    settle_s: Mapped[float | None]
-    measure_s: Mapped[float | None]
-    t_start_s: Mapped[float | None]
-    t_end_s: Mapped[float | None]
-    evidence: Mapped[dict[str, Any]]
+    record: Mapped[dict[str, Any]]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

@@ -8,7 +8,17 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+from datetime import timedelta
 from typing import Literal
+
+from sqlalchemy import ColumnElement, func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.store.convert import token_row
+from service.store.errors import NotFound, TokenNameTaken
+from service.store.rows import TokenRow
+from service.store.tables import ApiTokenTable, utcnow
 
 Role = Literal["viewer", "operator", "admin"]
 
@@ -40,3 +50,64 @@ def hash_secret(secret: str) -> str:
 
 def default_name(role: str) -> str:
     return f"{check_role(role)}-{secrets.token_hex(3)}"
+
+
+# --- the api_tokens table, on a session the caller holds ------------------------------------
+
+#: ``verify_token`` refreshes ``last_used_at`` at most this often (a write per request would
+#: serialise readers on SQLite)
+TOKEN_TOUCH_INTERVAL = timedelta(seconds=60)
+
+
+def create_token(s: Session, role: str, name: str | None = None) -> tuple[str, TokenRow]:
+    """A new token: (secret, row). Only the secret's SHA-256 is stored."""
+    check_role(role)
+    name = name or default_name(role)
+    if s.scalars(select(ApiTokenTable.id).where(ApiTokenTable.name == name)).first():
+        raise TokenNameTaken(name)
+    secret = new_secret()
+    row = ApiTokenTable(name=name, role=role, token_hash=hash_secret(secret))
+    try:
+        with s.begin_nested():
+            s.add(row)
+    except IntegrityError as exc:
+        raise TokenNameTaken(name) from exc
+    return secret, token_row(row)
+
+
+def verify_token(s: Session, secret: str) -> TokenRow | None:
+    """The active token whose hash matches ``secret``, or None (unknown or revoked)."""
+    row = s.scalars(
+        select(ApiTokenTable).where(
+            ApiTokenTable.token_hash == hash_secret(secret), ApiTokenTable.revoked_at.is_(None)
+        )
+    ).first()
+    if row is None:
+        return None
+    now = utcnow()
+    if row.last_used_at is None or now - row.last_used_at > TOKEN_TOUCH_INTERVAL:
+        row.last_used_at = now
+    return token_row(row)
+
+
+def list_tokens(s: Session) -> list[TokenRow]:
+    return [token_row(r) for r in s.scalars(select(ApiTokenTable).order_by(ApiTokenTable.id))]
+
+
+def revoke_token(s: Session, name: str) -> TokenRow:
+    row = s.scalars(select(ApiTokenTable).where(ApiTokenTable.name == name)).first()
+    if row is None:
+        raise NotFound("token", name)
+    if row.revoked_at is None:
+        row.revoked_at = utcnow()
+    s.flush()
+    return token_row(row)
+
+
+def count_tokens(s: Session, *, role: str | None = None, active_only: bool = True) -> int:
+    where: list[ColumnElement[bool]] = []
+    if role is not None:
+        where.append(ApiTokenTable.role == role)
+    if active_only:
+        where.append(ApiTokenTable.revoked_at.is_(None))
+    return s.scalar(select(func.count()).select_from(ApiTokenTable).where(*where)) or 0

@@ -18,7 +18,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine
 
-from service.api.app import Services, create_app
+from service.api.app import create_app
+from service.api.services import Services
 from service.settings import Settings
 from service.store import Repository, connect
 from service.store.testing import fresh_database

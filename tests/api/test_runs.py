@@ -10,8 +10,8 @@ from typing import Any
 
 import pandas as pd
 
-from service.engine.states import RunState
-from service.worker import recover_interrupted
+from service.runs.operations import claim_next, mark_interrupted
+from service.runs.states import RunState
 from tests.api.conftest import TINY_MAP, Api
 
 
@@ -141,7 +141,7 @@ def test_abort_is_never_blocked(api: Api) -> None:
 
     # a run that is executing: the worker hears the abort within one block
     running = api.start()
-    claimed = api.repo.claim_next_run("sim-1")
+    claimed = claim_next(api.repo, "sim-1")
     assert claimed is not None and claimed.id == running["id"]
     r = api.post(f"/runs/{running['id']}/abort")
     assert r.status_code == 202 and r.json()["requested_action"] == "abort"
@@ -182,7 +182,7 @@ def test_stream_delivers_state_progress_points_while_the_run_executes(api: Api) 
 def test_pause_and_resume_while_running(api: Api) -> None:
     run = api.start()
     assert api.post(f"/runs/{run['id']}/pause").status_code == 409  # queued: the table refuses
-    claimed = api.repo.claim_next_run("sim-1")  # running: the worker is about to execute it
+    claimed = claim_next(api.repo, "sim-1")  # running: the worker is about to execute it
     assert claimed is not None
     r = api.post(f"/runs/{run['id']}/pause")  # takes effect at the next operating point
     assert r.status_code == 202 and r.json()["requested_action"] == "pause"
@@ -216,10 +216,10 @@ def test_pause_and_resume_while_running(api: Api) -> None:
 
 def test_resume_of_an_interrupted_run_measures_only_missing_points(api: Api) -> None:
     run = api.start()
-    claimed = api.repo.claim_next_run("sim-1")
+    claimed = claim_next(api.repo, "sim-1")
     assert claimed is not None
     # the process "dies" after the run was claimed; a new one finds it at start-up
-    changed = recover_interrupted(api.repo, ["sim-1"])
+    changed = mark_interrupted(api.repo, "found at start-up", bench_id="sim-1")
     assert [c.id for c in changed] == [run["id"]]
     got = api.get(f"/runs/{run['id']}").json()
     assert got["state"] == "interrupted" and "start-up" in got["reason"]

@@ -23,7 +23,7 @@ from typing import Any
 import httpx
 import pytest
 
-from service.engine.states import RunState
+from service.runs.states import RunState
 from service.store import Repository, connect
 
 DRIVEBENCH = [sys.executable, "-m", "service.cli"]

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from service.engine.states import RunState
+from service.runs.operations import claim_next
+from service.runs.states import RunState
 from tests.api.conftest import TINY_MAP
 
 
@@ -33,7 +34,7 @@ def test_a_run_queued_on_one_host_runs_and_aborts_on_the_other(make_api: Any) ->
 
     # abort through host A while host B executes: only the database carries the request
     second = host_a.start(bench="rig-b")
-    claimed = host_b.repo.claim_next_run("rig-b")
+    claimed = claim_next(host_b.repo, "rig-b")
     assert claimed is not None and claimed.id == second["id"]
     assert host_a.post(f"/runs/{second['id']}/abort").status_code == 202
     final = host_b.services.workers["rig-b"].execute(claimed)

@@ -15,10 +15,17 @@ from sequences.steps import (
     SteadyCriteria,
     WaitSteady,
 )
-from service.bench.port import CHANNELS, RPM_TO_RAD_S, Bench, BenchClosed, Ratings
+from service.bench.port import (
+    CHANNELS,
+    RPM_TO_RAD_S,
+    Bench,
+    BenchClosed,
+    CommandUpdate,
+    Ratings,
+    Setpoint,
+)
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
-from service.engine.states import RunState
 
 from .conftest import BenchFactory
 
@@ -31,7 +38,7 @@ def test_is_a_bench_with_ratings_and_snapshot(bench: Bench) -> None:
 
 
 def test_blocks_cover_the_span_without_gap_or_overlap(bench: Bench) -> None:
-    bench.set_commands(enabled=True)
+    bench.command(CommandUpdate(enabled=True))
     a = bench.read(0.2)
     b = bench.read(0.3)
     for blk in (a, b):
@@ -46,9 +53,9 @@ def test_blocks_cover_the_span_without_gap_or_overlap(bench: Bench) -> None:
 
 
 def test_follows_speed_and_torque_commands(bench: Bench) -> None:
-    bench.set_commands(enabled=True, speed_rpm=600.0, speed_ramp_rpm_per_s=3000.0)
+    bench.command(CommandUpdate(enabled=True, speed_rpm=Setpoint.ramp(600.0, 3000.0)))
     bench.read(1.0)
-    bench.set_commands(drive_torque_nm=10.0, torque_ramp_nm_per_s=100.0)
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.ramp(10.0, 100.0)))
     bench.read(0.8)
     blk = bench.read(0.5)
     assert blk["speed_rpm"].mean() == pytest.approx(600.0, abs=3.0)
@@ -62,14 +69,14 @@ def test_follows_speed_and_torque_commands(bench: Bench) -> None:
 
 
 def test_safe_stop_brings_the_shaft_to_rest_and_is_idempotent(bench: Bench) -> None:
-    bench.set_commands(enabled=True, speed_rpm=800.0, speed_ramp_rpm_per_s=4000.0)
+    bench.command(CommandUpdate(enabled=True, speed_rpm=Setpoint.ramp(800.0, 4000.0)))
     bench.read(0.5)
-    bench.set_commands(drive_torque_nm=20.0)
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(20.0)))
     bench.read(0.3)
     bench.safe_stop()
     bench.safe_stop()
     assert not bench.commands.enabled
-    assert bench.commands.drive_torque_nm == 0.0 and bench.commands.speed_rpm == 0.0
+    assert bench.commands.drive_torque_nm.value == 0.0 and bench.commands.speed_rpm.value == 0.0
     blk = bench.read(0.2)
     assert abs(blk["speed_rpm"].mean()) < 5.0
     assert abs(blk["drive_torque_cmd_nm"][-1]) < 1e-9
@@ -78,7 +85,7 @@ def test_safe_stop_brings_the_shaft_to_rest_and_is_idempotent(bench: Bench) -> N
 def test_close_is_idempotent_and_final(bench_factory: BenchFactory) -> None:
     b = bench_factory()
     with b:
-        b.set_commands(enabled=True)
+        b.command(CommandUpdate(enabled=True))
         b.read(0.1)
     b.close()
     with pytest.raises(BenchClosed):
@@ -110,9 +117,86 @@ def test_the_engine_measures_a_point(bench: Bench) -> None:
     ]
     sink = MemorySink()
     outcome = Runner(bench, steps, sink, block_s=0.1).run()
-    assert outcome.state is RunState.COMPLETED, outcome.reason
+    assert outcome.state == "completed", outcome.reason
     (point,) = sink.points
     assert point.steady
     assert point.mean("speed_rpm") == pytest.approx(700.0, abs=2.0)
     assert 0.7 < point.efficiency < 1.0 and math.isfinite(point.p_elec_w)
     assert not bench.commands.enabled  # the run ended through safe_stop
+
+
+# --- what a command update means: the same on every adapter ----------------------------------
+
+#: how far past ``command_period_s`` + one sample a CAN command may reach the bus: the command is
+#: issued by this test's thread, in wall time, after ``read`` returned (2 ms after the span) and
+#: whenever the machine schedules it; the simulator takes it at its very next sample
+SCHEDULING_SLACK_S = {"simulated": 0.0, "can": 0.03}
+
+
+def _spinning(bench: Bench, decoupling: str = "p12") -> None:
+    bench.command(
+        CommandUpdate(enabled=True, decoupling=decoupling, speed_rpm=Setpoint.ramp(500.0, 2500.0))  # type: ignore[arg-type]
+    )
+    bench.read(0.5)
+
+
+def _slope_per_s(t: np.ndarray, y: np.ndarray) -> float:
+    return float(np.polyfit(t, y, 1)[0])
+
+
+def test_a_step_after_a_ramp_is_a_step(bench: Bench) -> None:
+    """The shipped step_torque shipped a ramp for a step: the 50 N m/s approach ramp carried
+    into the step. A step is a jump from wherever the ramp is to the target, within one command
+    period and one sample, and it stays there."""
+    _spinning(bench)
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.ramp(20.0, 20.0)))  # 1 s to 20 N m
+    before = bench.read(0.3)
+    held = float(before["drive_torque_cmd_nm"][-1])
+    assert 4.0 < held < 8.0, f"the ramp should be in flight at ~6 N m, not {held}"
+    t_cmd = bench.time_s
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(30.0)))
+    after = bench.read(0.2)
+    t, cmd = after.t_s, after["drive_torque_cmd_nm"]
+    dt = float(np.median(np.diff(t)))
+    at_target = np.abs(cmd - 30.0) <= 0.05  # the coarsest shipped torque signal step
+    assert at_target.any(), f"the torque command never reached 30 N m: {cmd[-1]}"
+    first = int(np.argmax(at_target))
+    assert at_target[first:].all(), "the command left the step's target"
+    delay_s = float(t[first] - t_cmd)
+    limit_s = bench.command_period_s + dt + SCHEDULING_SLACK_S[str(getattr(bench, "kind", ""))]
+    assert delay_s <= limit_s + 1e-9, f"the step reached the command after {delay_s * 1e3:.1f} ms"
+    # before the jump the ramp went on at its own rate (20 N m/s) and no further: one jump
+    creep = 20.0 * (delay_s + bench.command_period_s) + 0.05
+    assert np.all(np.abs(cmd[:first] - held) <= creep), "the command ramped towards the step"
+
+
+def test_a_ramp_survives_an_unrelated_update(bench: Bench) -> None:
+    """A speed command or a decoupling change in the middle of a torque ramp leaves the ramp
+    where it is and going where it was going (before, CAN jumped to the target)."""
+    _spinning(bench)
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.ramp(24.0, 10.0)))  # 2.4 s to 24 N m
+    first = bench.read(0.5)
+    bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(600.0, 2500.0)))  # unrelated
+    second = bench.read(0.5)
+    bench.command(CommandUpdate(decoupling="none"))  # unrelated too
+    third = bench.read(0.5)
+    for block in (first, second, third):
+        t, cmd = block.t_s, block["drive_torque_cmd_nm"]
+        assert _slope_per_s(t, cmd) == pytest.approx(10.0, rel=0.05)
+        # no jump anywhere: consecutive samples differ by at most one command period's ramp
+        assert np.max(np.abs(np.diff(cmd))) <= 10.0 * (bench.command_period_s + 0.001) + 0.05
+    assert float(third["drive_torque_cmd_nm"][-1]) == pytest.approx(15.0, abs=0.4)
+    assert bench.commands.decoupling == "none" and bench.commands.speed_rpm.value == 600.0
+    assert bench.commands.drive_torque_nm == Setpoint.ramp(24.0, 10.0)
+
+
+def test_a_decoupling_change_leaves_the_torque_command_where_it_was(bench: Bench) -> None:
+    """At a steady torque command a decoupling change moves neither the command's value nor its
+    channel."""
+    _spinning(bench, decoupling="none")
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.ramp(12.0, 100.0)))
+    bench.read(0.5)
+    bench.command(CommandUpdate(decoupling="p12"))
+    block = bench.read(0.3)
+    assert np.all(np.abs(block["drive_torque_cmd_nm"] - 12.0) <= 0.05)
+    assert bench.commands.drive_torque_nm == Setpoint.ramp(12.0, 100.0)

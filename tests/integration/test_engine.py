@@ -11,7 +11,6 @@ from service.bench.simulated import SimulatedBench
 from service.engine.control import RunControl
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
-from service.engine.states import RunState
 from tests.engine_helpers import ScriptedControl, point_steps, small_map
 
 
@@ -48,13 +47,13 @@ def run(bench: CountingBench, control: RunControl | None = None, **kw: object):
     return outcome, sink
 
 
-def states(sink: MemorySink) -> list[tuple[str, str]]:
-    return [(e.data["from"], e.data["to"]) for e in sink.events if e.kind == "state"]
+def reported(control: ScriptedControl) -> list[str]:
+    return [what for what, _t in control.reported]
 
 
 def test_completes_with_every_point_once(bench: CountingBench) -> None:
     outcome, sink = run(bench)
-    assert outcome.state is RunState.COMPLETED and outcome.reason is None
+    assert outcome.state == "completed" and outcome.reason is None
     assert [p.index for p in sink.points] == [0, 1, 2, 3]
     assert all(p.steady for p in sink.points)
     assert bench.safe_stops == 1 and not bench.commands.enabled
@@ -64,10 +63,10 @@ def test_completes_with_every_point_once(bench: CountingBench) -> None:
 def test_pause_takes_effect_at_the_next_point_and_resume_continues(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(0.5, lambda c: c.pause()), (30.0, lambda c: c.resume())])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.COMPLETED
-    assert states(sink)[:2] == [("running", "paused"), ("paused", "running")]
+    assert outcome.state == "completed"
+    assert reported(control) == ["paused", "resumed"]
     # the pause waited for point 0 to finish: it was requested during point 0's settling
-    pause_t = next(e.t_s for e in sink.events if e.kind == "state")
+    pause_t = control.reported[0][1]
     assert pause_t >= sink.points[0].t_end_s
     assert [p.index for p in sink.points] == [0, 1, 2, 3]
     assert bench.safe_stops == 1
@@ -76,7 +75,7 @@ def test_pause_takes_effect_at_the_next_point_and_resume_continues(bench: Counti
 def test_abort_while_running_takes_effect_within_one_block(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(1.0, lambda c: c.abort("operator saw smoke"))])
     outcome, sink = run(bench, control, block_s=0.1)
-    assert outcome.state is RunState.ABORTED and outcome.reason == "operator saw smoke"
+    assert outcome.state == "aborted" and outcome.reason == "operator saw smoke"
     fired = control.fired[0]
     # abort is checked before every read: no block was read after it fired
     assert not [t for t in bench.read_starts if t >= fired]
@@ -88,8 +87,8 @@ def test_abort_while_running_takes_effect_within_one_block(bench: CountingBench)
 def test_abort_while_paused(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(0.5, lambda c: c.pause()), (30.0, lambda c: c.abort())])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.ABORTED
-    assert states(sink)[0] == ("running", "paused")
+    assert outcome.state == "aborted"
+    assert reported(control) == ["paused"]  # never resumed: aborted while paused
     assert len(sink.points) == 1
     assert bench.safe_stops == 1
 
@@ -97,7 +96,7 @@ def test_abort_while_paused(bench: CountingBench) -> None:
 def test_stop_finishes_the_current_point_then_completes(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(0.5, lambda c: c.stop())])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.COMPLETED
+    assert outcome.state == "completed"
     assert outcome.reason is not None and "stopped by operator after 1 of 4" in outcome.reason
     assert [p.index for p in sink.points] == [0]
     assert bench.safe_stops == 1
@@ -106,14 +105,14 @@ def test_stop_finishes_the_current_point_then_completes(bench: CountingBench) ->
 def test_stop_while_paused(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(0.5, lambda c: c.pause()), (30.0, lambda c: c.stop())])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.COMPLETED and "stopped" in (outcome.reason or "")
+    assert outcome.state == "completed" and "stopped" in (outcome.reason or "")
     assert len(sink.points) == 1
 
 
 def test_resume_when_not_paused_changes_nothing(bench: CountingBench) -> None:
     control = ScriptedControl(bench, [(0.5, lambda c: c.resume())])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.COMPLETED and len(sink.points) == 4
+    assert outcome.state == "completed" and len(sink.points) == 4
 
 
 def test_injected_over_temperature_aborts_with_safe_stop(bench: CountingBench) -> None:
@@ -122,7 +121,7 @@ def test_injected_over_temperature_aborts_with_safe_stop(bench: CountingBench) -
 
     control = ScriptedControl(bench, [(2.0, overheat)])
     outcome, sink = run(bench, control)
-    assert outcome.state is RunState.ABORTED
+    assert outcome.state == "aborted"
     assert outcome.reason is not None and "over_temperature_winding" in outcome.reason
     (alarm,) = [e for e in sink.events if e.kind == "limit_alarm"]
     assert alarm.data["limit"] == "over_temperature_winding"
@@ -134,7 +133,7 @@ def test_injected_over_temperature_aborts_with_safe_stop(bench: CountingBench) -
 def test_stale_data_aborts(bench: CountingBench) -> None:
     bench.inject_stale_data(after_s=2.0)
     outcome, sink = run(bench)
-    assert outcome.state is RunState.ABORTED and "stale_data" in (outcome.reason or "")
+    assert outcome.state == "aborted" and "stale_data" in (outcome.reason or "")
     (alarm,) = [e for e in sink.events if e.kind == "limit_alarm"]
     assert 2.4 <= alarm.data["t_s"] <= 2.7  # 0.5 s of silence, judged per 0.1 s block
     assert bench.safe_stops == 1
@@ -142,7 +141,7 @@ def test_stale_data_aborts(bench: CountingBench) -> None:
 
 def test_resume_skips_points_with_committed_results(bench: CountingBench) -> None:
     outcome, sink = run(bench, skip_points=frozenset({0, 1}))
-    assert outcome.state is RunState.COMPLETED
+    assert outcome.state == "completed"
     assert [p.index for p in sink.points] == [2, 3]
     assert outcome.points_done == 4
     assert sink.points[0].mean("speed_rpm") == pytest.approx(1000.0, abs=2.0)
@@ -158,7 +157,7 @@ def test_resume_goes_straight_to_the_first_point_without_a_result() -> None:
         steps += pts
     sink = MemorySink()
     outcome = Runner(bench, steps, sink, skip_points=frozenset({0, 1, 2})).run()
-    assert outcome.state is RunState.COMPLETED
+    assert outcome.state == "completed"
     assert [p.index for p in sink.points] == [3]
     # not driven through the skipped points: one ramp (0 -> 1200 rpm at 2000 rpm/s) and settling
     assert sink.points[0].t_start_s < 1.0 and sink.points[0].t_end_s < 10.0
@@ -171,9 +170,9 @@ def test_a_failure_while_paused_ends_failed_from_paused(bench: CountingBench) ->
         bench.fail_reads = True
 
     control = ScriptedControl(bench, [(0.5, lambda c: c.pause()), (20.0, break_link)])
-    outcome, sink = run(bench, control)
-    assert outcome.state is RunState.FAILED and "link to the bench lost" in (outcome.reason or "")
-    assert states(sink) == [("running", "paused"), ("paused", "failed")]
+    outcome, _ = run(bench, control)
+    assert outcome.state == "failed" and "link to the bench lost" in (outcome.reason or "")
+    assert reported(control) == ["paused"]
     assert bench.safe_stops == 1
 
 
@@ -186,16 +185,17 @@ def test_abort_during_a_hold_lands_within_one_hold_block(bench: CountingBench) -
     control = ScriptedControl(bench, [(600.0, lambda c: c.abort("enough"))])
     sink = MemorySink()
     outcome = Runner(bench, steps, sink, control=control).run()
-    assert outcome.state is RunState.ABORTED and outcome.reason == "enough"
+    assert outcome.state == "aborted" and outcome.reason == "enough"
     assert not [t for t in bench.read_starts if t >= control.fired[0]]
     assert control.fired[0] < 600.0 + bench.hold_block_s + 1e-6
 
 
 def test_a_long_thermal_hold_reads_long_blocks_from_a_fast_simulator(bench: CountingBench) -> None:
-    from sequences import expand, library_sequence
+    from sequences import compile_sequence, library_sequence
+    from service.engine.execute import execute
 
-    steps = list(expand(library_sequence("temperature_rise"), bench.ratings))
-    outcome = Runner(bench, steps, MemorySink()).run()
-    assert outcome.state is RunState.COMPLETED and outcome.bench_time_s > 7200.0
+    plan = compile_sequence(library_sequence("temperature_rise"), bench.ratings)
+    outcome = execute(bench, plan, MemorySink())
+    assert outcome.state == "completed" and outcome.bench_time_s > 7200.0
     # 10 s blocks during the hold: about a thousand reads for 2.5 hours, not 25 000
     assert len(bench.read_starts) < outcome.bench_time_s / bench.hold_block_s + 500

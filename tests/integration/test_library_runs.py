@@ -2,26 +2,29 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sequences import expand, library_sequence
+from sequences import compile_sequence, library_sequence, library_text
 from service.bench.simulated import SimulatedBench
+from service.cli import main
+from service.engine.execute import execute
 from service.engine.records import MemorySink
-from service.engine.runner import Runner
-from service.engine.states import RunState
 from sim import SimParams, steady_state, true_efficiency
 
 
 def run_library(name: str, **bench_kw: object) -> tuple[SimulatedBench, MemorySink]:
     bench = SimulatedBench("sim-lib", seed=11, **bench_kw)  # type: ignore[arg-type]
-    steps = list(expand(library_sequence(name), bench.ratings))
+    plan = compile_sequence(library_sequence(name), bench.ratings)
     sink = MemorySink()
     with bench:
-        outcome = Runner(bench, steps, sink).run()
-    assert outcome.state is RunState.COMPLETED, outcome.reason
+        outcome = execute(bench, plan, sink)
+    assert outcome.state == "completed", outcome.reason
     return bench, sink
 
 
@@ -74,3 +77,54 @@ def test_temperature_rise_reaches_the_analytic_equilibrium() -> None:
     assert thermal["gradient_1_k_per_h"] <= 2.0 and thermal["gradient_2_k_per_h"] <= 2.0
     (trace,) = [t for t in sink.traces if t.name.startswith("thermal_")]
     assert len(trace.columns["t_s"]) > 1000
+
+
+def _sim_step(tmp_path: Path, decoupling: str, start: float, end: float) -> dict[str, np.ndarray]:
+    """``drivebench sim step`` for the same step: another path through the code (the simulator
+    from its analytic steady state, no engine, no bench adapter)."""
+    out = tmp_path / f"sim-{decoupling}-{start:g}-{end:g}.csv"
+    args = ["sim", "step", "--kind", "torque", "--from", str(start), "--to", str(end)]
+    args += ["--at", "0.2", "--duration", "1.7", "--speed-rpm", "1000"]
+    assert main([*args, "--decoupling", decoupling, "--csv", str(out)]) == 0
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    cols = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    cols["t_s"] = cols["t_s"] - 0.2  # time since the step, like the run's trace
+    return cols
+
+
+def test_the_shipped_torque_step_is_the_simulators_step(tmp_path: Path) -> None:
+    """The shipped step_torque, as a new user runs it (``drivebench run ... --no-noise
+    --json``), against ``drivebench sim step`` for the same steps. Before, the 50 N m/s approach
+    ramp carried into the step: 0.3 N m 5 ms after a step to 30 N m, and 16 rpm peak-to-peak
+    where the simulator's step gives 98.6 rpm."""
+    seq = tmp_path / "step_torque.yaml"
+    seq.write_text(library_text("step_torque"))
+    report_path = tmp_path / "out.json"
+    args = ["run", str(seq), "--no-noise", "--csv", str(tmp_path / "p.csv")]
+    code = main([*args, "--json", str(report_path)])
+    assert code == 0
+    traces = json.loads(report_path.read_text())["traces"]
+    assert len(traces) == 6
+    for trace in traces:
+        m, c = trace["metrics"], trace["columns"]
+        start, end = m["from_nm"], m["to_nm"]
+        t = np.asarray(c["t_s"])
+        cmd = np.asarray(c["drive_torque_cmd_nm"])
+        speed = np.asarray(c["speed_rpm"])
+        # the command is the step 5 ms after it (within 10 % of the step)
+        at_5ms = float(cmd[np.searchsorted(t, 0.005 - 1e-9)])
+        assert abs(at_5ms - end) <= 0.1 * abs(end - start), (trace["name"], at_5ms)
+        ref = _sim_step(tmp_path, m["decoupling"], start, end)
+        after, ref_after = t >= 0, ref["t_s"] >= 0
+        p2p = float(np.ptp(speed[after]))
+        ref_p2p = float(np.ptp(ref["speed_rpm"][ref_after]))
+        assert p2p == pytest.approx(ref_p2p, rel=0.05), trace["name"]
+        assert m["peak_to_peak_rpm"] == pytest.approx(p2p)
+        # the traces, sample by sample: the speed's deviation from its value before the step
+        dev = speed[after] - speed[~after][-1]
+        ref_dev = np.interp(t[after], ref["t_s"][ref_after], ref["speed_rpm"][ref_after])
+        ref_dev = ref_dev - ref["speed_rpm"][~ref_after][-1]
+        assert np.max(np.abs(dev - ref_dev)) <= 0.02 * max(ref_p2p, 1.0), trace["name"]
+    by_mode = {t["metrics"]["decoupling"]: t["metrics"]["peak_to_peak_rpm"] for t in traces}
+    assert by_mode["none"] > 90.0  # the paper's coupling, not a ramp's 16 rpm

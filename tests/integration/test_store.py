@@ -6,6 +6,7 @@ PostgreSQL test server (dropped afterwards).
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,7 +18,9 @@ from alembic.migration import MigrationContext
 from sqlalchemy import Column, Engine, Integer, MetaData, Table, inspect, text
 
 from service.engine.records import ChannelStats, EventRecord, PointRecord, Progress, TraceRecord
-from service.engine.states import InvalidTransition, RunState
+from service.runs import operations as ops
+from service.runs.operations import Actor
+from service.runs.states import InvalidTransition, RunState
 from service.store import (
     DatabaseUnavailable,
     DbSink,
@@ -29,9 +32,10 @@ from service.store import (
     make_sessionmaker,
 )
 from service.store.migrations import alembic_config, current_revision, head_revision, migrate
-from service.store.repository import MAX_TRACE_ROWS
+from service.store.results import MAX_TRACE_ROWS
 from service.store.tables import Base
 from service.store.testing import fresh_database
+from tests.store_helpers import ALICE, queued_run
 
 BACKENDS = [
     pytest.param("sqlite", id="sqlite"),
@@ -93,10 +97,13 @@ def point(index: int, *, efficiency: float = 0.9) -> PointRecord:
     )
 
 
-def new_run(repo: Repository, bench_id: str = "sim-1") -> int:
-    return repo.create_run(
-        bench_id=bench_id, sequence_snapshot={"name": "map", "points": 4}, points_total=4
-    ).id
+BOB = Actor("bob", "operator")
+new_run = queued_run
+
+
+def claim(repo: Repository, bench_id: str = "sim-1") -> int | None:
+    run = ops.claim_next(repo, bench_id)
+    return None if run is None else run.id
 
 
 # --- schema ---------------------------------------------------------------------------------
@@ -189,8 +196,8 @@ def test_each_point_is_visible_from_another_connection_when_committed(
             assert list(rows) == list(range(i + 1))
     stored = repo.list_points(run_id)
     assert [p.index for p in stored] == [0, 1, 2]
-    assert stored[1].mean("speed_rpm") == pytest.approx(600.2)
-    assert stored[1].evidence["criterion"] == "slope"
+    assert stored[1].record == point(1)  # the point comes back as it was measured
+    assert stored[1].record.mean("speed_rpm") == pytest.approx(600.2)
 
 
 def test_a_point_index_is_never_stored_twice(repo: Repository) -> None:
@@ -199,7 +206,7 @@ def test_a_point_index_is_never_stored_twice(repo: Repository) -> None:
     with pytest.raises(DuplicatePoint, match="point index 0"):
         repo.add_point(run_id, point(0, efficiency=0.5))
     stored = repo.list_points(run_id)
-    assert len(stored) == 1 and stored[0].efficiency == pytest.approx(0.9)
+    assert len(stored) == 1 and stored[0].record.efficiency == pytest.approx(0.9)
     assert repo.committed_point_indices(run_id) == frozenset({0})
     other = new_run(repo)  # the same index in another run is a different point
     repo.add_point(other, point(0))
@@ -216,9 +223,16 @@ def test_nan_values_are_stored_as_null(repo: Repository) -> None:
             "stats": {"speed_rpm": ChannelStats(nan, nan, nan, nan, 0)},
         }
     )
-    row = repo.add_point(run_id, rec)
-    assert row.efficiency is None and row.stats["speed_rpm"]["mean"] is None
-    assert repo.list_points(run_id)[0].efficiency is None
+    repo.add_point(run_id, rec)
+    with repo.reading() as s:
+        stored = s.execute(text("SELECT record FROM points")).scalar_one()
+    if isinstance(stored, str):  # SQLite hands JSON back as text
+        import json
+
+        stored = json.loads(stored)
+    assert stored["efficiency"] is None and stored["stats"]["speed_rpm"]["mean"] is None
+    back = repo.list_points(run_id)[0].record
+    assert math.isnan(back.efficiency) and math.isnan(back.mean("speed_rpm"))
 
 
 def test_traces_events_and_progress(repo: Repository) -> None:
@@ -293,8 +307,8 @@ def test_claim_is_atomic_between_two_processes(
     def claim_all(who: int) -> None:
         try:
             start.wait()
-            while (run := claimers[who].claim_next_run("sim-1")) is not None:
-                won[who].append(run.id)
+            while (run_id := claim(claimers[who])) is not None:
+                won[who].append(run_id)
         except BaseException as exc:  # reported below
             errors.append(exc)
 
@@ -317,12 +331,11 @@ def test_claim_two_claimers_one_run_one_wins(
         start = threading.Barrier(2)
         results: list[int | None] = []
 
-        def claim(r: Repository, start: threading.Barrier, results: list[int | None]) -> None:
+        def race(r: Repository, start: threading.Barrier, results: list[int | None]) -> None:
             start.wait()
-            got = r.claim_next_run("sim-1")
-            results.append(None if got is None else got.id)
+            results.append(claim(r))
 
-        threads = [threading.Thread(target=claim, args=(c, start, results)) for c in claimers]
+        threads = [threading.Thread(target=race, args=(c, start, results)) for c in claimers]
         for t in threads:
             t.start()
         for t in threads:
@@ -333,84 +346,115 @@ def test_claim_two_claimers_one_run_one_wins(
 def test_claim_takes_oldest_of_its_bench_only(repo: Repository) -> None:
     repo.upsert_bench("sim-2", "sim", {})
     first, _other, second = new_run(repo), new_run(repo, "sim-2"), new_run(repo)
-    claimed = repo.claim_next_run("sim-1")
+    claimed = ops.claim_next(repo, "sim-1")
     assert claimed is not None and claimed.id == first and claimed.started_at is not None
-    assert repo.claim_next_run("sim-1").id == second  # type: ignore[union-attr]
-    assert repo.claim_next_run("sim-1") is None
-    assert repo.claim_next_run("nonexistent") is None
+    assert claim(repo) == second
+    assert claim(repo) is None
+    assert claim(repo, "nonexistent") is None
 
 
-def test_transitions_follow_the_table(repo: Repository) -> None:
+def test_the_worker_reports_follow_the_table(repo: Repository) -> None:
     run_id = new_run(repo)
     with pytest.raises(InvalidTransition, match="queued; cannot go to paused"):
-        repo.transition_run(run_id, RunState.PAUSED)
-    repo.claim_next_run("sim-1")
-    assert repo.transition_run(run_id, "paused").state == RunState.PAUSED
-    repo.transition_run(run_id, "running")
-    done = repo.transition_run(run_id, "completed", reason="all points measured")
+        ops.paused(repo, run_id, reason=None, t_s=None)
+    claim(repo)
+    assert ops.paused(repo, run_id, reason="coffee", t_s=3.0).state == RunState.PAUSED
+    ops.resumed(repo, run_id, t_s=9.0)
+    done = ops.finish(repo, run_id, "completed", "all points measured", t_s=12.0)
     assert done.ended_at is not None and done.reason == "all points measured" and done.terminal
+    assert ops.finish(repo, run_id, "failed", "late news") == done  # ended: stays as it is
     with pytest.raises(InvalidTransition):
-        repo.transition_run(run_id, "running")
+        ops.resumed(repo, run_id, t_s=None)
     with pytest.raises(InvalidTransition):
-        repo.request_action(run_id, "pause")  # pause of a finished run: 409
-    with pytest.raises(InvalidTransition, match="completed, not running"):
-        repo.transition_run(run_id, "aborted", expected="running")
+        ops.request(repo, ALICE, run_id, "pause")  # pause of a finished run: 409
     with pytest.raises(NotFound):
-        repo.transition_run(999_999, "running")
-    states = [e.data["to"] for e in repo.list_events(run_id, kinds=["state"])]
-    assert states == ["queued", "running", "paused", "running", "completed"]
+        ops.resumed(repo, 999_999, t_s=None)
+    events = repo.list_events(run_id, kinds=["state"])
+    assert [e.data["to"] for e in events] == ["queued", "running", "paused", "running", "completed"]
+    assert [e.t_s for e in events][2:] == [3.0, 9.0, 12.0]  # bench time of the worker's reports
+    assert events[2].message == "coffee"
+
+
+def test_each_change_commits_with_its_event_and_audit_row(repo: Repository) -> None:
+    """One transaction per use case: the change, the state event and the audit row."""
+    run_id = new_run(repo)
+    assert [e.data["to"] for e in repo.list_events(run_id)] == ["queued"]
+    assert [(a.action, a.run_id) for a in repo.list_audit().items] == [("start", run_id)]
+    ops.request(repo, BOB, run_id, "abort", "wrong sequence")
+    run = repo.get_run(run_id)
+    assert run.state == RunState.ABORTED and run.reason == "wrong sequence"
+    assert [e.data["to"] for e in repo.list_events(run_id)] == ["queued", "aborted"]
+    audit = repo.list_audit(run_id=run_id).items
+    assert [(a.action, a.outcome, a.actor_name) for a in audit] == [
+        ("start", "allowed", "alice"),
+        ("abort", "allowed", "bob"),
+    ]
+    with pytest.raises(InvalidTransition):
+        ops.request(repo, BOB, run_id, "pause")
+    assert [(a.action, a.outcome) for a in repo.list_audit(run_id=run_id).items][-1] == (
+        "pause",
+        "refused",
+    )
+
+
+def test_a_failed_start_leaves_nothing_behind(repo: Repository) -> None:
+    with pytest.raises(NotFound, match="bench"):
+        new_run(repo, "nope")
+    assert repo.list_runs().total == 0 and repo.list_sequences().total == 0
+    (refusal,) = repo.list_audit().items
+    assert refusal.outcome == "refused" and "nope" in (refusal.detail or "")
 
 
 def test_requested_actions(repo: Repository) -> None:
     queued = new_run(repo)
-    aborted = repo.request_action(queued, "abort", requested_by="alice")
+    aborted = ops.request(repo, ALICE, queued, "abort")
     assert aborted.state == RunState.ABORTED  # nobody executes a queued run: abort at once
     run_id = new_run(repo)
-    repo.claim_next_run("sim-1")
-    assert repo.request_action(run_id, "pause").requested_action == "pause"
-    assert repo.request_action(run_id, "abort", requested_by="bob").requested_action == "abort"
-    assert repo.request_action(run_id, "pause").requested_action == "abort"  # abort wins
+    claim(repo)
+    assert ops.request(repo, ALICE, run_id, "pause").requested_action == "pause"
+    row = ops.request(repo, BOB, run_id, "abort", "smoke")
+    assert (row.requested_action, row.requested_by, row.request_reason) == ("abort", "bob", "smoke")
+    assert ops.request(repo, ALICE, run_id, "pause").requested_action == "abort"  # abort wins
     assert repo.requested_action(run_id) == "abort"
-    repo.clear_requested_action(run_id, "pause")  # not the pending one: kept
-    assert repo.requested_action(run_id) == "abort"
-    repo.clear_requested_action(run_id)
-    assert repo.requested_action(run_id) is None
-    repo.request_action(run_id, "pause")
-    repo.transition_run(run_id, "paused")
-    assert repo.request_action(run_id, "pause").requested_action == "pause"  # idempotent
-    resumed = repo.resume_run(run_id)
+    assert ops.resume(repo, ALICE, run_id).requested_action == "abort"  # nothing to resume
+    ended = ops.finish(repo, run_id, "aborted", "smoke")
+    assert ended.requested_action is None and ended.request_reason is None
+    other = new_run(repo)
+    claim(repo)
+    ops.request(repo, ALICE, other, "pause")
+    ops.paused(repo, other, reason=None, t_s=None)
+    assert ops.request(repo, ALICE, other, "pause").requested_action == "pause"  # idempotent
+    resumed = ops.resume(repo, ALICE, other)
     assert resumed.state == RunState.PAUSED and resumed.requested_action is None
-    ended = repo.transition_run(run_id, "aborted", reason="aborted by operator")
-    assert ended.requested_action is None
+    ops.finish(repo, other, "aborted", "aborted by operator")
     with pytest.raises(InvalidTransition):
-        repo.resume_run(run_id)
+        ops.resume(repo, ALICE, other)
 
 
 def test_mark_interrupted_at_start_up_and_resume(repo: Repository) -> None:
     running, paused, done, waiting = (new_run(repo) for _ in range(4))
     for _ in range(3):
-        repo.claim_next_run("sim-1")  # the first three, in order
-    repo.transition_run(paused, "paused")
-    repo.transition_run(done, "completed")
-    repo.request_action(paused, "abort")  # requested, but the process died first
+        claim(repo)  # the first three, in order
+    ops.paused(repo, paused, reason=None, t_s=None)
+    ops.finish(repo, done, "completed", None)
+    ops.request(repo, ALICE, paused, "abort")  # requested, but the process died first
     repo.add_point(running, point(0))
     repo.add_point(running, point(1))
     reason = "the service stopped while the run was active (found at start-up)"
-    changed = repo.mark_interrupted(reason)
+    changed = ops.mark_interrupted(repo, reason)
     assert sorted(r.id for r in changed) == [running, paused]
     assert all(r.state == RunState.INTERRUPTED and r.requested_action is None for r in changed)
     assert [r.reason for r in changed] == [reason, f"{reason} (pending operator request: abort)"]
     assert repo.get_run(done).state == RunState.COMPLETED
     assert repo.get_run(waiting).state == RunState.QUEUED
-    assert repo.mark_interrupted(reason) == []  # nothing left to mark
+    assert ops.mark_interrupted(repo, reason) == []  # nothing left to mark
     events = repo.list_events(running, kinds=["state"])
     assert events[-1].data == {"from": "running", "to": "interrupted", "reason": reason}
-    resumed = repo.resume_run(running, requested_by="alice")
+    resumed = ops.resume(repo, ALICE, running)
     assert resumed.state == RunState.QUEUED and resumed.reason is None
     # the resumed run went back to the end of the queue: `waiting` was queued before it
-    first = repo.claim_next_run("sim-1")
-    assert first is not None and first.id == waiting
-    again = repo.claim_next_run("sim-1")
+    assert claim(repo) == waiting
+    again = ops.claim_next(repo, "sim-1")
     assert again is not None and again.id == running
     assert again.started_at == changed[0].started_at  # first start kept
     assert repo.committed_point_indices(running) == frozenset({0, 1})
@@ -422,23 +466,29 @@ def test_list_runs_filters_and_pages(repo: Repository) -> None:
     page = repo.list_runs(bench_id="sim-1", limit=2)
     assert page.total == 3 and [r.id for r in page.items] == [ids[5], ids[3]]
     assert [r.id for r in repo.list_runs(bench_id="sim-1", offset=2, limit=2).items] == [ids[1]]
-    repo.claim_next_run("sim-2")
+    claim(repo, "sim-2")
     assert repo.list_runs(state="running").total == 1
     assert repo.list_runs(state=["running", "queued"]).total == 7
     assert repo.list_runs(state="queued", bench_id="sim-2").total == 3
-    assert repo.active_run("sim-2") is not None and repo.active_run("sim-1") is None
+    assert [r.bench_id for r in repo.executing_runs()] == ["sim-2"]
 
 
-def test_create_run_needs_a_known_bench_and_sequence(repo: Repository) -> None:
+def test_start_needs_a_known_bench_and_sequence_and_keeps_its_snapshots(
+    repo: Repository,
+) -> None:
     with pytest.raises(NotFound, match="bench"):
-        repo.create_run(bench_id="nope", sequence_snapshot={})
+        new_run(repo, "nope")
     with pytest.raises(NotFound, match="sequence"):
-        repo.create_run(bench_id="sim-1", sequence_snapshot={}, sequence_id=12345)
-    run = repo.create_run(bench_id="sim-1", sequence_snapshot={"a": 1}, created_by="alice")
+        new_run(repo, sequence_id=12345)
+    run = repo.get_run(new_run(repo, document={"name": "map", "a": 1}))
     assert run.bench_snapshot["ratings"]["max_torque_nm"] == 52.0  # snapshot of the profile
     assert run.created_by == "alice" and run.state == RunState.QUEUED
+    assert run.sequence_snapshot == {"name": "map", "a": 1} and run.plan == {"format": "stand-in"}
+    assert run.sequence_id is not None  # the document was stored as a sequence
     repo.upsert_bench("sim-1", "sim", {"ratings": {"max_torque_nm": 10.0}})
     assert repo.get_run(run.id).bench_snapshot["ratings"]["max_torque_nm"] == 52.0
+    with pytest.raises(ops.BenchBusy, match=rf"run {run.id} is waiting in its queue"):
+        new_run(repo, now=True)
 
 
 def test_sequences_are_content_hashed_and_versioned(repo: Repository) -> None:

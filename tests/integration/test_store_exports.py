@@ -24,6 +24,7 @@ from service.store.exports import (
     trace_csv,
 )
 from service.store.testing import fresh_database
+from tests.store_helpers import queued_run
 
 RPM_TO_RAD_S = 2 * math.pi / 60
 SPEEDS_RPM = (500.0, 1000.0, 1500.0, 2000.0)
@@ -74,7 +75,7 @@ def stored_map(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Repos
         engine, sessions = connect(url)
         repo = Repository(sessions)
         repo.upsert_bench("sim-1", "sim", {})
-        run_id = repo.create_run(bench_id="sim-1", sequence_snapshot={"name": "map"}).id
+        run_id = queued_run(repo)
         grid = [(s, t) for s in SPEEDS_RPM for t in TORQUES_NM]
         for i in reversed(range(len(grid))):  # committed out of order; exported in index order
             repo.add_point(run_id, grid_point(i, *grid[i]))
@@ -85,7 +86,7 @@ def stored_map(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Repos
 
 def test_efficiency_map_csv_opens_in_pandas_unmodified(stored_map: tuple[Repository, int]) -> None:
     repo, run_id = stored_map
-    points = repo.list_points(run_id)
+    points = [p.record for p in repo.list_points(run_id)]
     df = pd.read_csv(io.StringIO(efficiency_map_csv(points)))
     assert tuple(df.columns) == EFFICIENCY_MAP_COLUMNS
     for name in ("speed_rpm", "torque_nm", "p_mech_w", "p_elec_w", "efficiency_pct", "settle_s"):
@@ -98,10 +99,10 @@ def test_efficiency_map_csv_opens_in_pandas_unmodified(stored_map: tuple[Reposit
         p = by_index[int(row["point_index"])]
         assert row["label"] == p.label  # commas in labels survive quoting
         assert row["speed_rpm"] == p.mean("speed_rpm")
-        assert row["torque_std_nm"] == p.stats["torque_nm"]["std"]  # 2e-05 written as 0.00002
+        assert row["torque_std_nm"] == p.stats["torque_nm"].std  # 2e-05 written as 0.00002
         assert row["p_mech_w"] == p.p_mech_w  # full precision round trip
         assert row["steady"] == p.steady
-        if p.efficiency is None:
+        if math.isnan(p.efficiency):
             assert math.isnan(row["efficiency_pct"])
         else:
             assert row["efficiency_pct"] == pytest.approx(100 * p.efficiency, rel=1e-15)
@@ -136,7 +137,7 @@ def test_efficiency_map_png_is_a_valid_png_with_a_contour(
     stored_map: tuple[Repository, int],
 ) -> None:
     repo, run_id = stored_map
-    data = efficiency_map_png(repo.list_points(run_id), title=f"run {run_id}")
+    data = efficiency_map_png([p.record for p in repo.list_points(run_id)], title=f"run {run_id}")
     chunks = _png_chunks(data)
     assert chunks[0][0] == b"IHDR" and chunks[-1][0] == b"IEND"
     width, height = struct.unpack(">II", chunks[0][1][:8])
@@ -159,7 +160,7 @@ def test_trace_csv_round_trips(tmp_path: Path) -> None:
         try:
             repo = Repository(sessions)
             repo.upsert_bench("sim-1", "sim", {})
-            run_id = repo.create_run(bench_id="sim-1", sequence_snapshot={}).id
+            run_id = queued_run(repo)
             t = [i * 0.002 for i in range(300)]
             speed = [1000.0 * (1 - math.exp(-x / 0.05)) for x in t]
             repo.add_trace(

@@ -17,11 +17,13 @@ import pandas as pd
 import pytest
 from sqlalchemy import Engine, text
 
-from sequences import expand, parse_sequence
+from sequences import compile_sequence, parse_sequence, plan_from_json, plan_to_json
 from service.bench.simulated import SimulatedBench
 from service.engine.control import RunControl
-from service.engine.runner import Runner
-from service.engine.states import RunState
+from service.engine.execute import execute
+from service.runs import operations as ops
+from service.runs.operations import Actor
+from service.runs.states import RunState
 from service.store import DbSink, Repository, connect
 from service.store.exports import efficiency_map_csv
 from service.store.testing import fresh_database
@@ -78,34 +80,51 @@ def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[Repo
         engine.dispose()
 
 
+ALICE = Actor("alice", "operator")
+
+
+def queue_run(repo: Repository) -> int:
+    """Queued as the API does: the document compiled once, its plan stored with the run."""
+    plan = compile_sequence(parse_sequence(SMALL_MAP), SimulatedBench(name="sim-1").ratings)
+    run = ops.start(
+        repo,
+        ALICE,
+        bench_id="sim-1",
+        document=SMALL_MAP,
+        sequence_name="small_map",
+        plan=plan_to_json(plan),
+        points_total=plan.points_total,
+    )
+    return run.id
+
+
 def run_once(repo: Repository, run_id: int, control: RunControl | None = None) -> Any:
-    bench = SimulatedBench(name="sim-1", seed=0)
-    steps = list(expand(parse_sequence(SMALL_MAP), bench.ratings))
-    with bench:
-        return Runner(
+    """The stored plan on a fresh bench, as the worker executes it."""
+    plan = plan_from_json(repo.get_run(run_id).plan or {})
+    with SimulatedBench(name="sim-1", seed=0) as bench:
+        return execute(
             bench,
-            steps,
+            plan,
             DbSink(repo, run_id),
             control=control,
             skip_points=repo.committed_point_indices(run_id),
-            run_label=f"run {run_id}",
-        ).run()
+            label=f"run {run_id}",
+        )
 
 
 def test_a_run_through_dbsink_stores_every_point_once(store: tuple[Repository, Engine]) -> None:
     repo, _ = store
-    seq = repo.put_sequence("small_map", SMALL_MAP)
-    run = repo.create_run(bench_id="sim-1", sequence_id=seq.id, sequence_snapshot=SMALL_MAP)
-    claimed = repo.claim_next_run("sim-1")
-    assert claimed is not None and claimed.id == run.id
-    outcome = run_once(repo, run.id)
-    assert outcome.state == RunState.COMPLETED
-    final = repo.transition_run(run.id, outcome.state, reason=outcome.reason, record_event=False)
-    points = repo.list_points(run.id)
+    run_id = queue_run(repo)
+    claimed = ops.claim_next(repo, "sim-1")
+    assert claimed is not None and claimed.id == run_id
+    outcome = run_once(repo, run_id)
+    assert outcome.state == "completed"
+    final = ops.finish(repo, run_id, outcome.state, outcome.reason)
+    points = [p.record for p in repo.list_points(run_id)]
     assert sorted(p.index for p in points) == list(range(N_POINTS))
     assert final.points_done == N_POINTS and final.points_total == N_POINTS
     assert final.bench_time_s == pytest.approx(outcome.bench_time_s, rel=0.1)
-    assert all(p.steady and p.efficiency is not None and 0.5 < p.efficiency < 1 for p in points)
+    assert all(p.steady and 0.5 < p.efficiency < 1 for p in points)
     df = pd.read_csv(io.StringIO(efficiency_map_csv(points)))
     assert len(df) == N_POINTS
     assert set(df["quadrant"]) == {"motoring", "generating"}
@@ -117,8 +136,8 @@ def test_crash_then_resume_stores_each_point_exactly_once(
     store: tuple[Repository, Engine],
 ) -> None:
     repo, engine = store
-    run_id = repo.create_run(bench_id="sim-1", sequence_snapshot=SMALL_MAP).id
-    repo.claim_next_run("sim-1")
+    run_id = queue_run(repo)
+    ops.claim_next(repo, "sim-1")
     with pytest.raises(Crash):
         run_once(repo, run_id, CrashAfter(repo, run_id, 7))
     committed = repo.committed_point_indices(run_id)
@@ -126,15 +145,15 @@ def test_crash_then_resume_stores_each_point_exactly_once(
     assert repo.get_run(run_id).state == RunState.RUNNING  # nobody recorded an end
 
     # start-up after the crash
-    (interrupted,) = repo.mark_interrupted("service restarted")
+    (interrupted,) = ops.mark_interrupted(repo, "service restarted")
     assert interrupted.id == run_id and interrupted.state == RunState.INTERRUPTED
-    first_results = {p.index: p.t_end_s for p in repo.list_points(run_id)}
-    repo.resume_run(run_id)
-    claimed = repo.claim_next_run("sim-1")
+    first_results = {p.index: p.record.t_end_s for p in repo.list_points(run_id)}
+    ops.resume(repo, ALICE, run_id)
+    claimed = ops.claim_next(repo, "sim-1")
     assert claimed is not None and claimed.id == run_id
     outcome = run_once(repo, run_id)
-    assert outcome.state == RunState.COMPLETED and outcome.points_done == N_POINTS
-    repo.transition_run(run_id, outcome.state, reason=outcome.reason)
+    assert outcome.state == "completed" and outcome.points_done == N_POINTS
+    ops.finish(repo, run_id, outcome.state, outcome.reason)
 
     with engine.connect() as conn:
         counts = conn.execute(
@@ -145,7 +164,7 @@ def test_crash_then_resume_stores_each_point_exactly_once(
             {"r": run_id},
         ).all()
     assert [tuple(c) for c in counts] == [(i, 1) for i in range(N_POINTS)]
-    after = {p.index: p.t_end_s for p in repo.list_points(run_id)}
+    after = {p.index: p.record.t_end_s for p in repo.list_points(run_id)}
     assert all(after[i] == first_results[i] for i in first_results)  # the first 7 untouched
     states = [e.data["to"] for e in repo.list_events(run_id, kinds=["state"]) if e.data.get("to")]
     assert states[:6] == ["queued", "running", "interrupted", "queued", "running", "completed"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.engine.states import ALLOWED, TERMINAL, InvalidTransition, RunState, check_transition
+from service.runs.states import ALLOWED, TERMINAL, InvalidTransition, RunState, check_transition
 
 
 def test_every_state_has_a_row() -> None:

@@ -6,11 +6,11 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Path
 
-from service.api.app import Services
 from service.api.deps import ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
 from service.api.schemas import BENCH_ID_PATTERN, BenchPublic, RatingsPublic, error_responses
-from service.engine.states import RunState
+from service.api.services import Services
+from service.runs.states import RunState
 from service.store import NotFound
 
 router = APIRouter(prefix="/benches", tags=["benches"], route_class=StrictJSONRoute)

@@ -43,10 +43,10 @@ from service.api.schemas import (
 )
 from service.api.sse import run_stream
 from service.engine.records import EventKind
-from service.engine.states import RunState
+from service.runs.states import RunState
 from service.store import exports
+from service.store.artifacts import can_logs
 from service.store.rows import RunRow
-from service.worker import can_logs
 
 log = logging.getLogger(__name__)
 
@@ -306,7 +306,7 @@ CSV = {"content": {"text/csv": {"schema": {"type": "string"}, "example": EXAMPLE
 )
 def efficiency_map_csv(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
     services.repo.get_run(run_id)
-    text = exports.efficiency_map_csv(services.repo.list_points(run_id))
+    text = exports.efficiency_map_csv([p.record for p in services.repo.list_points(run_id)])
     return Response(
         text,
         media_type="text/csv",
@@ -330,7 +330,8 @@ def efficiency_map_png(run_id: RunId, services: ServicesDep, _caller: Viewer) ->
     run = services.repo.get_run(run_id)
     name = run.sequence_snapshot.get("name", "") if isinstance(run.sequence_snapshot, dict) else ""
     png = exports.efficiency_map_png(
-        services.repo.list_points(run_id), title=f"Run {run_id} {name} on {run.bench_id}"
+        [p.record for p in services.repo.list_points(run_id)],
+        title=f"Run {run_id} {name} on {run.bench_id}",
     )
     return Response(png, media_type="image/png")
 

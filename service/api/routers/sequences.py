@@ -128,12 +128,12 @@ def validate_sequence(
 ) -> ValidationReport:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    checked = sequencing.check(document, ratings, loc=document_loc(check))
+    compiled = sequencing.compile_document(document, ratings, loc=document_loc(check))
     return ValidationReport(
-        name=checked.sequence.name,
+        name=compiled.sequence.name,
         bench=bench_id,
-        points=checked.points_total,
-        steps=len(checked.steps),
+        points=compiled.points_total,
+        steps=len(compiled.plan.steps),
     )
 
 

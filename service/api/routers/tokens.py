@@ -11,7 +11,6 @@ from fastapi import APIRouter, Body, HTTPException, Path, status
 
 from service.api.deps import Admin, ServicesDep
 from service.api.errors import StrictJSONRoute
-from service.api.operations import audit
 from service.api.schemas import (
     TokenCreate,
     TokenCreated,
@@ -62,7 +61,13 @@ def create_token(
         secret, row = services.repo.create_token(body.role, body.name)
     except TokenNameTaken as exc:
         raise HTTPException(status_code=409, detail=str(exc)) from exc
-    audit(services, caller, "create_token", None, "allowed", f"{row.name} ({row.role})")
+    services.repo.audit(
+        "create_token",
+        "allowed",
+        actor_name=caller.name,
+        actor_role=caller.role.name,
+        detail=f"{row.name} ({row.role})",
+    )
     return TokenCreated(**TokenPublic.model_validate(row).model_dump(), token=secret)
 
 
@@ -78,5 +83,11 @@ def revoke_token(
     caller: Admin,
 ) -> TokenPublic:
     row = services.repo.revoke_token(name)
-    audit(services, caller, "revoke_token", None, "allowed", name)
+    services.repo.audit(
+        "revoke_token",
+        "allowed",
+        actor_name=caller.name,
+        actor_role=caller.role.name,
+        detail=name,
+    )
     return TokenPublic.model_validate(row)

@@ -1,8 +1,9 @@
 """Run states and the one table of allowed transitions (STYLE 3).
 
 queued -> running <-> paused -> completed | failed | aborted;
-running/paused -> interrupted (the process died; found at start-up);
-interrupted -> queued (an operator resumes it; it continues at the first point without a result).
+running/paused -> interrupted (the owner died or lost the database; found when the bench's lease
+is free); interrupted -> queued (an operator resumes it; it continues at the first point without
+a result); queued, interrupted -> aborted (nobody executes them: aborted at once).
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ ALLOWED: dict[RunState, frozenset[RunState]] = {
 }
 
 TERMINAL: frozenset[RunState] = frozenset(s for s, nxt in ALLOWED.items() if not nxt)
+#: a run a worker executes (the bench is moving or held)
+EXECUTING: frozenset[RunState] = frozenset({RunState.RUNNING, RunState.PAUSED})
+#: a run that occupies its bench's queue (``start: "now"`` is refused while one exists)
+ACTIVE: frozenset[RunState] = frozenset({RunState.QUEUED, *EXECUTING})
 
 
 class InvalidTransition(Exception):

@@ -1,0 +1,388 @@
+"""The use cases that change a run, each one transaction: the change, its state event and (for an
+operator's action) its audit row commit together or not at all.
+
+* ``start``: store the sequence, queue the run with its compiled plan (API);
+* ``request`` (pause, stop, abort), ``resume``, ``abort``: an operator's requests (API);
+* ``claim_next``, ``paused``, ``resumed``, ``finish``: what the worker reports;
+* ``mark_interrupted``: runs whose owner is gone.
+
+A refused request is audited in a transaction of its own (nothing else happened) and re-raised.
+State changes are compare-and-set on the state read in the same transaction; a lost race is
+retried from a fresh read.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from sqlalchemy.orm import Session
+
+from service.engine.records import Ending
+from service.runs import transitions
+from service.runs.actions import TARGET, Action, replaces
+from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
+from service.store import audit, results, run_store
+from service.store.repository import Repository, put_sequence_retrying
+from service.store.rows import RunRow
+from service.store.tables import utcnow
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+_RETRIES = 20
+
+
+@dataclass(frozen=True)
+class Actor:
+    """Who asks: a token's name and role, or the worker of a bench."""
+
+    name: str | None
+    role: str | None
+
+    @staticmethod
+    def worker(bench_id: str) -> Actor:
+        return Actor(f"worker:{bench_id}", "worker")
+
+
+class BenchBusy(Exception):
+    """``start: "now"`` asked for a bench whose queue holds another run (API: 409)."""
+
+    def __init__(self, bench_id: str, run: RunRow) -> None:
+        doing = {
+            RunState.QUEUED: "is waiting in its queue",
+            RunState.RUNNING: "is running on it",
+            RunState.PAUSED: "is paused on it (resume or abort it first)",
+        }.get(run.state, f"is {run.state.value}")
+        super().__init__(
+            f"bench {bench_id!r} is busy: run {run.id} {doing}; send start='queue' to queue "
+            "behind it"
+        )
+        self.bench_id = bench_id
+        self.run = run
+
+
+class _Conflict(Exception):
+    """The run changed between our read and our compare-and-set: read again."""
+
+
+def _retrying(repo: Repository, work: Callable[[Session], T]) -> T:
+    for _ in range(_RETRIES):
+        try:
+            with repo.transaction() as s:
+                return work(s)
+        except _Conflict:
+            continue
+    raise RuntimeError("a run kept changing under this request; try again")  # pragma: no cover
+
+
+def _transition(
+    s: Session,
+    run: RunRow,
+    target: RunState,
+    *,
+    message: str | None = None,
+    reason: str | object | None = transitions.KEEP_REASON,
+    by: str | None = None,
+    t_s: float | None = None,
+) -> RunRow:
+    """``run -> target`` in ``s`` with its state event (``_Conflict`` if the run moved)."""
+    values = transitions.changes(run, target, now=utcnow(), reason=reason)
+    if not run_store.compare_and_set(s, run.id, run.state, values):
+        raise _Conflict
+    text = message or f"{run.state.value} -> {target.value}"
+    shown = None if reason is transitions.KEEP_REASON else reason
+    if shown and not message:
+        text += f": {shown}"
+    data: dict[str, Any] = {"from": run.state.value, "to": target.value, "reason": shown}
+    if by is not None:
+        data["by"] = by
+    results.add_event(s, run.id, "state", text, data, t_s=t_s)
+    return run_store.get_run(s, run.id)
+
+
+def _audit(
+    s: Session, actor: Actor, action: str, run_id: int | None, outcome: str, detail: str | None
+) -> None:
+    audit.add_audit(
+        s,
+        action,
+        outcome,
+        actor_name=actor.name,
+        actor_role=actor.role,
+        run_id=run_id,
+        detail=detail,
+    )
+
+
+def refuse(repo: Repository, actor: Actor, action: str, run_id: int | None, detail: str) -> None:
+    """Audit a refused request (its own transaction: nothing else happened)."""
+    try:
+        with repo.transaction() as s:
+            _audit(s, actor, action, run_id, "refused", detail)
+    except Exception:  # the refusal itself must still reach the caller
+        log.exception("could not audit the refused %s on run %s", action, run_id)
+
+
+# --- the API's use cases ---------------------------------------------------------------------
+
+
+def start(
+    repo: Repository,
+    actor: Actor,
+    *,
+    bench_id: str,
+    document: Mapping[str, Any],
+    sequence_name: str,
+    plan: Mapping[str, Any],
+    points_total: int,
+    sequence_id: int | None = None,
+    bench_snapshot: Mapping[str, Any] | None = None,
+    now: bool = False,
+) -> RunRow:
+    """Queue a run: the sequence stored (content-hashed) unless it is a stored one, the run
+    with its document and compiled plan, its "queued" event and the audit row. ``now``: refuse
+    (``BenchBusy``) if the bench's queue holds another run."""
+
+    def work(s: Session) -> RunRow:
+        if now:
+            busy = run_store.list_runs(s, state=ACTIVE, bench_id=bench_id, limit=1)
+            if busy.items:
+                raise BenchBusy(bench_id, busy.items[-1])
+        seq_id = sequence_id
+        if seq_id is None:
+            seq_id = put_sequence_retrying(s, sequence_name, document).id
+        run = run_store.insert_run(
+            s,
+            bench_id=bench_id,
+            sequence_snapshot=document,
+            plan=plan,
+            sequence_id=seq_id,
+            bench_snapshot=bench_snapshot,
+            created_by=actor.name,
+            points_total=points_total,
+        )
+        results.add_event(
+            s,
+            run.id,
+            "state",
+            f"run queued on {bench_id}",
+            {"from": None, "to": RunState.QUEUED.value, "by": actor.name},
+        )
+        _audit(s, actor, "start", run.id, "allowed", f"bench {bench_id}")
+        return run
+
+    try:
+        return _retrying(repo, work)
+    except Exception as exc:
+        refuse(repo, actor, "start", None, f"bench {bench_id}: {exc}")
+        raise
+
+
+def request(
+    repo: Repository, actor: Actor, run_id: int, action: Action, reason: str | None = None
+) -> RunRow:
+    """Record an operator request (pause, stop, abort) for the worker executing the run.
+
+    A run nobody executes (queued, interrupted) is aborted here and now; pause, stop on it are
+    refused. A pending request is replaced only by one at least as strong. ``InvalidTransition``
+    (API: 409) when the run's state does not allow what the action leads to."""
+    target = TARGET[action]
+
+    def work(s: Session) -> RunRow:
+        run = run_store.get_run(s, run_id)
+        if not (action == "pause" and run.state == RunState.PAUSED):  # pause is idempotent
+            transitions.changes(run, target, now=utcnow())  # raises InvalidTransition
+        if run.state in (RunState.QUEUED, RunState.INTERRUPTED):
+            why = reason or (
+                f"aborted by {actor.name or 'operator'} "
+                + ("before it ran" if run.state == RunState.QUEUED else "after interruption")
+            )
+            row = _transition(s, run, target, reason=why, by=actor.name)
+        else:
+            pending = run.requested_action
+            if replaces(action, pending):  # type: ignore[arg-type]
+                ok = run_store.compare_and_set(
+                    s,
+                    run_id,
+                    run.state,
+                    {
+                        "requested_action": action,
+                        "requested_by": actor.name,
+                        "request_reason": reason,
+                        "updated_at": utcnow(),
+                    },
+                )
+                if not ok:
+                    raise _Conflict
+            row = run_store.get_run(s, run_id)
+        _audit(s, actor, action, run_id, "allowed", reason)
+        return row
+
+    try:
+        return _retrying(repo, work)
+    except InvalidTransition as exc:
+        refuse(repo, actor, action, run_id, str(exc))
+        raise
+
+
+def abort(
+    repo: Repository, actor: Actor, run_id: int, reason: str | None = None
+) -> tuple[RunRow, bool]:
+    """Abort; never refused. Returns the run and whether it had ended already (then nothing was
+    changed, and the audit row says so)."""
+    try:
+        return request(repo, actor, run_id, "abort", reason), False
+    except InvalidTransition:
+        row = repo.get_run(run_id)
+        if row.state not in TERMINAL:
+            raise
+        return row, True
+
+
+def resume(repo: Repository, actor: Actor, run_id: int, reason: str | None = None) -> RunRow:
+    """A paused run (or one with a pause pending) loses its pause request and the worker goes
+    on; an interrupted run is queued again and continues at its first point without a result.
+    Anything else: ``InvalidTransition``."""
+
+    def work(s: Session) -> RunRow:
+        run = run_store.get_run(s, run_id)
+        if run.state == RunState.INTERRUPTED:
+            row = _transition(
+                s,
+                run,
+                RunState.QUEUED,
+                message=f"resumed by {actor.name or 'operator'}",
+                by=actor.name,
+            )
+        elif run.state == RunState.PAUSED or (
+            run.state == RunState.RUNNING and run.requested_action == "pause"
+        ):
+            if run.requested_action in ("abort", "stop"):
+                row = run  # a stronger request is pending: nothing to resume
+            else:
+                ok = run_store.compare_and_set(
+                    s,
+                    run_id,
+                    run.state,
+                    {
+                        "requested_action": None,
+                        "requested_by": actor.name,
+                        "request_reason": None,
+                        "updated_at": utcnow(),
+                    },
+                )
+                if not ok:
+                    raise _Conflict
+                row = run_store.get_run(s, run_id)
+        else:
+            exc = InvalidTransition(run.state, RunState.RUNNING)
+            exc.args = (
+                f"run {run_id} is {run.state.value}; only a paused or interrupted run can be "
+                "resumed",
+            )
+            raise exc
+        _audit(s, actor, "resume", run_id, "allowed", reason)
+        return row
+
+    try:
+        return _retrying(repo, work)
+    except InvalidTransition as exc:
+        refuse(repo, actor, "resume", run_id, str(exc))
+        raise
+
+
+# --- the worker's use cases ----------------------------------------------------------------
+
+
+def claim_next(repo: Repository, bench_id: str) -> RunRow | None:
+    """Take the oldest queued run of ``bench_id`` and make it ``running``; None if none is
+    queued. Two workers (threads or processes) never get the same run."""
+
+    def work(s: Session) -> RunRow | None:
+        run_id = run_store.next_queued_id(s, bench_id)
+        if run_id is None:
+            return None
+        return _transition(s, run_store.get_run(s, run_id), RunState.RUNNING)
+
+    return _retrying(repo, work)
+
+
+def paused(repo: Repository, run_id: int, *, reason: str | None, t_s: float | None) -> RunRow:
+    """The worker's run paused (the drive torque is ramping to zero, speed held)."""
+
+    def work(s: Session) -> RunRow:
+        run = run_store.get_run(s, run_id)
+        return _transition(s, run, RunState.PAUSED, message=reason or "paused", t_s=t_s)
+
+    return _retrying(repo, work)
+
+
+def resumed(repo: Repository, run_id: int, *, t_s: float | None) -> RunRow:
+    """The worker's run left its pause."""
+
+    def work(s: Session) -> RunRow:
+        run = run_store.get_run(s, run_id)
+        return _transition(s, run, RunState.RUNNING, message="resumed", t_s=t_s)
+
+    return _retrying(repo, work)
+
+
+#: the run state an engine ending becomes
+ENDING_STATE: dict[str, RunState] = {
+    "completed": RunState.COMPLETED,
+    "failed": RunState.FAILED,
+    "aborted": RunState.ABORTED,
+}
+
+
+def finish(
+    repo: Repository,
+    run_id: int,
+    state: Ending | RunState,
+    reason: str | None,
+    *,
+    t_s: float | None = None,
+) -> RunRow:
+    """End the run in ``state`` (an engine ending, or ``interrupted``) with its event. A run that
+    ended already stays as it is; an ending the table refuses from the current state still ends
+    the run, as aborted, with what happened as the reason."""
+    target = (
+        ENDING_STATE[state] if isinstance(state, str) and state in ENDING_STATE else RunState(state)
+    )
+
+    def work(s: Session) -> RunRow:
+        run = run_store.get_run(s, run_id)
+        if run.state in TERMINAL:
+            return run
+        try:
+            return _transition(s, run, target, reason=reason, t_s=t_s)
+        except InvalidTransition:
+            why = f"{target.value} while {run.state.value}: {reason or 'no reason given'}"
+            return _transition(s, run, RunState.ABORTED, reason=why, t_s=t_s)
+
+    return _retrying(repo, work)
+
+
+def mark_interrupted(repo: Repository, reason: str, *, bench_id: str | None = None) -> list[RunRow]:
+    """Every ``running`` or ``paused`` run (of ``bench_id``, or all) becomes ``interrupted`` with
+    ``reason`` (and the pending request, if any, named in it). Call only for benches whose owner
+    is known to be gone. Returns the runs changed."""
+    changed: list[RunRow] = []
+    for run in repo.executing_runs(bench_id):
+
+        def work(s: Session, run_id: int = run.id) -> RunRow | None:
+            fresh = run_store.get_run(s, run_id)
+            if fresh.state in TERMINAL or fresh.state not in (RunState.RUNNING, RunState.PAUSED):
+                return None
+            pending = fresh.requested_action
+            why = reason if pending is None else f"{reason} (pending operator request: {pending})"
+            return _transition(s, fresh, RunState.INTERRUPTED, reason=why)
+
+        row = _retrying(repo, work)
+        if row is not None:
+            log.warning("run %d was executing: now interrupted (%s)", row.id, row.reason)
+            changed.append(row)
+    return changed

@@ -1,0 +1,153 @@
+"""The runs table, on a session the caller holds.
+
+State changes are compare-and-set updates (``UPDATE ... WHERE id = :id AND state = <what was
+read>``): two processes racing on one run cannot both win. What a transition writes is decided by
+``service.runs.transitions`` (pure); this module only writes it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy.orm import Session
+
+from service.engine.records import Progress
+from service.jsonsafe import finite_or_none, json_safe
+from service.runs.states import EXECUTING, RunState
+from service.store.convert import run_row
+from service.store.errors import NotFound
+from service.store.rows import Page, RunRow
+from service.store.tables import BenchTable, RunTable, SequenceTable, utcnow
+
+
+def _states(state: RunState | str | Iterable[RunState | str] | None) -> list[str] | None:
+    if state is None:
+        return None
+    if isinstance(state, str):
+        return [RunState(state).value]
+    return [RunState(s).value for s in state]
+
+
+def insert_run(
+    s: Session,
+    *,
+    bench_id: str,
+    sequence_snapshot: Mapping[str, Any],
+    plan: Mapping[str, Any] | None,
+    sequence_id: int | None,
+    bench_snapshot: Mapping[str, Any] | None,
+    created_by: str | None,
+    points_total: int,
+) -> RunRow:
+    """A new run in state ``queued`` (``bench_snapshot`` defaults to the bench's profile)."""
+    bench = s.get(BenchTable, bench_id)
+    if bench is None:
+        raise NotFound("bench", bench_id)
+    if sequence_id is not None and s.get(SequenceTable, sequence_id) is None:
+        raise NotFound("sequence", sequence_id)
+    now = utcnow()
+    row = RunTable(
+        bench_id=bench_id,
+        sequence_id=sequence_id,
+        sequence_snapshot=json_safe(sequence_snapshot),
+        plan=json_safe(plan) if plan is not None else None,
+        bench_snapshot=json_safe(bench_snapshot if bench_snapshot is not None else bench.profile),
+        state=RunState.QUEUED.value,
+        created_by=created_by,
+        created_at=now,
+        queued_at=now,
+        updated_at=now,
+        points_done=0,
+        points_total=points_total,
+        bench_time_s=0.0,
+    )
+    s.add(row)
+    s.flush()
+    return run_row(row)
+
+
+def get_run(s: Session, run_id: int) -> RunRow:
+    row = s.get(RunTable, run_id, populate_existing=True)
+    if row is None:
+        raise NotFound("run", run_id)
+    return run_row(row)
+
+
+def list_runs(
+    s: Session,
+    *,
+    state: RunState | str | Iterable[RunState | str] | None = None,
+    bench_id: str | None = None,
+    offset: int = 0,
+    limit: int = 50,
+) -> Page[RunRow]:
+    """Runs, newest first, filtered by state(s) and bench; ``total`` counts all matches."""
+    where: list[ColumnElement[bool]] = []
+    states = _states(state)
+    if states is not None:
+        where.append(RunTable.state.in_(states))
+    if bench_id is not None:
+        where.append(RunTable.bench_id == bench_id)
+    total = s.scalar(select(func.count()).select_from(RunTable).where(*where)) or 0
+    rows = s.scalars(
+        select(RunTable).where(*where).order_by(RunTable.id.desc()).offset(offset).limit(limit)
+    )
+    return Page([run_row(r) for r in rows], total, offset, limit)
+
+
+def executing_runs(s: Session, bench_id: str | None = None) -> list[RunRow]:
+    """Runs left ``running`` or ``paused`` (of ``bench_id``, or all), oldest first."""
+    where: list[ColumnElement[bool]] = [RunTable.state.in_([st.value for st in EXECUTING])]
+    if bench_id is not None:
+        where.append(RunTable.bench_id == bench_id)
+    return [run_row(r) for r in s.scalars(select(RunTable).where(*where).order_by(RunTable.id))]
+
+
+def next_queued_id(s: Session, bench_id: str) -> int | None:
+    """The oldest queued run of the bench, its row locked on PostgreSQL (``SKIP LOCKED``: two
+    workers never wait for each other); SQLite relies on the compare-and-set."""
+    return s.scalars(
+        select(RunTable.id)
+        .where(RunTable.bench_id == bench_id, RunTable.state == RunState.QUEUED.value)
+        .order_by(RunTable.queued_at, RunTable.id)
+        .limit(1)
+        .with_for_update(skip_locked=True)
+    ).first()
+
+
+def compare_and_set(s: Session, run_id: int, expected: RunState, values: Mapping[str, Any]) -> bool:
+    """Write ``values`` if the run is still in state ``expected``; False if it is not."""
+    result = s.execute(
+        update(RunTable)
+        .where(RunTable.id == run_id, RunTable.state == expected.value)
+        .values(**values)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
+
+
+def requested_action(s: Session, run_id: int) -> str | None:
+    row = s.execute(
+        select(RunTable.requested_action, RunTable.id).where(RunTable.id == run_id)
+    ).first()
+    if row is None:
+        raise NotFound("run", run_id)
+    return row[0]
+
+
+def update_progress(s: Session, run_id: int, progress: Progress) -> None:
+    s.execute(
+        update(RunTable)
+        .where(RunTable.id == run_id)
+        .values(
+            points_done=progress.points_done,
+            points_total=progress.points_total,
+            bench_time_s=finite_or_none(progress.bench_time_s) or 0.0,
+            eta_bench_s=finite_or_none(progress.eta_bench_s),
+            current_label=progress.current_label,
+            updated_at=utcnow(),
+        )
+        .execution_options(synchronize_session=False)
+    )
