@@ -38,6 +38,7 @@ from service.bench.canbus import open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.profile import PROFILES_DIR, load_profile
 from service.bench.canbus.realtime import promote_current_thread
+from service.bench.commands import CommandUpdate, Setpoint
 
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
@@ -89,8 +90,13 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
     t.start()
     bench = open_can_bench(profile, channel=channel, seed=0)
     try:
-        bench.set_commands(speed_rpm=1000.0, speed_ramp_rpm_per_s=2000.0, enabled=True)
-        bench.set_commands(drive_torque_nm=20.0, torque_ramp_nm_per_s=100.0)
+        bench.command(
+            CommandUpdate(
+                speed_rpm=Setpoint.ramp(1000.0, 2000.0),
+                drive_torque_nm=Setpoint.ramp(20.0, 100.0),
+                enabled=True,
+            )
+        )
         emulator = bench.emulator
         threads = {
             "transmit": bench._tx_thread.native_id,
@@ -112,7 +118,13 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
             except Exception:
                 faults += 1
                 bench.reset()
-                bench.set_commands(speed_rpm=1000.0, enabled=True, drive_torque_nm=20.0)
+                bench.command(
+                    CommandUpdate(
+                        speed_rpm=Setpoint.step(1000.0),
+                        drive_torque_nm=Setpoint.step(20.0),
+                        enabled=True,
+                    )
+                )
         wall = time.monotonic() - wall0
         cpu = {k: (thread_cpu_s(v) - cpu0[k]) / wall * 100 for k, v in threads.items()}
         proc = (time.process_time() - proc0) / wall * 100

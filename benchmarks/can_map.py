@@ -23,7 +23,6 @@ from service.bench.port import Bench
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
-from service.engine.states import RunState
 
 
 def subset(steps: list[Step], stride: int) -> list[Step]:
@@ -45,9 +44,7 @@ def run(bench: Bench, steps: list[Step]) -> tuple[dict[int, float], float, str]:
     t0 = time.monotonic()
     outcome = Runner(bench, steps, sink, block_s=0.1).run()
     wall = time.monotonic() - t0
-    state = outcome.state.value + (
-        "" if outcome.state is RunState.COMPLETED else f" ({outcome.reason})"
-    )
+    state = outcome.state + ("" if outcome.state == "completed" else f" ({outcome.reason})")
     return {p.index: p.efficiency for p in sink.points}, wall, state
 
 

@@ -10,11 +10,13 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+import yaml
 
 from service.bench.canbus import CanBench, Mode, load_profile, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.rawlog import read_log
-from service.bench.port import CHANNELS, Bench, Commands
+from service.bench.commands import KEEP, Commands, CommandUpdate, Setpoint
+from service.bench.port import CHANNELS, Bench, BenchError
 from tests.unit.can_helpers import Sniffer, relaxed_profile
 
 PROFILES = ("drivebench-default", "labx-inverter-b")
@@ -51,8 +53,8 @@ def _torque_cmds(sniffer: Sniffer, codec: ProfileCodec, since: float = 0.0) -> l
 def test_runs_a_point_and_stops(rig: tuple[CanBench, Sniffer, ProfileCodec]) -> None:
     bench, sniffer, codec = rig
     assert isinstance(bench, Bench)
-    bench.set_commands(speed_rpm=600.0, speed_ramp_rpm_per_s=6000.0, enabled=True)
-    bench.set_commands(drive_torque_nm=10.0, torque_ramp_nm_per_s=500.0, decoupling="p12")
+    bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(600.0, 6000.0), enabled=True))
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.ramp(10.0, 500.0), decoupling="p12"))
     a = bench.read(0.6)
     b = bench.read(0.1)
     # regular 1 kHz grid, continuing without gap or overlap, every channel present and finite
@@ -92,8 +94,8 @@ def test_torque_on_the_bus_never_exceeds_the_rating(
     rig: tuple[CanBench, Sniffer, ProfileCodec],
 ) -> None:
     bench, sniffer, codec = rig
-    bench.set_commands(speed_rpm=300.0, enabled=True)
-    bench.set_commands(drive_torque_nm=80.0)  # rating: 52 N m
+    bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(80.0)))  # rating: 52 N m
     blk = bench.read(0.1)
     assert blk["drive_torque_cmd_nm"].max() == pytest.approx(52.0, abs=0.05)
     sent = _torque_cmds(sniffer, codec)
@@ -117,7 +119,7 @@ def test_raw_log_keeps_every_frame(
         before_start = counts(bench)
         path = bench.start_raw_log(tmp_path / f"run{suffix}")
         after_start = counts(bench)
-        bench.set_commands(speed_rpm=200.0, enabled=True)
+        bench.command(CommandUpdate(speed_rpm=Setpoint.step(200.0), enabled=True))
         bench.read(0.2)
         before_stop = counts(bench)
         assert bench.stop_raw_log() == path
@@ -143,7 +145,7 @@ def test_a_raw_log_that_stops_says_so(tmp_path: Path, relaxed: dict[str, Path]) 
     channel = f"test-{uuid.uuid4().hex[:8]}"
     with open_can_bench(relaxed["drivebench-default"], channel=channel) as bench:
         bench.start_raw_log(full)
-        bench.set_commands(speed_rpm=200.0, enabled=True)
+        bench.command(CommandUpdate(speed_rpm=Setpoint.step(200.0), enabled=True))
         for _ in range(100):  # ~50 frames (4 KB of text) per 0.1 s until the buffer flushes
             blk = bench.read(0.1)
             if bench.raw_log_error is not None:
@@ -179,24 +181,62 @@ def test_process_wide_tuning_happens_once_per_process(relaxed: dict[str, Path]) 
     assert any(o is marker for o in gc.get_objects())
 
 
-def test_commands_updated_keeps_what_is_not_given_and_steps_without_a_ramp() -> None:
-    c = Commands().updated(speed_rpm=500.0, speed_ramp_rpm_per_s=100.0, enabled=True)
-    assert (c.speed_rpm, c.speed_ramp_rpm_per_s, c.enabled) == (500.0, 100.0, True)
-    d = c.updated(drive_torque_nm=5.0, decoupling="p12")
-    assert (d.speed_rpm, d.drive_torque_nm, d.decoupling, d.enabled) == (500.0, 5.0, "p12", True)
-    assert d.speed_ramp_rpm_per_s is None  # a ramp is given with each call; none: a step
-    assert c.updated(torque_ramp_nm_per_s=math.inf).torque_ramp_nm_per_s is None
-    with pytest.raises(ValueError, match="speed_rpm must be finite, not nan"):
-        c.updated(speed_rpm=math.nan)
-    with pytest.raises(ValueError, match=r"torque_ramp_nm_per_s must be > 0 .*not 0"):
-        c.updated(torque_ramp_nm_per_s=0.0)
+def test_an_update_keeps_what_it_does_not_give_a_ramp_in_flight_included() -> None:
+    c = Commands().apply(CommandUpdate(speed_rpm=Setpoint.ramp(500.0, 100.0), enabled=True))
+    assert (c.speed_rpm, c.enabled) == (Setpoint(500.0, 100.0), True)
+    d = c.apply(CommandUpdate(drive_torque_nm=Setpoint.step(5.0), decoupling="p12"))
+    assert (d.drive_torque_nm, d.decoupling, d.enabled) == (Setpoint(5.0), "p12", True)
+    assert d.drive_torque_nm.is_step and d.drive_torque_nm.ramp_per_s is None
+    # a field the update keeps is not touched: the speed ramp goes on at its rate
+    assert d.speed_rpm == Setpoint(500.0, 100.0)
+    assert c.apply(CommandUpdate()) is c and CommandUpdate().speed_rpm is KEEP
+    with pytest.raises(ValueError, match="set point value must be a finite number, not nan"):
+        Setpoint.step(math.nan)
+    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not 0"):
+        Setpoint.ramp(5.0, 0.0)
+    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not inf"):
+        Setpoint.ramp(5.0, math.inf)  # a step says so: Setpoint.step, or of(value, None)
 
 
-def test_set_commands_refuses_a_value_that_is_not_finite(
+def test_a_torque_ramp_in_flight_survives_a_decoupling_and_a_speed_change(
     rig: tuple[CanBench, Sniffer, ProfileCodec],
 ) -> None:
     bench = rig[0]
-    bench.set_commands(speed_rpm=300.0, enabled=True)
-    with pytest.raises(ValueError, match="drive_torque_nm must be finite, not inf"):
-        bench.set_commands(drive_torque_nm=math.inf, speed_rpm=100.0)
-    assert bench.commands.speed_rpm == 300.0  # nothing of the refused call was stored
+    bench.command(
+        CommandUpdate(
+            speed_rpm=Setpoint.ramp(300.0, 6000.0),
+            drive_torque_nm=Setpoint.ramp(20.0, 20.0),  # 1 s to 20 N m
+            enabled=True,
+        )
+    )
+    before = bench.read(0.2)["drive_torque_cmd_nm"]
+    bench.command(CommandUpdate(decoupling="p12"))
+    during = bench.read(0.2)["drive_torque_cmd_nm"]
+    bench.command(CommandUpdate(speed_rpm=Setpoint.step(400.0)))
+    after = bench.read(0.2)["drive_torque_cmd_nm"]
+    assert bench.commands.drive_torque_nm == Setpoint(20.0, 20.0)
+    for prev, blk in ((before, during), (during, after)):
+        # no jump at the update, and the ramp goes on at 20 N m/s (4 N m per 0.2 s block;
+        # frames every 5 ms, sample and hold: 0.1 N m)
+        assert abs(blk[0] - prev[-1]) < 0.2
+        assert blk[-1] - blk[0] == pytest.approx(4.0, abs=0.3)
+    assert after[-1] == pytest.approx(12.0, abs=1.0) and after.max() < 20.0
+
+
+def test_a_refused_update_stores_nothing(tmp_path: Path, relaxed: dict[str, Path]) -> None:
+    # a profile that maps no dynamometer torque feed-forward cannot decouple
+    data = yaml.safe_load(relaxed["drivebench-default"].read_text())
+    del data["commands"]["dyno_torque_ff_nm"]
+    data["transmit"]["DB_DYNO_CMD"]["constants"] = {"TorqueFF": 0}
+    path = tmp_path / "no-feed-forward.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with open_can_bench(path, channel=f"test-{uuid.uuid4().hex[:8]}") as bench:
+        bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
+        with pytest.raises(BenchError, match="needs the dynamometer torque feed-forward"):
+            bench.command(CommandUpdate(speed_rpm=Setpoint.step(100.0), decoupling="p12"))
+        assert bench.commands.speed_rpm == Setpoint.step(300.0)  # nothing of it was stored
+        assert bench.commands.decoupling == "none"
+        # a value that is not finite never makes an update
+        with pytest.raises(ValueError, match="set point value must be a finite number, not inf"):
+            bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(math.inf)))
+        assert bench.read(0.05)["speed_cmd_rpm"][-1] == pytest.approx(300.0)

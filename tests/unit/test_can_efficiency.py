@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from service.bench.canbus import open_can_bench
+from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import RPM_TO_RAD_S, Bench
 from service.bench.simulated import SimulatedBench
 from tests.unit.can_helpers import relaxed_profile
@@ -18,9 +19,11 @@ POINTS_NM = (20.0, -20.0)  # at 1000 rpm: motoring, then generating
 
 def _efficiencies(bench: Bench) -> list[float]:
     out = []
-    bench.set_commands(speed_rpm=1000.0, speed_ramp_rpm_per_s=5000.0, enabled=True)
+    bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(1000.0, 5000.0), enabled=True))
     for torque_nm in POINTS_NM:
-        bench.set_commands(drive_torque_nm=torque_nm, torque_ramp_nm_per_s=400.0, decoupling="p12")
+        bench.command(
+            CommandUpdate(drive_torque_nm=Setpoint.ramp(torque_nm, 400.0), decoupling="p12")
+        )
         bench.read(0.6)  # settle
         blk = bench.read(0.4)
         p_mech = float(np.mean(blk["torque_nm"] * blk["speed_rpm"] * RPM_TO_RAD_S))

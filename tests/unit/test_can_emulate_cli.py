@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from service.bench.canbus import open_can_bench
+from service.bench.commands import CommandUpdate, Setpoint
 from service.cli import main
 from tests.unit.can_helpers import Sniffer
 
@@ -33,7 +34,7 @@ def test_emulate_command_serves_a_backend(capsys: pytest.CaptureFixture[str]) ->
     try:
         sniffer.wait_frames(0x401, 1, timeout_s=10.0)  # the emulator is up: TQS_DATA arrives
         with open_can_bench("labx-inverter-b", channel=channel, emulate=False) as bench:
-            bench.set_commands(speed_rpm=400.0, speed_ramp_rpm_per_s=8000.0, enabled=True)
+            bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(400.0, 8000.0), enabled=True))
             bench.read(0.5)
             blk = bench.read(0.1)
             assert np.mean(blk["speed_rpm"]) == pytest.approx(400.0, abs=10.0)

@@ -21,6 +21,7 @@ from service.bench.canbus import CanBench, Mode, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.emulator import Emulator
 from service.bench.canbus.faultbus import FaultInjectingBus
+from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import BenchFault, StaleData
 from tests.unit.can_helpers import Sniffer, relaxed_profile
 
@@ -55,8 +56,8 @@ class Rig:
         raise AssertionError(f"no fault within {max_s} s")
 
     def running(self, torque_nm: float = 10.0) -> None:
-        self.bench.set_commands(speed_rpm=300.0, speed_ramp_rpm_per_s=6000.0, enabled=True)
-        self.bench.set_commands(drive_torque_nm=torque_nm)
+        self.bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(300.0, 6000.0), enabled=True))
+        self.bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(torque_nm)))
         self.bench.read(0.1)
 
 
@@ -278,12 +279,12 @@ def test_recovery_only_after_an_operator_reset(shipped_rig: Rig) -> None:
     rig.sniffer.wait_frames(XDCR, 10)
     with pytest.raises(StaleData):  # the data is back, the fault stays latched
         rig.bench.read(0.01)
-    rig.bench.set_commands(drive_torque_nm=5.0, enabled=True)
+    rig.bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(5.0), enabled=True))
     assert rig.bench.mode is not Mode.RUN  # no commands while latched
     rig.bench.reset()
     assert rig.bench.fault is None and not rig.bench.commands.enabled
     rig.bench.read(0.05)
-    rig.bench.set_commands(speed_rpm=100.0, enabled=True)
+    rig.bench.command(CommandUpdate(speed_rpm=Setpoint.step(100.0), enabled=True))
     assert rig.bench.mode is Mode.RUN
     rig.bench.read(0.05)
 
@@ -327,7 +328,6 @@ def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
     from sequences.steps import BeginPoint, ChannelCriterion, SetPoint, SteadyCriteria, WaitSteady
     from service.engine.records import MemorySink
     from service.engine.runner import Runner
-    from service.engine.states import RunState
 
     rig = shipped_rig
     criteria = SteadyCriteria(
@@ -349,7 +349,7 @@ def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
     ]
     rig.bench.inject_stale_data(after_s=rig.bench.time_s + 0.4)
     outcome = Runner(rig.bench, steps, MemorySink(), block_s=0.05).run()
-    assert outcome.state is RunState.ABORTED
+    assert outcome.state == "aborted"  # the engine's Ending; the run lifecycle maps it
     assert outcome.reason is not None and "stale_data" in outcome.reason
     assert not rig.bench.commands.enabled and rig.bench.mode is Mode.STOPPED
 

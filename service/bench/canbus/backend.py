@@ -91,7 +91,7 @@ _SILENCING = frozenset({"bus_off", "bus_error", "send_error", "transmit_stall", 
 
 
 class Mode(enum.Enum):
-    RUN = "run"  # setpoints follow set_commands
+    RUN = "run"  # set points follow command()
     STOPPING = "stopping"  # safe-stop ramp: torque to zero, then speed, then disable
     STOPPED = "stopped"  # safe values sent (drives disabled)
     SILENT = "silent"  # nothing is sent
