@@ -99,11 +99,8 @@ def jitter(profile: Path, period_s: float, seconds: float) -> dict[str, float]:
         )
         emulator = bench.emulator
         threads = {
-            "transmit": bench._tx_thread.native_id,
-            "receive": next(
-                (r.native_id for r in bench._notifier._readers if isinstance(r, threading.Thread)),
-                None,
-            ),
+            "transmit": bench._tx.thread.native_id if bench._tx.thread else None,
+            "receive": next((t.native_id for t in bench._rx.threads()), None),
             "emulator": emulator._thread.native_id if emulator and emulator._thread else None,
         }
         cpu0 = {k: thread_cpu_s(v) for k, v in threads.items()}
@@ -181,7 +178,7 @@ def decode_throughput(n: int = 200_000) -> dict[str, float]:
     try:
         t0 = time.perf_counter()
         for m in msgs:
-            bench._on_frame(m)
+            bench._rx.on_frame(m)
         path_rate = n / (time.perf_counter() - t0)
     finally:
         bench.close()

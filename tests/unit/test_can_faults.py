@@ -301,7 +301,7 @@ def test_receive_error_is_latched(rig: Rig) -> None:
     rig.bench_bus.raise_on_recv(can.CanOperationError("injected receive error"))
     fault = rig.read_until_fault()
     assert fault.limit == "receive_error"
-    assert rig.bench._rx_alive()  # an interface error is handled; the thread lives on
+    assert rig.bench._rx.alive()  # an interface error is handled; the thread lives on
 
 
 class _ThreadKill(BaseException):

@@ -12,6 +12,9 @@ channel unless theirs is already a small integer.
 
 A write that fails (a full disk, say) closes the log and latches :attr:`RawLog.error`; the
 bench shows it as ``raw_log_error`` so the run can record that its log is incomplete.
+
+:class:`RawLogSlot` is a bench's current log: started and stopped from the engine's thread,
+written from the transmit and receive threads.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import copy
 import logging
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -78,6 +82,61 @@ class RawLog:
                 log.exception("raw CAN log %s: closing failed", self.path)
                 if self.error is None:
                     self.error = f"raw CAN log {self.path}: closing failed: {exc!r}"
+
+
+class RawLogSlot:
+    """The current raw log of a bench, if any, and what became of the last one."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._current: RawLog | None = None
+        self._path: Path | None = None
+        self._error: str | None = None
+
+    @property
+    def path(self) -> Path | None:
+        """The file of the current (or, after ``stop``, the last) log."""
+        return self._path
+
+    @property
+    def error(self) -> str | None:
+        """Why the current (or last) log stopped early, ``None`` while it records every frame.
+        Latched until the next ``start``: a run whose log stopped can say so."""
+        current = self._current
+        return current.error if current is not None else self._error
+
+    def start(self, path: Path | str) -> Path:
+        """Record every frame from now on to ``path`` (``.blf``/``.asc``); closes the last log."""
+        new = RawLog(path)
+        with self._lock:
+            old, self._current = self._current, new
+            self._path = new.path
+            self._error = None
+        if old is not None:
+            old.close()
+        return new.path
+
+    def stop(self) -> Path | None:
+        with self._lock:
+            old, self._current = self._current, None
+        if old is not None:
+            old.close()
+            with self._lock:
+                self._error = old.error
+        return self._path
+
+    def received(self, msg: can.Message) -> None:
+        current = self._current
+        if current is not None:
+            current.write(msg)
+
+    def sent(self, msg: can.Message) -> None:
+        """Log a frame this bench sent (stamped now, marked as transmitted)."""
+        current = self._current
+        if current is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            current.write(msg)
 
 
 def _loggable(msg: can.Message) -> can.Message:

@@ -1,0 +1,171 @@
+"""The receive path of a CAN bench: one ``can.Notifier`` thread with one listener.
+
+Frames are time-stamped on arrival with the monotonic clock, decoded with
+``decode_choices=False`` (a state signal with a value table still comes back as a number) and
+kept in the bench's :class:`~service.bench.canbus.history.History` until ``read`` resamples
+them. Error frames, a non-zero fault signal and interface errors (``on_error``) are latched as
+faults; malformed frames and unknown ids are counted and ignored; gaps in rolling counters are
+counted as lost frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+
+import can
+
+from service.bench.canbus.context import BenchContext
+from service.bench.canbus.history import History
+from service.bench.canbus.realtime import promote_current_thread
+from service.bench.canbus.supervision import FaultLatch, Liveness
+from service.bench.port import BenchFault
+
+log = logging.getLogger(__name__)
+
+#: error-frame id bit for bus-off (Linux SocketCAN ``CAN_ERR_BUSOFF``)
+CAN_ERR_BUSOFF = 0x40
+
+
+class Receiver:
+    """Start with :meth:`start`; :meth:`restart` replaces a dead receive thread."""
+
+    def __init__(
+        self, ctx: BenchContext, history: History, liveness: Liveness, faults: FaultLatch
+    ) -> None:
+        self._ctx = ctx
+        self._history = history
+        self._live = liveness
+        self._faults = faults
+        self._names = {c.frame_id: n for n, c in ctx.codec.rx.items()}
+        self._last_counter: dict[str, int] = {}
+        #: the newest shaft speed received (the safe stop waits for the shaft to be still)
+        self.last_speed_rpm = math.nan
+        self._listener = _Listener(self)
+        self._notifier: can.Notifier | None = None
+
+    # --- the thread -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._notifier = can.Notifier(self._ctx.bus, [self._listener], timeout=0.1)
+
+    def restart(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop(timeout=0.5)
+        self.start()
+
+    def stop(self, timeout: float) -> None:
+        if self._notifier is not None:
+            self._notifier.stop(timeout=timeout)
+
+    def threads(self) -> list[threading.Thread]:
+        readers = getattr(self._notifier, "_readers", [])
+        return [r for r in readers if isinstance(r, threading.Thread)]
+
+    def alive(self) -> bool:
+        notifier = self._notifier
+        return (
+            notifier is not None
+            and all(t.is_alive() for t in self.threads())
+            and not notifier.stopped
+        )
+
+    @property
+    def exception(self) -> Exception | None:
+        """What ended the receive thread, if python-can caught it."""
+        return None if self._notifier is None else self._notifier.exception
+
+    # --- frames ---------------------------------------------------------------------------
+
+    def on_frame(self, msg: can.Message) -> None:
+        ctx = self._ctx
+        now = time.monotonic()
+        self._live.frame_arrived(now)
+        ctx.raw_log.received(msg)
+        if msg.is_error_frame:
+            ctx.stats["error_frames"] += 1
+            bus_off = bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+            self._faults.latch(
+                BenchFault(
+                    "bus_off" if bus_off else "bus_error",
+                    f"bench {ctx.name}: error frame 0x{msg.arbitration_id:X} "
+                    f"data {bytes(msg.data).hex() or '-'}" + (" (bus-off)" if bus_off else ""),
+                    value=float(msg.arbitration_id),
+                    t_s=ctx.clock.bench_s(now),
+                )
+            )
+            return
+        if msg.is_remote_frame:
+            return
+        name = self._names.get(msg.arbitration_id)
+        if name is None:
+            ctx.stats["unknown_frames"] += 1
+            return
+        codec = ctx.codec.rx[name]
+        try:
+            if bool(msg.is_extended_id) != bool(codec.message.is_extended_frame):
+                raise ValueError("id format differs from the DBC")
+            frame = codec.decode(msg.data)
+        except ValueError as exc:
+            ctx.stats["malformed_frames"] += 1
+            log.debug("%s: malformed frame ignored: %s", ctx.name, exc)
+            return
+        ctx.stats["frames_received"] += 1
+        with ctx.lock:
+            t_b = ctx.clock.bench_s(now)
+            self._history.add_frame(t_b, frame.channels)
+            self._live.message_seen(name, now)
+            if frame.counter is not None:
+                last = self._last_counter.get(name)
+                if last is not None:
+                    ctx.stats["lost_frames"] += (frame.counter - last - 1) % codec.counter_modulo
+                self._last_counter[name] = frame.counter
+            if "speed_rpm" in frame.channels:
+                self.last_speed_rpm = frame.channels["speed_rpm"]
+            fault_code = frame.channels.get("fault_code", 0.0)
+        if fault_code:
+            self._faults.latch(
+                BenchFault(
+                    "drive_fault",
+                    f"bench {ctx.name}: {name} reports fault code {fault_code:g}",
+                    value=fault_code,
+                    t_s=t_b,
+                )
+            )
+
+    def on_error(self, exc: Exception) -> None:
+        self._ctx.stats["receive_errors"] += 1
+        self._faults.latch(
+            BenchFault(
+                "receive_error",
+                f"bench {self._ctx.name}: receiving failed: {exc!r}",
+                t_s=self._ctx.clock.now_s(),
+            )
+        )
+        if not isinstance(exc, can.CanError):
+            raise exc  # not an interface error: let the receive thread die (liveness check)
+
+
+class _Listener(can.Listener):
+    """The Notifier's one listener: decode, store, supervise (``on_error``)."""
+
+    def __init__(self, receiver: Receiver) -> None:
+        self._receiver = receiver
+        self._realtime = receiver._ctx.realtime
+        self._promoted: set[int] = set()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self._realtime:
+            ident = threading.get_ident()
+            if ident not in self._promoted:  # the Notifier's thread: promote it once
+                self._promoted.add(ident)
+                promote_current_thread()
+        self._receiver.on_frame(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._receiver.on_error(exc)
+
+    def stop(self) -> None:
+        pass

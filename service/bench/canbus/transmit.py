@@ -1,0 +1,315 @@
+"""The transmit side of a CAN bench: the command values as sent (:class:`Ramps`) and the thread
+that sends them (:class:`Transmitter`).
+
+The transmit thread is ours, not python-can's ``send_periodic``: on a monotonic schedule it
+builds every command frame from the *current* set points (ramped here, clamped to the ratings
+and signal ranges) and sends it. If the process stalls, the bus falls silent and the drive's own
+command timeout trips; ``send_periodic`` would stop silently on the first send error, and on
+SocketCAN the kernel would keep repeating the last torque frame. A new set point wakes the loop
+at once (:meth:`Transmitter.send_now`), so a step reaches the bus within one command period. The
+same thread runs the supervision (``Supervisor.check``, every ``check_period_s``) and the
+safe-stop ramp.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import can
+
+from service.bench.canbus.codec import MessageCodec
+from service.bench.canbus.context import BenchContext
+from service.bench.canbus.history import History
+from service.bench.canbus.profile import SafeStop
+from service.bench.canbus.realtime import promote_current_thread
+from service.bench.canbus.supervision import SILENCING, FaultLatch, Liveness, Supervisor
+from service.bench.commands import Commands, Setpoint, toward
+from service.bench.port import BenchFault
+
+log = logging.getLogger(__name__)
+
+
+class Mode(enum.Enum):
+    RUN = "run"  # set points follow command()
+    STOPPING = "stopping"  # safe-stop ramp: torque to zero, then speed, then disable
+    STOPPED = "stopped"  # safe values sent (drives disabled)
+    SILENT = "silent"  # nothing is sent
+
+
+class Ramps:
+    """The command values as sent (channel units), the :class:`Mode` they follow and the
+    safe-stop sequence. State only, under the bench's lock: :meth:`advance` moves it to the
+    monotonic time of a transmit pass, so it runs as well on a simulated clock.
+
+    In ``RUN`` each value moves from where it is towards its set point (clamped to what the bus
+    may carry) at the set point's ramp, or jumps there for a step; a set point an update kept is
+    the same object, so its ramp goes on where it was. In ``STOPPING`` the torque ramps to zero
+    at ``safe_stop.torque_ramp_nm_per_s``, then the speed at ``speed_ramp_rpm_per_s``; once the
+    measured shaft speed stayed within ``stopped_rpm`` for ``settle_s`` (or after
+    ``max_settle_s``; with no fresh speed, ``settle_s``) the mode is ``STOPPED``.
+    """
+
+    def __init__(
+        self, name: str, stop: SafeStop, clamp: Callable[[str, Setpoint], Setpoint]
+    ) -> None:
+        self._name = name
+        self._stop = stop
+        self._clamp = clamp
+        self._stop_torque = Setpoint(0.0, stop.torque_ramp_nm_per_s)
+        self._stop_speed = Setpoint(0.0, stop.speed_ramp_rpm_per_s)
+        self.mode = Mode.STOPPED
+        self.torque_nm = 0.0
+        self.speed_rpm = 0.0
+        self._t: float | None = None
+        self._settle_since: float | None = None
+        self._still_since: float | None = None
+        #: set once a safe stop completed (or nothing more will be sent)
+        self.stopped = threading.Event()
+
+    def follow(self) -> None:
+        """Stopped drives follow the set points again (a new command)."""
+        if self.mode is Mode.STOPPED:
+            self.mode = Mode.RUN
+            self.stopped.clear()
+
+    def begin_stop(self, enabled: bool) -> None:
+        """Start the safe-stop ramp; drives that are not enabled are stopped at once."""
+        if enabled:
+            self.mode = Mode.STOPPING
+            self._settle_since = None
+            self._still_since = None
+            self.stopped.clear()
+        else:
+            self.mode = Mode.STOPPED
+            self.stopped.set()
+
+    def reset(self) -> None:
+        """Start over from stopped: values zero, drives disabled."""
+        self.torque_nm = self.speed_rpm = 0.0
+        self.mode = Mode.STOPPED
+        self.stopped.set()
+
+    def stop_bound_s(self) -> float:
+        """How long the safe stop from here may take, at most (with a second to spare)."""
+        cfg = self._stop
+        return (
+            abs(self.torque_nm) / cfg.torque_ramp_nm_per_s
+            + abs(self.speed_rpm) / cfg.speed_ramp_rpm_per_s
+            + cfg.max_settle_s
+            + 1.0
+        )
+
+    def advance(
+        self,
+        now: float,
+        commands: Commands,
+        measured_speed_rpm: Callable[[float], float | None],
+    ) -> None:
+        """Move the values to ``now``; ``measured_speed_rpm(now)`` is the shaft speed, ``None``
+        while it is stale (asked only while the stop waits for the shaft to be still)."""
+        dt = 0.0 if self._t is None else max(0.0, now - self._t)
+        self._t = now
+        if self.mode is Mode.RUN:
+            tq = self._clamp("drive_torque_nm", commands.drive_torque_nm)
+            sp = self._clamp("speed_rpm", commands.speed_rpm)
+            self.torque_nm = toward(self.torque_nm, tq, dt)
+            self.speed_rpm = toward(self.speed_rpm, sp, dt)
+        elif self.mode is Mode.STOPPING:
+            if self.torque_nm != 0.0:
+                self.torque_nm = toward(self.torque_nm, self._stop_torque, dt)
+            elif self.speed_rpm != 0.0:
+                self.speed_rpm = toward(self.speed_rpm, self._stop_speed, dt)
+            else:
+                self._settle(now, measured_speed_rpm(now))
+
+    def _settle(self, now: float, speed_rpm: float | None) -> None:
+        cfg = self._stop
+        if self._settle_since is None:
+            self._settle_since = now
+        if speed_rpm is None:
+            # no speed to judge by: give the dynamometer settle_s, as if it were still
+            self._still_since = self._settle_since
+        elif abs(speed_rpm) > cfg.stopped_rpm:
+            self._still_since = None
+        elif self._still_since is None:
+            self._still_since = now
+        still = self._still_since is not None and now - self._still_since >= cfg.settle_s
+        if still or now - self._settle_since > cfg.max_settle_s:
+            self.mode = Mode.STOPPED
+            self.stopped.set()
+            log.info("%s: safe stop complete; drives disabled", self._name)
+
+
+class Transmitter:
+    """The transmit thread. :meth:`start` (again after it died: an operator reset),
+    :meth:`close` once."""
+
+    def __init__(
+        self,
+        ctx: BenchContext,
+        ramps: Ramps,
+        commands: Callable[[], Commands],
+        history: History,
+        liveness: Liveness,
+        supervisor: Supervisor,
+        faults: FaultLatch,
+    ) -> None:
+        self._ctx = ctx
+        self._ramps = ramps
+        self._commands = commands
+        self._history = history
+        self._live = liveness
+        self._supervisor = supervisor
+        self._faults = faults
+        self._wake = threading.Event()
+        self._send_now = False
+        self._closing = False
+        self._consecutive_send_errors = 0
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self.thread = threading.Thread(
+            target=self._loop, name=f"can-tx-{self._ctx.name}", daemon=True
+        )
+        self.thread.start()
+
+    @property
+    def alive(self) -> bool:
+        return self.thread is not None and self.thread.is_alive()
+
+    def send_now(self) -> None:
+        """Send every command frame at once, not at its next period (a new set point)."""
+        self._send_now = True
+        self._wake.set()
+
+    def on_fault(self, fault: BenchFault) -> None:
+        """A fault was latched (lock held): after a silencing one nothing more is sent; after
+        any other the drives ramp down, the first ramp frame at once."""
+        ramps = self._ramps
+        if fault.limit in SILENCING:
+            ramps.mode = Mode.SILENT
+            ramps.stopped.set()
+        elif ramps.mode is Mode.RUN:
+            ramps.begin_stop(self._commands().enabled)
+            self._send_now = True
+        self._wake.set()
+
+    def clear_send_errors(self) -> None:
+        self._consecutive_send_errors = 0
+
+    def close(self, timeout: float) -> None:
+        self._closing = True
+        self._wake.set()
+        if self.thread is not None:
+            self.thread.join(timeout=timeout)
+
+    # --- the thread -----------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        """Whatever the schedule raises (a frame that does not encode, an interface that raises
+        something other than ``CanError``) latches ``transmit_error``: supervision ends with
+        this thread, so the bench must not look healthy."""
+        try:
+            self._schedule()
+        except Exception as exc:
+            log.exception("%s: the transmit loop failed", self._ctx.name)
+            self._faults.latch(
+                BenchFault(
+                    "transmit_error",
+                    f"bench {self._ctx.name}: the transmit loop failed and ended: {exc!r}; "
+                    "commands stopped",
+                    t_s=self._ctx.clock.now_s(),
+                )
+            )
+
+    def _schedule(self) -> None:
+        ctx = self._ctx
+        stats = ctx.stats
+        if ctx.realtime:
+            promote_current_thread()
+        specs = list(ctx.profile.tx.items())
+        start = time.monotonic()
+        next_due = {name: start for name, _ in specs}
+        check = ctx.profile.model.supervision.check_period_s
+        next_check = start
+        while not self._closing:
+            now = time.monotonic()
+            self._live.tx_heartbeat = now
+            if self._send_now:
+                self._send_now = False
+                next_due = dict.fromkeys(next_due, now)
+            if now >= next_check:
+                self._supervisor.check(now)
+                next_check = max(next_check + check, now)
+            due = [(n, s) for n, s in specs if next_due[n] <= now]
+            if due:
+                frames = self._build_frames(now, [n for n, _ in due])
+                for (name, spec), msg in zip(due, frames, strict=True):
+                    if msg is not None:
+                        self._send(msg)
+                    nd = next_due[name] + spec.period_s
+                    if nd <= now:  # fell a whole period behind: skip, do not burst
+                        stats["tx_overruns"] += 1
+                        nd = now + spec.period_s
+                    next_due[name] = nd
+            wake = min(next_check, *next_due.values())
+            delay = wake - time.monotonic()
+            if delay > 0:
+                self._wake.wait(delay)
+                self._wake.clear()
+            after = time.monotonic()
+            late_s = after - max(wake, now)
+            if late_s * 1e6 > stats["tx_max_late_us"]:  # how late checks may have run
+                stats["tx_max_late_us"] = round(late_s * 1e6)
+            self._supervisor.excuse_own_stall(late_s, after)
+
+    def _build_frames(self, now: float, names: list[str]) -> list[can.Message | None]:
+        ctx = self._ctx
+        ramps = self._ramps
+        with ctx.lock:
+            if ramps.mode is Mode.SILENT:
+                return [None] * len(names)
+            c = self._commands()
+            ramps.advance(now, c, self._supervisor.measured_speed_rpm)
+            mode, torque, speed = ramps.mode, ramps.torque_nm, ramps.speed_rpm
+            enabled = (mode is Mode.RUN and c.enabled) or mode is Mode.STOPPING
+            safe = mode is Mode.STOPPED
+            ff = -torque if c.decoupling in ("p12", "full") else 0.0  # eq. (9): P12 = -1
+            if safe:
+                self._history.add_sent(ctx.clock.bench_s(now), 0.0, 0.0)
+            else:
+                self._history.add_sent(ctx.clock.bench_s(now), torque, speed)
+        values = {"drive_torque_nm": torque, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
+        out: list[can.Message | None] = []
+        for name in names:
+            codec: MessageCodec = ctx.codec.tx[name]
+            out.append(codec.frame(values, enabled=enabled, safe=safe))
+        return out
+
+    def _send(self, msg: can.Message) -> None:
+        ctx = self._ctx
+        try:
+            ctx.bus.send(msg, timeout=0.01)
+        except (can.CanError, OSError) as exc:
+            ctx.stats["send_errors"] += 1
+            self._consecutive_send_errors += 1
+            log.warning("%s: send of 0x%X failed: %s", ctx.name, msg.arbitration_id, exc)
+            limit = ctx.profile.model.supervision.max_consecutive_send_errors
+            if self._consecutive_send_errors >= limit:
+                self._faults.latch(
+                    BenchFault(
+                        "send_error",
+                        f"bench {ctx.name}: {self._consecutive_send_errors} send errors in a "
+                        f"row (max_consecutive_send_errors {limit}); last: {exc}",
+                        value=float(self._consecutive_send_errors),
+                        t_s=ctx.clock.now_s(),
+                    )
+                )
+            return
+        self._consecutive_send_errors = 0
+        ctx.stats["frames_sent"] += 1
+        ctx.raw_log.sent(msg)
