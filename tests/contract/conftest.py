@@ -38,7 +38,7 @@ def _profile_dir() -> Path:
 def _can(profile: str) -> BenchFactory:
     def factory() -> Bench:
         from service.bench.canbus import open_can_bench
-        from tests.unit.can_helpers import relaxed_profile
+        from tests.can_helpers import relaxed_profile
 
         path = relaxed_profile(_profile_dir(), CONTRACT_RX_TIMEOUT_S, profile)
         return open_can_bench(path, interface="virtual", emulate=True, seed=1)

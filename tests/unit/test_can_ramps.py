@@ -1,4 +1,5 @@
-"""The CAN bench's command values as sent, on a simulated clock: no bus, no threads.
+"""The CAN bench's command values as sent, on a simulated clock: no bus, no threads; and the
+update rule they follow (``Commands.apply``).
 
 ``Ramps`` is what the transmit thread advances on every pass; here the passes are every 5 ms of
 a clock the test owns (the drivebench-default profile: 5 ms command periods, safe stop at
@@ -8,6 +9,7 @@ within a pass or two: the passes land where the float sums of 5 ms do.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import pytest
@@ -15,7 +17,7 @@ import pytest
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.profile import load_profile
 from service.bench.canbus.transmit import Mode, Ramps
-from service.bench.commands import AT_REST, Commands, CommandUpdate, Setpoint
+from service.bench.commands import AT_REST, KEEP, Commands, CommandUpdate, Setpoint
 
 PASS_S = 0.005
 
@@ -58,6 +60,23 @@ def clock() -> Clock:
     c = Clock(ramps)
     ramps.advance(c.t, AT_REST, c.measured)  # the first pass
     return c
+
+
+def test_an_update_keeps_what_it_does_not_give_a_ramp_in_flight_included() -> None:
+    c = Commands().apply(CommandUpdate(speed_rpm=Setpoint.ramp(500.0, 100.0), enabled=True))
+    assert (c.speed_rpm, c.enabled) == (Setpoint(500.0, 100.0), True)
+    d = c.apply(CommandUpdate(drive_torque_nm=Setpoint.step(5.0), decoupling="p12"))
+    assert (d.drive_torque_nm, d.decoupling, d.enabled) == (Setpoint(5.0), "p12", True)
+    assert d.drive_torque_nm.is_step and d.drive_torque_nm.ramp_per_s is None
+    # a field the update keeps is not touched: the speed ramp goes on at its rate
+    assert d.speed_rpm == Setpoint(500.0, 100.0)
+    assert c.apply(CommandUpdate()) is c and CommandUpdate().speed_rpm is KEEP
+    with pytest.raises(ValueError, match="set point value must be a finite number, not nan"):
+        Setpoint.step(math.nan)
+    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not 0"):
+        Setpoint.ramp(5.0, 0.0)
+    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not inf"):
+        Setpoint.ramp(5.0, math.inf)  # a step says so: Setpoint.step, or of(value, None)
 
 
 def test_a_kept_ramp_goes_on_through_a_decoupling_and_a_speed_change(clock: Clock) -> None:

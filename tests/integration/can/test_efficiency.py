@@ -12,7 +12,7 @@ from service.bench.canbus import open_can_bench
 from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import RPM_TO_RAD_S, Bench
 from service.bench.simulated import SimulatedBench
-from tests.unit.can_helpers import relaxed_profile
+from tests.can_helpers import relaxed_profile
 
 POINTS_NM = (20.0, -20.0)  # at 1000 rpm: motoring, then generating
 

@@ -23,7 +23,7 @@ from service.bench.canbus.emulator import Emulator
 from service.bench.canbus.faultbus import FaultInjectingBus
 from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import BenchFault, StaleData
-from tests.unit.can_helpers import Sniffer, relaxed_profile
+from tests.can_helpers import Sniffer, relaxed_profile
 
 DRIVE_CMD, DYNO_CMD, DRIVE_STAT, XDCR = 0x100, 0x101, 0x200, 0x210
 STAT_PERIOD_S = 0.020  # receive.DB_DRIVE_STAT.period_s of drivebench-default

@@ -15,9 +15,9 @@ import yaml
 from service.bench.canbus import CanBench, Mode, load_profile, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.rawlog import read_log
-from service.bench.commands import KEEP, Commands, CommandUpdate, Setpoint
+from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import CHANNELS, Bench, BenchError
-from tests.unit.can_helpers import Sniffer, relaxed_profile
+from tests.can_helpers import Sniffer, relaxed_profile
 
 PROFILES = ("drivebench-default", "labx-inverter-b")
 
@@ -25,7 +25,7 @@ PROFILES = ("drivebench-default", "labx-inverter-b")
 @pytest.fixture(scope="module")
 def relaxed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """The shipped profiles with 1 s receive timeouts: no test here is about a timeout
-    (``test_can_faults.py`` tests those on the profiles as shipped)."""
+    (``test_faults.py`` tests those on the profiles as shipped)."""
     directory = tmp_path_factory.mktemp("profiles")
     return {p: relaxed_profile(directory, 1.0, p) for p in PROFILES}
 
@@ -179,23 +179,6 @@ def test_process_wide_tuning_happens_once_per_process(relaxed: dict[str, Path]) 
         sys.setswitchinterval(interval)
     # gc.get_objects() leaves out what gc.freeze() moved to the permanent generation
     assert any(o is marker for o in gc.get_objects())
-
-
-def test_an_update_keeps_what_it_does_not_give_a_ramp_in_flight_included() -> None:
-    c = Commands().apply(CommandUpdate(speed_rpm=Setpoint.ramp(500.0, 100.0), enabled=True))
-    assert (c.speed_rpm, c.enabled) == (Setpoint(500.0, 100.0), True)
-    d = c.apply(CommandUpdate(drive_torque_nm=Setpoint.step(5.0), decoupling="p12"))
-    assert (d.drive_torque_nm, d.decoupling, d.enabled) == (Setpoint(5.0), "p12", True)
-    assert d.drive_torque_nm.is_step and d.drive_torque_nm.ramp_per_s is None
-    # a field the update keeps is not touched: the speed ramp goes on at its rate
-    assert d.speed_rpm == Setpoint(500.0, 100.0)
-    assert c.apply(CommandUpdate()) is c and CommandUpdate().speed_rpm is KEEP
-    with pytest.raises(ValueError, match="set point value must be a finite number, not nan"):
-        Setpoint.step(math.nan)
-    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not 0"):
-        Setpoint.ramp(5.0, 0.0)
-    with pytest.raises(ValueError, match=r"ramp_per_s must be a finite number > 0 .*not inf"):
-        Setpoint.ramp(5.0, math.inf)  # a step says so: Setpoint.step, or of(value, None)
 
 
 def test_a_torque_ramp_in_flight_survives_a_decoupling_and_a_speed_change(
