@@ -2,15 +2,18 @@
 
 Pure (pydantic and PyYAML only); the only I/O is reading sequence files. Typical use::
 
-    from sequences import load_sequence, validate, expand, preview
+    from sequences import compile_sequence, load_sequence, preview_plan
 
     seq = load_sequence("sequences/library/efficiency_map.yaml")
-    validate(seq, bench.ratings)             # SequenceLimitError before anything moves
-    steps = list(expand(seq, bench.ratings))  # frozen values of sequences.steps
-    print(preview(seq, bench.ratings).estimated_s)
+    plan = compile_sequence(seq, bench.ratings)  # SequenceLimitError before anything moves
+    plan.steps                                   # frozen values of sequences.steps
+    print(preview_plan(plan).estimated_s)
+
+``validate``, ``expand`` and ``preview`` do the same from the sequence (each compiles it once).
 """
 
-from sequences.envelope import Envelope, RatingsLike
+from sequences.compiler import compile_sequence
+from sequences.envelope import Envelope, RatingsLike, ratings_of
 from sequences.errors import (
     ErrorDetail,
     SequenceError,
@@ -29,7 +32,15 @@ from sequences.load import (
     parse_sequence,
 )
 from sequences.models import Limits, Sequence
-from sequences.preview import Preview, PreviewPoint, TimeBreakdown, format_preview, preview
+from sequences.plan import Plan, PlannedPoint
+from sequences.preview import (
+    Preview,
+    PreviewPoint,
+    TimeBreakdown,
+    format_preview,
+    preview,
+    preview_plan,
+)
 from sequences.validate import problems, validate
 
 __all__ = [
@@ -38,6 +49,8 @@ __all__ = [
     "Envelope",
     "ErrorDetail",
     "Limits",
+    "Plan",
+    "PlannedPoint",
     "Preview",
     "PreviewPoint",
     "RatingsLike",
@@ -47,6 +60,7 @@ __all__ = [
     "SequenceParseError",
     "SequenceSchemaError",
     "TimeBreakdown",
+    "compile_sequence",
     "expand",
     "format_preview",
     "library",
@@ -56,6 +70,8 @@ __all__ = [
     "load_sequence",
     "parse_sequence",
     "preview",
+    "preview_plan",
     "problems",
+    "ratings_of",
     "validate",
 ]

@@ -11,11 +11,20 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from sequences.errors import ErrorDetail, where
 from sequences.models import Limits
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 _REL_TOL = 1e-9  # a point exactly on a bound is inside, whatever the rounding
+
+
+#: The ratings a sequence is checked against, by name (the attributes of ``RatingsLike``).
+RATING_NAMES: tuple[str, ...] = (
+    "max_torque_nm",
+    "max_speed_rpm",
+    "max_power_w",
+    "max_winding_temp_c",
+    "max_housing_temp_c",
+)
 
 
 class RatingsLike(Protocol):
@@ -31,6 +40,11 @@ class RatingsLike(Protocol):
     def max_winding_temp_c(self) -> float: ...
     @property
     def max_housing_temp_c(self) -> float: ...
+
+
+def ratings_of(ratings: RatingsLike) -> dict[str, float]:
+    """The five ratings as floats by name (what a ``Plan`` records it was compiled against)."""
+    return {name: float(getattr(ratings, name)) for name in RATING_NAMES}
 
 
 @dataclass(frozen=True)
@@ -110,83 +124,3 @@ class Envelope:
             if value > bound.value * (1.0 + _REL_TOL):
                 out.append(Violation(quantity, value, bound))  # type: ignore[arg-type]
         return out
-
-
-def check_limits(ratings: RatingsLike, limits: Limits | None) -> list[ErrorDetail]:
-    """A sequence's limits may only tighten the ratings."""
-    if limits is None:
-        return []
-    out: list[ErrorDetail] = []
-    for key in (
-        "max_torque_nm",
-        "max_speed_rpm",
-        "max_power_w",
-        "max_winding_temp_c",
-        "max_housing_temp_c",
-    ):
-        own = getattr(limits, key)
-        rating = float(getattr(ratings, key))
-        if own is not None and own > rating:
-            out.append(
-                ErrorDetail(
-                    type="limit_above_rating",
-                    msg=(
-                        f"limits.{key} = {own:g} exceeds the bench rating ratings.{key} = "
-                        f"{rating:g}: a sequence's limits may only tighten the ratings"
-                    ),
-                    loc=("limits", key),
-                    field=f"limits.{key}",
-                    value=own,
-                    limit=rating,
-                    limit_name=f"ratings.{key}",
-                )
-            )
-    err = limits.max_speed_error_rpm
-    if err is not None and err > ratings.max_speed_rpm:
-        out.append(
-            ErrorDetail(
-                type="limit_above_rating",
-                msg=(
-                    f"limits.max_speed_error_rpm = {err:g} rpm exceeds ratings.max_speed_rpm = "
-                    f"{ratings.max_speed_rpm:g} rpm"
-                ),
-                loc=("limits", "max_speed_error_rpm"),
-                field="limits.max_speed_error_rpm",
-                value=err,
-                limit=float(ratings.max_speed_rpm),
-                limit_name="ratings.max_speed_rpm",
-            )
-        )
-    return out
-
-
-def point_errors(
-    env: Envelope,
-    step: int,
-    step_type: str,
-    speed_rpm: float,
-    torque_nm: float,
-    fields: dict[Quantity, str | None],
-    loc_prefix: tuple[str | int, ...] = (),
-) -> list[ErrorDetail]:
-    """Errors of a commanded point. ``fields`` names the document field behind each quantity
-    (``None``: not commanded by this step, so not this step's fault)."""
-    out: list[ErrorDetail] = []
-    for v in env.violations(speed_rpm, torque_nm):
-        name = fields.get(v.quantity)
-        if name is None:
-            continue
-        path = ".".join([*(str(p) for p in loc_prefix), name])
-        out.append(
-            ErrorDetail(
-                type="over_limit",
-                msg=f"{where(step, None, step_type)}: " + v.text(path, speed_rpm, torque_nm),
-                loc=("steps", step, *loc_prefix, name),
-                step=step,
-                field=path,
-                value=v.value,
-                limit=v.bound.value,
-                limit_name=v.bound.name,
-            )
-        )
-    return out

@@ -2,18 +2,19 @@
 
 Deterministic: the same sequence and ratings give the same list, with no bench. The sequence is
 validated first (``SequenceLimitError`` before the first step is yielded). How document steps
-group into operating points, and why every point is self-contained, is in ``sequences.plan``.
+group into operating points, and why every point is self-contained, is in ``sequences.planner``.
+The steps are ``compile_sequence(sequence, ratings).steps``: a caller that needs more of the plan
+(points, limits, the preview) compiles once and keeps the ``Plan``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
+from sequences.compiler import compile_sequence
 from sequences.envelope import RatingsLike
 from sequences.models import Sequence
-from sequences.plan import build_plan
 from sequences.steps import Step
-from sequences.validate import limit_error
 
 
 def expand(sequence: Sequence, ratings: RatingsLike) -> Iterator[Step]:
@@ -22,7 +23,4 @@ def expand(sequence: Sequence, ratings: RatingsLike) -> Iterator[Step]:
     Raises ``SequenceLimitError`` (at the call, not at the first ``next``) when the sequence
     commands anything outside the envelope.
     """
-    plan = build_plan(sequence, ratings)
-    if plan.errors:
-        raise limit_error(sequence, list(plan.errors))
-    return iter(plan.steps)
+    return iter(compile_sequence(sequence, ratings).steps)

@@ -1,502 +1,54 @@
-"""From a sequence document to the list of expanded steps, checking every commanded point.
+"""A compiled sequence: everything a run needs, computed once from the document.
 
-``build_plan(sequence, ratings)`` walks the document once, keeping the commanded state (speed,
-torque, their ramps, the decoupling mode), and groups the expanded steps into operating points:
+``compile_sequence(sequence, ratings)`` (``sequences.compiler``) walks the document once and
+returns a ``Plan``, or raises ``SequenceLimitError`` listing every problem. ``expand``,
+``validate`` and ``preview_plan`` are views of a plan; ``sequences.codec`` stores it as plain
+JSON and reads it back, so that a plan compiled when a run is queued is the plan the run executes.
 
-* ``set_point`` opens a point (kind ``setpoint``); ``thermal_hold`` with its own speed/torque
-  opens one of kind ``thermal``; ``step_response`` is a point of kind ``step``; an
-  ``efficiency_map`` is one point per grid point (kind ``map``) plus its reference points (kind
-  ``reference``).
-* ``wait_steady``, ``measure``, ``hold`` and a bare ``thermal_hold`` belong to the open point. A
-  ``measure`` (or ``wait_steady`` / bare ``thermal_hold``) after the point's measurement opens a new
-  point at the same commands, so that every point yields at most one measured record.
-* ``set_decoupling`` and ``hold`` before the first point are set-up; a ``set_decoupling`` inside
-  an unmeasured point stays there; otherwise it applies from the next point.
-
-Every point is self-contained, so that a resumed run (set-up, then the first point without a
-committed result) drives the bench to the same commands as an uninterrupted one: a point's
-``SetPoint`` carries both speed and torque (the values in force, with the ramps they were set
-with), and its ``SetDecoupling`` follows its ``BeginPoint`` whenever its mode differs from the
-set-up mode or from the previous point's.
-
-The walk also collects every error (``ErrorDetail``) instead of stopping at the first, and the
-efficiency-map points clipped to the envelope.
+The plan's ``steps`` are the frozen values of ``sequences.steps``; its ``points`` are the
+operating points in order, ``points[k].begin`` being the ``k``-th ``BeginPoint`` of ``steps``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
-from sequences import defaults
-from sequences.envelope import Envelope, Quantity, RatingsLike, check_limits, point_errors
-from sequences.errors import ErrorDetail, where
-from sequences.grid import ClippedPoint, GridPoint, clip, ordered_points
-from sequences.models import (
-    EfficiencyMapStep,
-    HoldStep,
-    MeasureStep,
-    Sequence,
-    SetDecouplingStep,
-    SetPointStep,
-    SteadySettings,
-    StepResponseStep,
-    ThermalHoldStep,
-    WaitSteadyStep,
-)
-from sequences.steps import (
-    BeginPoint,
-    Cooldown,
-    DecouplingMode,
-    Hold,
-    PointKind,
-    Quadrant,
-    SetDecoupling,
-    SetPoint,
-    Step,
-    StepResponse,
-    ThermalCriteria,
-    ThermalHold,
-)
-
-
-def quadrant_of(speed_rpm: float, torque_nm: float) -> Quadrant | None:
-    """Motoring when torque and speed have the same sign, generating when opposite."""
-    p = speed_rpm * torque_nm
-    if p > 0:
-        return "motoring"
-    if p < 0:
-        return "generating"
-    return None
-
-
-def point_label(speed_rpm: float, torque_nm: float) -> str:
-    return f"{speed_rpm:g} rpm {torque_nm:g} N m"
+from sequences.grid import ClippedPoint
+from sequences.steps import BeginPoint, DecouplingMode, Step
 
 
 @dataclass(frozen=True)
 class PlannedPoint:
-    begin: BeginPoint
+    """One operating point: its marker, the document step behind it, its decoupling mode."""
+
+    begin: BeginPoint  # the same value as in ``Plan.steps``
     source_step: int  # index of the document step that produced the point
-    decoupling: DecouplingMode
+    decoupling: DecouplingMode  # in force when the point begins
 
 
 @dataclass(frozen=True)
 class Plan:
+    """A sequence compiled against a bench's ratings.
+
+    ``limits``: the sequence's own limits that are set (``Limits.as_dict()``, empty without
+    limits), for the engine's supervisor. ``ratings``: the five ratings it was compiled against
+    (``sequences.ratings_of``): a plan is valid for a bench whose ratings are these.
+    ``clipped``: the efficiency-map points left out, with the reasons.
+    ``thermal_estimates_s``: each ``ThermalHold``'s ``estimate_s`` from the document, in the order
+    of the steps (``None``: not given), for the preview.
+    """
+
+    name: str
+    version: int
+    description: str
     steps: tuple[Step, ...]
     points: tuple[PlannedPoint, ...]
     clipped: tuple[ClippedPoint, ...]
-    errors: tuple[ErrorDetail, ...]
-    #: each ThermalHold's ``estimate_s`` from the document, in the order of the steps
-    thermal_estimates_s: tuple[float | None, ...] = ()
-
-
-@dataclass
-class _State:
-    speed_rpm: float = 0.0
-    torque_nm: float = 0.0
-    speed_ramp: float | None = None
-    torque_ramp: float | None = None
-    mode: DecouplingMode = "none"
-
-
-@dataclass
-class _Draft:
-    kind: PointKind
-    label: str
-    auto_label: bool
-    speed_rpm: float
-    torque_nm: float
-    mode: DecouplingMode  # in force when the point begins
-    end_mode: DecouplingMode  # in force when it ends
-    source: int
-    steps: list[Step] = field(default_factory=list)
-    measured: bool = False
-    open: bool = True
-
-
-class _Planner:
-    def __init__(self, sequence: Sequence, ratings: RatingsLike) -> None:
-        self.seq = sequence
-        self.env = Envelope.of(ratings, sequence.limits)
-        self.state = _State()
-        self.setup: list[Step] = []
-        self.drafts: list[_Draft] = []
-        self.clipped: list[ClippedPoint] = []
-        self.thermal_estimates_s: list[float | None] = []
-        self.errors: list[ErrorDetail] = check_limits(ratings, sequence.limits)
-        self.errors += self._steady_errors(
-            None, None, defaults.merge_steady(sequence.steady), "steady"
-        )
-        self.handlers: dict[type, Callable[[int, Any], None]] = {
-            SetPointStep: self._set_point,
-            SetDecouplingStep: self._set_decoupling,
-            WaitSteadyStep: self._wait_steady,
-            MeasureStep: self._measure,
-            HoldStep: self._hold,
-            ThermalHoldStep: self._thermal_hold,
-            EfficiencyMapStep: self._efficiency_map,
-            StepResponseStep: self._step_response,
-        }
-
-    # --- points --------------------------------------------------------------------------------
+    limits: dict[str, float]
+    ratings: dict[str, float]
+    thermal_estimates_s: tuple[float | None, ...]
 
     @property
-    def current(self) -> _Draft | None:
-        return self.drafts[-1] if self.drafts else None
-
-    def _open(self, kind: PointKind, label: str | None, source: int) -> _Draft:
-        self._close()
-        st = self.state
-        d = _Draft(
-            kind=kind,
-            label=label or point_label(st.speed_rpm, st.torque_nm),
-            auto_label=label is None,
-            speed_rpm=st.speed_rpm,
-            torque_nm=st.torque_nm,
-            mode=st.mode,
-            end_mode=st.mode,
-            source=source,
-        )
-        self.drafts.append(d)
-        return d
-
-    def _close(self) -> None:
-        if self.current is not None:
-            self.current.open = False
-
-    def _unmeasured(self) -> _Draft | None:
-        d = self.current
-        return d if d is not None and d.open and not d.measured else None
-
-    def _setpoint(self) -> SetPoint:
-        """The commands in force, both of them, with the ramps they were set with."""
-        st = self.state
-        return SetPoint(
-            speed_rpm=st.speed_rpm,
-            torque_nm=st.torque_nm,
-            speed_ramp_rpm_per_s=st.speed_ramp,
-            torque_ramp_nm_per_s=st.torque_ramp,
-        )
-
-    def _command(
-        self,
-        speed_rpm: float | None,
-        torque_nm: float | None,
-        speed_ramp: float | None,
-        torque_ramp: float | None,
-    ) -> None:
-        st = self.state
-        if speed_rpm is not None:
-            st.speed_rpm, st.speed_ramp = float(speed_rpm) + 0.0, speed_ramp
-        if torque_nm is not None:
-            st.torque_nm, st.torque_ramp = float(torque_nm) + 0.0, torque_ramp
-
-    def _check_point(
-        self,
-        i: int,
-        step_type: str,
-        fields: dict[Quantity, str | None],
-        loc_prefix: tuple[str | int, ...] = (),
-        point: tuple[float, float] | None = None,
-    ) -> None:
-        speed, torque = point if point is not None else (self.state.speed_rpm, self.state.torque_nm)
-        self.errors += point_errors(self.env, i, step_type, speed, torque, fields, loc_prefix)
-
-    @staticmethod
-    def _fields(speed: str | None, torque: str | None) -> dict[Quantity, str | None]:
-        return {"speed": speed, "torque": torque, "power": torque or speed}
-
-    # --- document steps ------------------------------------------------------------------------
-
-    def _set_point(self, i: int, s: SetPointStep) -> None:
-        self._command(s.speed_rpm, s.torque_nm, s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s)
-        self._check_point(
-            i,
-            s.type,
-            self._fields(
-                "speed_rpm" if s.speed_rpm is not None else None,
-                "torque_nm" if s.torque_nm is not None else None,
-            ),
-        )
-        d = self._open("setpoint", s.label, i)
-        d.steps.append(self._setpoint())
-
-    def _set_decoupling(self, i: int, s: SetDecouplingStep) -> None:
-        d = self._unmeasured()
-        self.state.mode = s.mode
-        if not self.drafts:
-            self.setup.append(SetDecoupling(s.mode))
-        elif d is not None:
-            d.steps.append(SetDecoupling(s.mode))
-            d.end_mode = s.mode
-        else:
-            self._close()
-
-    def _point_for_wait(self, i: int, label: str | None) -> _Draft:
-        d = self._unmeasured()
-        if d is None:
-            d = self._open("setpoint", label, i)
-            d.steps.append(self._setpoint())
-        return d
-
-    def _wait_steady(self, i: int, s: WaitSteadyStep) -> None:
-        merged = defaults.merge_steady(self.seq.steady, s)
-        self.errors += self._steady_errors(i, s.type, merged, "")
-        self._point_for_wait(i, s.label).steps.append(defaults.wait_steady(merged))
-
-    def _measure(self, i: int, s: MeasureStep) -> None:
-        d = self._point_for_wait(i, s.label)
-        d.steps.append(defaults.measure(defaults.merge_measure(self.seq.measure, s)))
-        d.measured = True
-        if s.label and d.auto_label:
-            d.label, d.auto_label = s.label, False
-
-    def _hold(self, i: int, s: HoldStep) -> None:
-        hold = Hold(duration_s=float(s.duration_s))
-        d = self.current
-        if d is None:
-            self.setup.append(hold)
-        else:
-            d.steps.append(hold)
-
-    def _thermal_hold(self, i: int, s: ThermalHoldStep) -> None:
-        hold = ThermalHold(
-            criteria=ThermalCriteria(
-                channel=s.channel,
-                interval_s=float(s.interval_s),
-                max_gradient_k_per_h=float(s.max_gradient_k_per_h),
-                stop_on_prediction=s.stop_on_prediction,
-                prediction_tolerance_k=float(s.prediction_tolerance_k),
-                sample_s=float(s.sample_s),
-            ),
-            min_s=float(s.min_s),
-            max_s=float(s.max_s),
-            on_timeout=s.on_timeout,
-        )
-        own = s.speed_rpm is not None or s.torque_nm is not None
-        d = None if own else self._unmeasured()
-        if d is None:
-            if own:
-                self._command(
-                    s.speed_rpm, s.torque_nm, s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s
-                )
-                self._check_point(
-                    i,
-                    s.type,
-                    self._fields(
-                        "speed_rpm" if s.speed_rpm is not None else None,
-                        "torque_nm" if s.torque_nm is not None else None,
-                    ),
-                )
-            d = self._open("thermal", s.label, i)
-            d.steps.append(self._setpoint())
-        d.kind = "thermal"
-        if s.label and d.auto_label:
-            d.label, d.auto_label = s.label, False
-        d.steps.append(hold)
-        self.thermal_estimates_s.append(s.estimate_s)
-
-    def _step_response(self, i: int, s: StepResponseStep) -> None:
-        (n0, t0), (n1, t1) = s.start_point(), s.end_point()
-        if s.kind == "torque":
-            start, end = (
-                self._fields("speed_rpm", "torque_from_nm"),
-                self._fields(None, "torque_to_nm"),
-            )
-            values, const, unit = (t0, t1), f"at {n0:g} rpm", "N m"
-            band = float(s.band_rpm)
-        else:
-            start, end = (
-                self._fields("speed_from_rpm", "torque_nm"),
-                self._fields("speed_to_rpm", None),
-            )
-            values, const, unit = (n0, n1), f"at {t0:g} N m", "rpm"
-            band = float(s.band_nm)
-        self._check_point(i, s.type, start, point=(n0, t0))
-        self._check_point(i, s.type, end, point=(n1, t1))
-        self._command(n0, t0, s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s)
-        label = s.label or (
-            f"{s.kind} step {values[0]:g} -> {values[1]:g} {unit} {const} "
-            f"(decoupling {self.state.mode})"
-        )
-        d = self._open("step", label, i)
-        d.steps.append(self._setpoint())
-        if s.settle:
-            merged = defaults.merge_steady(self.seq.steady, s.steady)
-            self.errors += self._steady_errors(i, s.type, merged, "steady")
-            d.steps.append(defaults.wait_steady(merged))
-        d.steps.append(
-            StepResponse(
-                name=label,
-                kind=s.kind,
-                from_value=values[0],
-                to_value=values[1],
-                pre_s=float(s.pre_s),
-                capture_s=float(s.capture_s),
-                band=band,
-            )
-        )
-        # the step itself is a step (no ramp); a later point that keeps a value reuses the ramp
-        self._command(n1, t1, s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s)
-        self._close()
-
-    def _efficiency_map(self, i: int, s: EfficiencyMapStep) -> None:
-        self._close()
-        kept, clipped = clip(ordered_points(s), self.env, i)
-        self.clipped += clipped
-        if not kept:
-            self.errors.append(
-                ErrorDetail(
-                    type="map_empty",
-                    msg=(
-                        f"{where(i, None, s.type)}: all {len(clipped)} grid points lie outside "
-                        f"the envelope (torque {self.env.torque.value:g} N m, speed "
-                        f"{self.env.speed.value:g} rpm, power {self.env.power.value:g} W)"
-                    ),
-                    loc=("steps", i),
-                    step=i,
-                    value=len(clipped),
-                )
-            )
-        ref = s.reference
-        if ref is not None:
-            self._check_point(
-                i,
-                s.type,
-                self._fields("speed_rpm", "torque_nm"),
-                loc_prefix=("reference",),
-                point=(ref.speed_rpm, ref.torque_nm),
-            )
-        cool = s.cooldown
-        cooldown: Cooldown | None = None
-        if cool is not None:
-            bound = self.env.temperature(cool.channel)
-            if cool.above_c >= bound.value:
-                self.errors.append(
-                    ErrorDetail(
-                        type="over_limit",
-                        msg=(
-                            f"{where(i, 'cooldown.above_c', s.type)} = {cool.above_c:g} C is not "
-                            f"below {bound.name} = {bound.value:g} C: the run would be aborted "
-                            f"before the cooldown starts"
-                        ),
-                        loc=("steps", i, "cooldown", "above_c"),
-                        step=i,
-                        field="cooldown.above_c",
-                        value=cool.above_c,
-                        limit=bound.value,
-                        limit_name=bound.name,
-                    )
-                )
-            cooldown = Cooldown(
-                channel=cool.channel,
-                above_c=float(cool.above_c),
-                below_c=float(cool.below_c),
-                max_s=float(cool.max_s),
-            )
-        merged = defaults.merge_steady(self.seq.steady, s.steady)
-        self.errors += self._steady_errors(i, s.type, merged, "steady")
-        wait = defaults.wait_steady(merged)
-        meas = defaults.measure(defaults.merge_measure(self.seq.measure, s.measure))
-        prefix = f"{s.label}: " if s.label else ""
-
-        def visit(kind: PointKind, point: GridPoint | tuple[float, float], label: str) -> None:
-            self._command(point[0], point[1], s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s)
-            d = self._open(kind, label, i)
-            if cooldown is not None:
-                d.steps.append(cooldown)
-            d.steps += [self._setpoint(), wait, meas]
-            d.measured = True
-
-        n_ref = 0
-
-        def reference() -> None:
-            nonlocal n_ref
-            assert ref is not None
-            n_ref += 1
-            at = point_label(ref.speed_rpm, ref.torque_nm)
-            visit("reference", (ref.speed_rpm, ref.torque_nm), f"{prefix}reference {n_ref}: {at}")
-
-        if ref is not None and ref.at_start:
-            reference()
-        last_was_ref = False
-        for k, p in enumerate(kept, start=1):
-            visit("map", p, prefix + point_label(p[0], p[1]))
-            last_was_ref = False
-            if ref is not None and k % ref.every_n_points == 0:
-                reference()
-                last_was_ref = True
-        if ref is not None and ref.at_end and kept and not last_was_ref:
-            reference()
-        self._close()
-
-    # --- checks --------------------------------------------------------------------------------
-
-    @staticmethod
-    def _steady_errors(
-        i: int | None, step_type: str | None, s: SteadySettings, prefix: str
-    ) -> list[ErrorDetail]:
-        out: list[ErrorDetail] = []
-        pre = f"{prefix}." if prefix else ""
-        loc_head: tuple[str | int, ...] = ("steps", i) if i is not None else ()
-        loc_mid: tuple[str, ...] = (prefix,) if prefix else ()
-        assert s.min_s is not None and s.max_s is not None and s.window_s is not None
-        for name, value in (("min_s", s.min_s), ("window_s", s.window_s)):
-            if value > s.max_s:
-                out.append(
-                    ErrorDetail(
-                        type="over_limit",
-                        msg=(
-                            f"{where(i, pre + name, step_type)} = {value:g} s exceeds "
-                            f"{pre}max_s = {s.max_s:g} s (inherited settings included)"
-                        ),
-                        loc=(*loc_head, *loc_mid, name),
-                        step=i,
-                        field=pre + name,
-                        value=value,
-                        limit=s.max_s,
-                        limit_name=f"{pre}max_s",
-                    )
-                )
-        return out
-
-    # --- result --------------------------------------------------------------------------------
-
-    def run(self) -> Plan:
-        for i, step in enumerate(self.seq.steps):
-            self.handlers[type(step)](i, step)
-        setup_mode = self.drafts[0].mode if self.drafts else self.state.mode
-        steps: list[Step] = list(self.setup)
-        if not any(isinstance(s, SetDecoupling) for s in steps):
-            steps.insert(0, SetDecoupling(setup_mode))
-        points: list[PlannedPoint] = []
-        previous_end = setup_mode
-        for index, d in enumerate(self.drafts):
-            begin = BeginPoint(
-                index=index,
-                kind=d.kind,
-                label=d.label,
-                speed_rpm=d.speed_rpm,
-                torque_nm=d.torque_nm,
-                quadrant=quadrant_of(d.speed_rpm, d.torque_nm),
-            )
-            steps.append(begin)
-            if d.mode != setup_mode or d.mode != previous_end:
-                steps.append(SetDecoupling(d.mode))
-            steps += d.steps
-            previous_end = d.end_mode
-            points.append(PlannedPoint(begin, d.source, d.mode))
-        return Plan(
-            tuple(steps),
-            tuple(points),
-            tuple(self.clipped),
-            tuple(self.errors),
-            tuple(self.thermal_estimates_s),
-        )
-
-
-def build_plan(sequence: Sequence, ratings: RatingsLike) -> Plan:
-    """Expand ``sequence`` against ``ratings`` and collect every error (nothing is raised)."""
-    return _Planner(sequence, ratings).run()
+    def points_total(self) -> int:
+        """The number of operating points (each ``BeginPoint`` of ``steps``)."""
+        return len(self.points)

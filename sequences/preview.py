@@ -1,4 +1,6 @@
-"""``preview(sequence, ratings)``: the operating points, the clipped points and the bench time.
+"""``preview_plan(plan)``: the operating points, the clipped points and the bench time.
+
+``preview(sequence, ratings)`` compiles first; a caller that holds a ``Plan`` previews it as is.
 
 The estimate walks the expanded steps in order, keeping the commanded speed and torque, and adds:
 
@@ -25,10 +27,11 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
+from sequences.compiler import compile_sequence
 from sequences.envelope import RatingsLike
 from sequences.grid import ClippedPoint
 from sequences.models import Sequence
-from sequences.plan import build_plan
+from sequences.plan import Plan
 from sequences.steps import (
     BeginPoint,
     Cooldown,
@@ -43,7 +46,6 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from sequences.validate import limit_error
 
 #: Settling allowance after a set point before the detector's window can start to pass.
 TYPICAL_TRANSIENT_S = 1.0
@@ -159,9 +161,11 @@ def preview(sequence: Sequence, ratings: RatingsLike) -> Preview:
 
     Raises ``SequenceLimitError`` like ``expand`` when the sequence cannot run.
     """
-    plan = build_plan(sequence, ratings)
-    if plan.errors:
-        raise limit_error(sequence, list(plan.errors))
+    return preview_plan(compile_sequence(sequence, ratings))
+
+
+def preview_plan(plan: Plan) -> Preview:
+    """The preview of a compiled plan (the same as ``preview`` of its sequence and ratings)."""
     clock = _Clock()
     totals: dict[str, float] = dict.fromkeys(TimeBreakdown.model_fields, 0.0)
     elapsed = worst = 0.0
@@ -208,9 +212,9 @@ def preview(sequence: Sequence, ratings: RatingsLike) -> Preview:
         for p, m, start, end in zip(plan.points, measured, starts, ends, strict=True)
     ]
     return Preview(
-        name=sequence.name,
-        version=sequence.version,
-        description=sequence.description,
+        name=plan.name,
+        version=plan.version,
+        description=plan.description,
         n_points=len(points),
         n_measured=sum(measured),
         points=points,
