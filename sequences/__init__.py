@@ -10,12 +10,15 @@ Pure (pydantic and PyYAML only); the only I/O is reading sequence files. Typical
     print(preview_plan(plan).estimated_s)
 
 ``validate``, ``expand`` and ``preview`` do the same from the sequence (each compiles it once).
+``plan_to_json`` / ``plan_from_json`` store a plan (with a run) and read it back.
 """
 
+from sequences.codec import plan_from_json, plan_to_json
 from sequences.compiler import compile_sequence
 from sequences.envelope import Envelope, RatingsLike, ratings_of
 from sequences.errors import (
     ErrorDetail,
+    PlanFormatError,
     SequenceError,
     SequenceLimitError,
     SequenceParseError,
@@ -50,6 +53,7 @@ __all__ = [
     "ErrorDetail",
     "Limits",
     "Plan",
+    "PlanFormatError",
     "PlannedPoint",
     "Preview",
     "PreviewPoint",
@@ -69,6 +73,8 @@ __all__ = [
     "library_text",
     "load_sequence",
     "parse_sequence",
+    "plan_from_json",
+    "plan_to_json",
     "preview",
     "preview_plan",
     "problems",

@@ -13,7 +13,8 @@ JSON the API returns with status 422::
 ``SequenceParseError``: the text is not YAML/JSON (or the file is missing). ``SequenceSchemaError``:
 the document does not match the language (unknown field, wrong type, NaN, negative window...).
 ``SequenceLimitError``: the document is well formed but commands something the bench (or the
-sequence's own limits) does not allow.
+sequence's own limits) does not allow. ``PlanFormatError``: a stored plan (``sequences.codec``)
+that this version cannot read.
 """
 
 from __future__ import annotations
@@ -117,6 +118,31 @@ class SequenceSchemaError(SequenceError):
         return cls(f"{source}: {n} problem{'s' if n != 1 else ''} in the document", details)
 
 
+class PlanFormatError(SequenceError):
+    """A stored plan (``sequences.codec``) that cannot be read: not a plan, a newer format, an
+    unknown step type, a field missing or of the wrong type."""
+
+    def __init__(self, message: str, details: Sequence[ErrorDetail] = ()) -> None:
+        super().__init__(message, list(details), "plan")
+
+    @classmethod
+    def from_pydantic(
+        cls, exc: ValidationError, loc: tuple[str | int, ...] = ()
+    ) -> PlanFormatError:
+        """Every problem pydantic found, at ``loc`` within the plan."""
+        return cls.of(
+            [
+                _detail_from_pydantic({**e, "loc": (*loc, *e.get("loc", ()))}, whole="plan")
+                for e in exc.errors()
+            ]
+        )
+
+    @classmethod
+    def of(cls, details: Sequence[ErrorDetail]) -> PlanFormatError:
+        n = len(details)
+        return cls(f"plan: {n} problem{'s' if n != 1 else ''} in the stored plan", details)
+
+
 class SequenceLimitError(SequenceError):
     """A commanded value lies outside the bench ratings or the sequence's own limits."""
 
@@ -132,7 +158,7 @@ def where(step: int | None, field_path: str | None = None, step_type: str | None
     return f"steps[{step}]{kind}: {field_path}" if field_path else f"steps[{step}]{kind}"
 
 
-def _detail_from_pydantic(err: Any) -> ErrorDetail:
+def _detail_from_pydantic(err: Any, whole: str = "document") -> ErrorDetail:
     raw_loc = tuple(err.get("loc", ()))
     step: int | None = None
     step_type: str | None = None
@@ -168,7 +194,7 @@ def _detail_from_pydantic(err: Any) -> ErrorDetail:
         text = text[len("Value error, ") :]
     shown = json_safe(value)
     got = "" if isinstance(shown, dict | list) else f" (got {shown!r})"
-    msg = f"{where(step, field_path, step_type) or 'document'}: {text}{got}"
+    msg = f"{where(step, field_path, step_type) or whole}: {text}{got}"
     return ErrorDetail(
         type=str(err.get("type", "invalid")),
         msg=msg,
