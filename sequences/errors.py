@@ -1,8 +1,9 @@
 """One exception hierarchy for the sequence language, with structured details.
 
 Every problem is an ``ErrorDetail``: where it is (``loc``, ``step``, ``field``), what was found
-(``value``) and what was allowed (``limit``, ``limit_name``). ``SequenceError.to_dict()`` is the
-JSON the API returns with status 422::
+(``value``) and what was allowed (``limit``, ``limit_name``). ``SequenceError.to_dict()`` is what
+the API returns with status 422 (values as found: a NaN in a document stays NaN here, and the
+service makes the body JSON-safe where it leaves the process)::
 
     {"error": "limit", "message": "...", "details": [
         {"type": "over_limit", "loc": ["steps", 3, "torque_nm"], "step": 3, "field": "torque_nm",
@@ -28,19 +29,6 @@ from typing import Any
 from pydantic import ValidationError
 
 
-def json_safe(value: Any) -> Any:
-    """``value`` as something ``json.dumps`` accepts without ``allow_nan`` (NaN/inf as text)."""
-    if value is None or isinstance(value, bool | str | int):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else repr(value)
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    return repr(value)
-
-
 @dataclass(frozen=True)
 class ErrorDetail:
     """One problem in a sequence document.
@@ -49,6 +37,10 @@ class ErrorDetail:
     into ``steps`` (``None`` for document-level fields); ``field``: the dotted path within the step
     (or the document); ``value``: what was found; ``limit`` / ``limit_name``: what was allowed and
     where that bound comes from (``ratings.max_power_w``, ``limits.max_torque_nm``, ``gt``...).
+
+    ``to_dict()`` keeps ``value`` as it was found, NaN included (a document may carry one): JSON
+    has no NaN, so whoever writes JSON makes it safe at that boundary (the service:
+    ``service.jsonsafe``).
     """
 
     type: str
@@ -66,8 +58,8 @@ class ErrorDetail:
             "loc": list(self.loc),
             "step": self.step,
             "field": self.field,
-            "value": json_safe(self.value),
-            "limit": json_safe(self.limit),
+            "value": self.value,
+            "limit": self.limit,
             "limit_name": self.limit_name,
             "msg": self.msg,
         }
@@ -158,6 +150,17 @@ def where(step: int | None, field_path: str | None = None, step_type: str | None
     return f"steps[{step}]{kind}: {field_path}" if field_path else f"steps[{step}]{kind}"
 
 
+def _got(value: Any) -> str:
+    """`` (got 5)`` for a message: the value as found, a non-finite or unusual one as its text
+    (``(got 'nan')``); nothing for a list or a mapping."""
+    if isinstance(value, list | tuple | dict):
+        return ""
+    plain = value is None or isinstance(value, bool | str | int)
+    if plain or (isinstance(value, float) and math.isfinite(value)):
+        return f" (got {value!r})"
+    return f" (got {repr(value)!r})"
+
+
 def _detail_from_pydantic(err: Any, whole: str = "document") -> ErrorDetail:
     raw_loc = tuple(err.get("loc", ()))
     step: int | None = None
@@ -192,9 +195,7 @@ def _detail_from_pydantic(err: Any, whole: str = "document") -> ErrorDetail:
     text = str(err.get("msg", "invalid"))
     if text.startswith("Value error, "):
         text = text[len("Value error, ") :]
-    shown = json_safe(value)
-    got = "" if isinstance(shown, dict | list) else f" (got {shown!r})"
-    msg = f"{where(step, field_path, step_type) or whole}: {text}{got}"
+    msg = f"{where(step, field_path, step_type) or whole}: {text}{_got(value)}"
     return ErrorDetail(
         type=str(err.get("type", "invalid")),
         msg=msg,

@@ -14,6 +14,7 @@ from sequences import (
     load_sequence,
     parse_sequence,
 )
+from service.jsonsafe import json_safe
 
 HEADER = "name: t\nversion: 1\nsteps:\n"
 
@@ -71,8 +72,13 @@ def test_json_nan_and_infinity_are_rejected_everywhere() -> None:
         (1, "cooldown.above_c"),
         (1, "steady.channels.0.band"),
     }
-    # the structured details survive strict JSON (NaN shown as text)
-    json.dumps(info.value.to_dict(), allow_nan=False)
+    # the details keep what was found, NaN included; the service's one JSON helper makes the
+    # body strict JSON where it leaves the process (NaN -> null)
+    body = info.value.to_dict()
+    (hold,) = [d for d in body["details"] if d["field"] == "duration_s"]
+    assert math.isnan(hold["value"]) and "(got 'nan')" in hold["msg"]
+    safe = json.loads(json.dumps(json_safe(body), allow_nan=False))
+    assert [d["value"] for d in safe["details"] if d["field"] == "duration_s"] == [None]
 
 
 def test_unknown_field_is_rejected_with_its_name() -> None:
