@@ -193,7 +193,7 @@ def preview_plan(plan: Plan) -> Preview:
         totals[category] += typical
         elapsed += typical
         worst += most
-    ends = [*starts[1:], (elapsed, worst)]
+    ends = [*starts[1:], (elapsed, worst)] if starts else []  # (set-up only: no point)
     points = [
         PreviewPoint(
             index=p.begin.index,

@@ -47,6 +47,15 @@ def test_thermal_hold_estimate_is_a_lower_bound_unless_given() -> None:
     assert "at least" in format_preview(preview(load_sequence(base + "}\n"), RATINGS))
 
 
+def test_a_sequence_of_set_up_steps_only_has_no_points() -> None:
+    s = load_sequence(
+        "name: t\nversion: 1\nsteps:\n"
+        "  - {type: set_decoupling, mode: full}\n  - {type: hold, duration_s: 5}\n"
+    )
+    p = preview(s, RATINGS)
+    assert (p.n_points, p.points, p.estimated_s, p.breakdown.hold_s) == (0, [], 5.0, 5.0)
+
+
 @pytest.mark.parametrize("name", sorted(library()))
 def test_library_estimates_are_finite_and_positive(name: str) -> None:
     p = preview(library()[name], RATINGS)
