@@ -147,6 +147,13 @@ def test_duplicate_yaml_key_is_a_parse_error() -> None:
     assert "twice" in str(info.value) and "line 2" in str(info.value)
 
 
+def test_a_mapping_as_a_key_is_a_parse_error() -> None:
+    """``{{...}}`` (a template's braces left in) is YAML for a mapping used as a key."""
+    with pytest.raises(SequenceParseError) as info:
+        load_sequence(HEADER + "  - {{type: hold, duration_s: 5}}\n")
+    assert "unhashable key" in str(info.value) and "line 4" in str(info.value)
+
+
 def test_cross_field_rules() -> None:
     err = schema_error(
         "  - {type: set_point}\n"
