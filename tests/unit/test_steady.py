@@ -16,7 +16,7 @@ import pytest
 
 from sequences import defaults
 from sequences.steps import ChannelCriterion, DecouplingMode, SteadyCriteria, SteadyMethod
-from service.bench.port import SampleBlock
+from service.bench.port import CommandUpdate, SampleBlock, Setpoint
 from service.bench.simulated import SimulatedBench
 from service.engine.steady import (
     BinMeans,
@@ -524,8 +524,13 @@ def set_point_bench(
 ) -> SimulatedBench:
     bench = SimulatedBench("sim-steady", seed=seed)
     bench.sim.settle(speed_rpm=start[0], drive_torque_nm=start[1], decoupling=decoupling)
-    bench.set_commands(
-        enabled=True, speed_rpm=start[0], drive_torque_nm=start[1], decoupling=decoupling
+    bench.command(
+        CommandUpdate(
+            enabled=True,
+            speed_rpm=Setpoint.step(start[0]),
+            drive_torque_nm=Setpoint.step(start[1]),
+            decoupling=decoupling,
+        )
     )
     return bench
 
@@ -549,11 +554,10 @@ def test_after_a_set_point_the_detector_is_steady_soon_after_the_oracle(
     would have held a speed set point for another ~3 s: they remember the transient long after
     the true speed settled (the R-test's memory, docs/steady-state.md)."""
     bench = set_point_bench(seed, start)
-    bench.set_commands(
-        speed_rpm=end[0],
-        drive_torque_nm=end[1],
-        speed_ramp_rpm_per_s=500.0,
-        torque_ramp_nm_per_s=50.0,
+    bench.command(
+        CommandUpdate(
+            speed_rpm=Setpoint.ramp(end[0], 500.0), drive_torque_nm=Setpoint.ramp(end[1], 50.0)
+        )
     )
     while not bench.sim.commands_settled:
         bench.read(0.1)
@@ -581,20 +585,20 @@ def test_after_a_set_point_the_detector_is_steady_soon_after_the_oracle(
 @pytest.mark.parametrize(
     ("start", "command"),
     [
-        ((300.0, 20.0), {"speed_rpm": 1500.0, "speed_ramp_rpm_per_s": 200.0}),
-        ((1000.0, 10.0), {"drive_torque_nm": 40.0, "torque_ramp_nm_per_s": 10.0}),
-        ((1000.0, 10.0), {"drive_torque_nm": 40.0}),  # a torque step
-        ((1000.0, 20.0), {"speed_rpm": 1100.0}),  # a speed step
+        ((300.0, 20.0), CommandUpdate(speed_rpm=Setpoint.ramp(1500.0, 200.0))),
+        ((1000.0, 10.0), CommandUpdate(drive_torque_nm=Setpoint.ramp(40.0, 10.0))),
+        ((1000.0, 10.0), CommandUpdate(drive_torque_nm=Setpoint.step(40.0))),  # a torque step
+        ((1000.0, 20.0), CommandUpdate(speed_rpm=Setpoint.step(1100.0))),  # a speed step
     ],
 )
 def test_never_steady_during_a_ramp_or_a_step_on_the_simulator(
-    start: tuple[float, float], command: dict[str, float]
+    start: tuple[float, float], command: CommandUpdate
 ) -> None:
     """Fed from the moment the command changes: never steady while a command ramp runs, and
     only when the true signals are steady (the oracle's window test on the noise-free data)."""
     for seed in range(2):
         bench = set_point_bench(seed, start)
-        bench.set_commands(**command)  # type: ignore[arg-type]
+        bench.command(command)
         det = SteadyDetector(MAP_CRITERIA)
         oracle = SteadyDetector(MAP_CRITERIA, source="truth")
         for _ in range(100):  # 10 s
