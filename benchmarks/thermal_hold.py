@@ -46,7 +46,7 @@ from service.bench.port import SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
-from service.engine.steady import BinMeans
+from service.engine.stats import BinMeans
 from service.engine.thermal import ThermalEquilibrium, ThermalStatus
 from sim import steady_state
 

@@ -31,126 +31,33 @@ Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per cha
 Work per block is whole-array numpy/scipy: the three filters run through
 ``scipy.signal.lfilter`` over all channels at once, with their state carried across blocks
 (``r_test``: the textbook statistic, whose memory of a transient decays as ``(1 - l2)^n``) or
-over the window's means afresh (``combined``: 20 means by default).
+over the window's means afresh (``combined``: 20 means by default); the means (``BinMeans``)
+and the window's line fits (``fit_lines``, every channel at once) are in ``stats.py``.
 See ``docs/steady-state.md`` for the defaults and the critical value.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.signal import lfilter
 
 from sequences.steps import SteadyCriteria
 from service.bench.port import SampleBlock
-from service.engine.records import ChannelStats
-
-Source = Literal["channels", "truth"]
-FloatArray = NDArray[np.float64]
+from service.engine.stats import BinMeans, FloatArray, Source, fit_lines
+from service.jsonsafe import finite_or_none
 
 __all__ = [
-    "BinMeans",
     "ChannelVerdict",
     "RState",
     "SteadyDetector",
     "SteadyStatus",
     "r_statistic",
-    "slope_resolution_per_s",
-    "window_stats",
 ]
-
-
-def _json_float(x: float) -> float | None:
-    """JSON has no NaN or infinity: those become ``None``."""
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-# --- block means across block boundaries ------------------------------------------------------
-
-
-class BinMeans:
-    """Means over consecutive spans of ``span_s`` bench time, carried across blocks.
-
-    Bins are laid on the bench clock from the first sample (bin ``b`` covers
-    ``[t0 + b span_s, t0 + (b + 1) span_s)``). A bin is emitted once it is complete: when a later
-    sample has been seen, or when its last sample reaches the end of the bin. Only the samples of
-    the one incomplete bin are kept between calls.
-    """
-
-    def __init__(self, span_s: float, rows: int) -> None:
-        if not (span_s > 0 and math.isfinite(span_s)):
-            raise ValueError(f"span_s must be a positive number of seconds, got {span_s!r}")
-        self.span_s = float(span_s)
-        self._rows = rows
-        self._t0: float | None = None
-        self._dt_s = math.nan
-        self._pend: list[tuple[FloatArray, FloatArray]] = []  # chunks of the incomplete bin
-        self._pend_n = 0
-        self._pend_first_s = math.nan
-
-    @property
-    def dt_s(self) -> float:
-        """Sample interval estimated from the data (NaN before two samples were seen)."""
-        return self._dt_s
-
-    def _bin(self, t: float) -> int:
-        assert self._t0 is not None
-        # The 1e-6 guards against t = t0 + k dt landing a hair below a bin edge in floating point.
-        return math.floor((t - self._t0) / self.span_s + 1e-6)
-
-    def _empty(self) -> tuple[FloatArray, FloatArray]:
-        return np.empty(0), np.empty((self._rows, 0))
-
-    def push(self, t_s: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Add samples (``y`` has shape ``(rows, n)``); return the completed bins.
-
-        Returns ``(t_mean_s, y_mean)``: the mean time of each completed bin and the means of each
-        row, shape ``(rows, bins)``.
-        """
-        n = int(t_s.size)
-        if n == 0:
-            return self._empty()
-        if self._t0 is None:
-            self._t0 = float(t_s[0])
-        first_s = self._pend_first_s if self._pend_n else float(t_s[0])
-        total = self._pend_n + n
-        last_s = float(t_s[-1])
-        if total >= 2:  # mean interval: cheap, and exact for the regular sampling of a bench
-            self._dt_s = (last_s - first_s) / (total - 1)
-        dt = self._dt_s if math.isfinite(self._dt_s) else 0.0
-        b_last = self._bin(last_s)
-        last_complete = dt > 0 and last_s + 1.5 * dt >= self._t0 + (b_last + 1) * self.span_s
-        if not last_complete and self._bin(first_s) == b_last:
-            # Fast path: everything still falls in one incomplete bin.
-            self._pend.append((t_s, y))
-            self._pend_first_s = first_s
-            self._pend_n = total
-            return self._empty()
-        if self._pend:
-            t_all = np.concatenate([c[0] for c in self._pend] + [t_s])
-            y_all = np.concatenate([c[1] for c in self._pend] + [y], axis=1)
-        else:
-            t_all, y_all = t_s, y
-        bins = np.floor((t_all - self._t0) / self.span_s + 1e-6).astype(np.int64)
-        starts = np.concatenate(([0], np.flatnonzero(np.diff(bins)) + 1))
-        n_done = starts.size if last_complete else starts.size - 1
-        end = t_all.size if last_complete else int(starts[-1])
-        self._pend = [] if last_complete else [(t_all[end:], y_all[:, end:])]
-        self._pend_n = t_all.size - end
-        self._pend_first_s = float(t_all[end]) if self._pend_n else math.nan
-        if n_done == 0:
-            return self._empty()
-        starts_done = starts[:n_done]
-        counts = np.diff(np.append(starts_done, end)).astype(np.float64)
-        t_mean = np.add.reduceat(t_all[:end], starts_done) / counts
-        y_mean = np.add.reduceat(y_all[:, :end], starts_done, axis=1) / counts
-        return t_mean, y_mean
 
 
 # --- the R-statistic ---------------------------------------------------------------------------
@@ -218,67 +125,6 @@ def r_statistic(
     return r, new_state
 
 
-# --- window statistics ---------------------------------------------------------------------------
-
-
-def slope_resolution_per_s(noise_std: float, window_s: float, rate_hz: float) -> float:
-    """Standard error of the least-squares slope of white noise over a window (units per second).
-
-    ``noise_std * sqrt(12 / (rate_hz * window_s**3))`` (for ``n = rate_hz * window_s`` samples).
-    A channel's ``max_slope_per_s`` should be several times this (steady points pass), and a drift
-    the criteria must catch should exceed ``max_slope_per_s`` by several times it too.
-    """
-    n = rate_hz * window_s
-    return float(noise_std * math.sqrt(12.0 / (n * window_s**2)))
-
-
-def _fit_lines(t_s: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Least-squares line per row of ``y`` against ``t_s``: (mean, slope per s, residual std)."""
-    n = t_s.size
-    k = y.shape[0]
-    if n < 3:
-        nan = np.full(k, np.nan)
-        return (y.mean(axis=1) if n else nan.copy()), nan, nan.copy()
-    tc = t_s - t_s.mean()
-    s_tt = float(tc @ tc)
-    mean = y.mean(axis=1)
-    yc = y - mean[:, None]
-    slope = (yc @ tc) / s_tt if s_tt > 0 else np.full(k, np.nan)
-    resid = yc - slope[:, None] * tc
-    rss = np.einsum("ij,ij->i", resid, resid)
-    return mean, slope, np.sqrt(rss / (n - 2))
-
-
-def window_stats(
-    block: SampleBlock, channels: Sequence[str], *, source: Source = "channels"
-) -> dict[str, ChannelStats]:
-    """Mean, standard deviation (n - 1), min, max and n of each channel over the block.
-
-    ``source="truth"`` uses the noise-free arrays (the simulator's), for benchmarks.
-    """
-    arrays = block.channels if source == "channels" else block.truth
-    out: dict[str, ChannelStats] = {}
-    for name in channels:
-        if name not in arrays:
-            raise ValueError(
-                f"channel {name!r} is not in the block's {source} "
-                f"(available: {', '.join(sorted(arrays)) or 'none'})"
-            )
-        y = np.asarray(arrays[name], dtype=np.float64)
-        n = int(y.size)
-        if n == 0:
-            out[name] = ChannelStats(math.nan, math.nan, math.nan, math.nan, 0)
-            continue
-        out[name] = ChannelStats(
-            mean=float(y.mean()),
-            std=float(y.std(ddof=1)) if n > 1 else 0.0,
-            min=float(y.min()),
-            max=float(y.max()),
-            n=n,
-        )
-    return out
-
-
 # --- the detector --------------------------------------------------------------------------------
 
 
@@ -300,10 +146,10 @@ class ChannelVerdict:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "mean": _json_float(self.mean),
-            "slope_per_s": _json_float(self.slope_per_s),
-            "residual_std": _json_float(self.residual_std),
-            "r_value": _json_float(self.r_value),
+            "mean": finite_or_none(self.mean),
+            "slope_per_s": finite_or_none(self.slope_per_s),
+            "residual_std": finite_or_none(self.residual_std),
+            "r_value": finite_or_none(self.r_value),
             "max_slope_per_s": self.max_slope_per_s,
             "band": self.band,
             "passed_slope": self.passed_slope,
@@ -554,8 +400,10 @@ class SteadyDetector:
             self._win_t = self._win_t[i0:]
             self._win_y = self._win_y[:, i0:]
         full = dt > 0 and (t_end - self._t_first_s + dt) >= w - 0.5 * dt
-        mean, slope, resid_std = _fit_lines(self._win_t, self._win_y)
-        return mean, slope, resid_std, bool(full)
+        fit = fit_lines(self._win_t, self._win_y)
+        # slope and scatter are judged together: below three samples (no scatter) neither is
+        slope = fit.slope_per_s if fit.n >= 3 else np.full_like(fit.mean, np.nan)
+        return fit.mean, slope, fit.residual_std, bool(full)
 
     def evidence(self) -> dict[str, Any]:
         """What the decision rests on, JSON-serialisable (NaN and infinities become ``None``).
@@ -579,12 +427,12 @@ class SteadyDetector:
             "r_critical": c.r_critical,
             "r_memory": "unbounded" if self._r_span is None else "window",
             "r_means": self._r_n,
-            "t_start_s": _json_float(self._t_first_s),
-            "t_s": _json_float(st.t_s),
+            "t_start_s": finite_or_none(self._t_first_s),
+            "t_s": finite_or_none(st.t_s),
             "t_decision_s": t_dec,
             "t_first_steady_s": self._t_first_steady_s,
             "time_to_steady_s": (
-                _json_float(t_dec - self._t_first_s) if t_dec is not None else None
+                finite_or_none(t_dec - self._t_first_s) if t_dec is not None else None
             ),
             "channels": {name: v.to_dict() for name, v in st.channels.items()},
         }

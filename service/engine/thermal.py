@@ -14,9 +14,11 @@ ambient), fitted with ``scipy.optimize.curve_fit`` from a grid-search start, the
 AIC. The prediction is advisory unless ``stop_on_prediction`` is set, then a valid prediction whose
 uncertainty is below ``prediction_tolerance_k`` also ends the hold.
 
-Only the decimated history (means over ``sample_s``) is kept: 14 400 points for a 4-hour hold at
-1 s, whatever the sample rate. The fits are throttled (every ``fit_every_s`` of bench time, on at
-most ``fit_points`` bin means), so a one-hour hold costs a few tens of fits.
+The interval gradients and their standard errors come from ``stats.fit_lines`` on the means
+(``stats.BinMeans``). Only the decimated history (means over ``sample_s``) is kept: 14 400
+points for a 4-hour hold at 1 s, whatever the sample rate. The fits are throttled (every
+``fit_every_s`` of bench time, on at most ``fit_points`` bin means), so a one-hour hold costs a
+few tens of fits.
 """
 
 from __future__ import annotations
@@ -28,49 +30,18 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from sequences.steps import ThermalCriteria
 from service.bench.port import SampleBlock
-from service.engine.steady import BinMeans
+from service.engine.stats import BinMeans, FloatArray, fit_lines
+from service.jsonsafe import finite_or_none
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
 Model = Literal["one_tau", "two_tau"]
 
-__all__ = ["Prediction", "ThermalEquilibrium", "ThermalStatus", "line_gradient_per_s"]
-
-
-def _jf(x: float | None) -> float | None:
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def line_gradient_per_s(t_s: FloatArray, y: FloatArray) -> float:
-    """Least-squares slope of ``y`` against ``t_s`` (NaN with fewer than two points)."""
-    return line_gradient_with_se(t_s, y)[0]
-
-
-def line_gradient_with_se(t_s: FloatArray, y: FloatArray) -> tuple[float, float]:
-    """Least-squares slope of ``y`` against ``t_s`` and its standard error (from the residuals;
-    NaN with fewer than three points)."""
-    if t_s.size < 2:
-        return math.nan, math.nan
-    tc = t_s - t_s.mean()
-    s_tt = float(tc @ tc)
-    if not s_tt > 0:
-        return math.nan, math.nan
-    yc = y - y.mean()
-    slope = float(tc @ yc / s_tt)
-    if t_s.size < 3:
-        return slope, math.nan
-    resid = yc - slope * tc
-    se = math.sqrt(float(resid @ resid) / (t_s.size - 2) / s_tt)
-    return slope, se
+__all__ = ["Prediction", "ThermalEquilibrium", "ThermalStatus"]
 
 
 # --- exponential models ---------------------------------------------------------------------------
@@ -161,17 +132,17 @@ class Prediction:
     def to_dict(self) -> dict[str, Any]:
         return {
             "model": self.model,
-            "final_c": _jf(self.final_c),
-            "uncertainty_k": _jf(self.uncertainty_k),
-            "fit_uncertainty_k": _jf(self.fit_uncertainty_k),
-            "drift_k": _jf(self.drift_k),
-            "tau_s": _jf(self.tau_s),
-            "tau1_s": _jf(self.tau1_s),
-            "tau2_s": _jf(self.tau2_s),
-            "rms_residual_k": _jf(self.rms_residual_k),
-            "aic": {k: _jf(v) for k, v in self.aic.items()},
-            "t_s": _jf(self.t_s),
-            "span_s": _jf(self.span_s),
+            "final_c": finite_or_none(self.final_c),
+            "uncertainty_k": finite_or_none(self.uncertainty_k),
+            "fit_uncertainty_k": finite_or_none(self.fit_uncertainty_k),
+            "drift_k": finite_or_none(self.drift_k),
+            "tau_s": finite_or_none(self.tau_s),
+            "tau1_s": finite_or_none(self.tau1_s),
+            "tau2_s": finite_or_none(self.tau2_s),
+            "rms_residual_k": finite_or_none(self.rms_residual_k),
+            "aic": {k: finite_or_none(v) for k, v in self.aic.items()},
+            "t_s": finite_or_none(self.t_s),
+            "span_s": finite_or_none(self.span_s),
             "valid": self.valid,
         }
 
@@ -242,12 +213,12 @@ class ThermalStatus:
     def to_dict(self) -> dict[str, Any]:
         g = self.gradients_k_per_h
         return {
-            "t_s": _jf(self.t_s),
-            "elapsed_s": _jf(self.elapsed_s),
-            "temp_c": _jf(self.temp_c),
-            "gradient_1_k_per_h": _jf(g[0]) if g else None,
-            "gradient_2_k_per_h": _jf(g[1]) if g else None,
-            "gradient_se_k_per_h": [_jf(x) for x in self.gradient_se_k_per_h]
+            "t_s": finite_or_none(self.t_s),
+            "elapsed_s": finite_or_none(self.elapsed_s),
+            "temp_c": finite_or_none(self.temp_c),
+            "gradient_1_k_per_h": finite_or_none(g[0]) if g else None,
+            "gradient_2_k_per_h": finite_or_none(g[1]) if g else None,
+            "gradient_se_k_per_h": [finite_or_none(x) for x in self.gradient_se_k_per_h]
             if self.gradient_se_k_per_h
             else None,
             "equilibrium": self.equilibrium,
@@ -369,8 +340,9 @@ class ThermalEquilibrium:
         # The two intervals, on the means' times: (t_end - 2I, t_end - I] and (t_end - I, t_end].
         i0 = int(np.searchsorted(t, t_end - 2.0 * c.interval_s, side="right"))
         i1 = int(np.searchsorted(t, t_end - c.interval_s, side="right"))
-        g1, se1 = line_gradient_with_se(t[i0:i1], y[i0:i1])
-        g2, se2 = line_gradient_with_se(t[i1:], y[i1:])
+        first, second = fit_lines(t[i0:i1], y[None, i0:i1]), fit_lines(t[i1:], y[None, i1:])
+        g1, g2 = float(first.slope_per_s[0]), float(second.slope_per_s[0])
+        se1, se2 = float(first.slope_se[0]), float(second.slope_se[0])
         return (g1 * 3600.0, g2 * 3600.0), (se1 * 3600.0, se2 * 3600.0)
 
     def _bins_dt(self) -> float:
@@ -525,7 +497,7 @@ class ThermalEquilibrium:
             "sample_s": c.sample_s,
             "stop_on_prediction": c.stop_on_prediction,
             "prediction_tolerance_k": c.prediction_tolerance_k,
-            "t_start_s": _jf(self._t_first_s),
+            "t_start_s": finite_or_none(self._t_first_s),
             "t_decision_s": self._t_decision_s,
             "n_samples": self._n,
             "fits_done": self.fits_done,

@@ -18,13 +18,8 @@ from sequences import defaults
 from sequences.steps import ChannelCriterion, DecouplingMode, SteadyCriteria, SteadyMethod
 from service.bench.port import CommandUpdate, SampleBlock, Setpoint
 from service.bench.simulated import SimulatedBench
-from service.engine.steady import (
-    BinMeans,
-    SteadyDetector,
-    r_statistic,
-    slope_resolution_per_s,
-    window_stats,
-)
+from service.engine.stats import BinMeans, slope_resolution_per_s, window_stats
+from service.engine.steady import SteadyDetector, r_statistic
 
 NOISE = {"speed_rpm": 0.5, "torque_nm": 0.05, "dc_current_a": 0.01, "winding_temp_c": 0.1}
 RATE_HZ = 1000.0

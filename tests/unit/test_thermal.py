@@ -13,7 +13,8 @@ import pytest
 
 from sequences.steps import ThermalCriteria
 from service.bench.port import SampleBlock
-from service.engine.thermal import ThermalEquilibrium, ThermalStatus, line_gradient_per_s
+from service.engine.stats import line_gradient_per_s
+from service.engine.thermal import ThermalEquilibrium, ThermalStatus
 
 RATE_HZ = 1000.0
 NOISE_K = 0.1
