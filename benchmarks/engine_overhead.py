@@ -35,7 +35,7 @@ from typing import Any
 
 from sequences import compile_sequence, load_sequence
 from sequences.steps import SteadyCriteria, Step, WaitSteady
-from service.bench.port import CommandUpdate, Commands, Ratings, SampleBlock
+from service.bench.port import Commands, CommandUpdate, Ratings, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner

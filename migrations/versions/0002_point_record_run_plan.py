@@ -31,66 +31,52 @@ depends_on: str | Sequence[str] | None = None
 
 log = logging.getLogger("alembic.runtime.migration")
 
-_POINT_COLUMNS = (
-    "kind",
-    "label",
-    "speed_target_rpm",
-    "torque_target_nm",
-    "quadrant",
-    "stats",
-    "p_mech_w",
-    "p_elec_w",
-    "efficiency",
-    "steady",
-    "settle_s",
-    "measure_s",
-    "t_start_s",
-    "t_end_s",
-    "evidence",
-)
 _OPEN_STATES = ("queued", "running", "paused", "interrupted")
+
+
+#: the columns of 0001's points table that the record replaces: (name, type, nullable)
+_OLD_COLUMNS: tuple[tuple[str, Any, bool], ...] = (
+    ("kind", sa.String(length=32), False),
+    ("label", sa.String(length=200), False),
+    ("speed_target_rpm", sa.Double(), True),
+    ("torque_target_nm", sa.Double(), True),
+    ("quadrant", sa.String(length=16), True),
+    ("stats", sa.JSON(), False),
+    ("p_mech_w", sa.Double(), True),
+    ("p_elec_w", sa.Double(), True),
+    ("efficiency", sa.Double(), True),
+    ("steady", sa.Boolean(), False),
+    ("settle_s", sa.Double(), True),
+    ("measure_s", sa.Double(), True),
+    ("t_start_s", sa.Double(), True),
+    ("t_end_s", sa.Double(), True),
+    ("evidence", sa.JSON(), False),
+)
+
+
+def _points(*names: str) -> sa.TableClause:
+    types = {name: kind for name, kind, _ in _OLD_COLUMNS}
+    columns = [sa.column("id", sa.Integer()), sa.column("point_index", sa.Integer())]
+    columns += [sa.column("record", sa.JSON())] if "record" in names else []
+    columns += [sa.column(n, types[n]) for n in names if n != "record"]
+    return sa.table("points", *columns)
 
 
 def upgrade() -> None:
     bind = op.get_bind()
     with op.batch_alter_table("points") as batch:
         batch.add_column(sa.Column("record", sa.JSON(), nullable=True))
-    points = sa.table(
-        "points",
-        sa.column("id", sa.Integer()),
-        sa.column("point_index", sa.Integer()),
-        sa.column("record", sa.JSON()),
-    )
-    old = sa.table(
-        "points",
-        sa.column("id", sa.Integer()),
-        sa.column("point_index", sa.Integer()),
-        sa.column("kind", sa.String()),
-        sa.column("label", sa.String()),
-        sa.column("speed_target_rpm", sa.Double()),
-        sa.column("torque_target_nm", sa.Double()),
-        sa.column("quadrant", sa.String()),
-        sa.column("stats", sa.JSON()),
-        sa.column("p_mech_w", sa.Double()),
-        sa.column("p_elec_w", sa.Double()),
-        sa.column("efficiency", sa.Double()),
-        sa.column("steady", sa.Boolean()),
-        sa.column("settle_s", sa.Double()),
-        sa.column("measure_s", sa.Double()),
-        sa.column("t_start_s", sa.Double()),
-        sa.column("t_end_s", sa.Double()),
-        sa.column("evidence", sa.JSON()),
-    )
+    old = _points(*(name for name, _, _ in _OLD_COLUMNS))
+    new = _points("record")
     for row in bind.execute(sa.select(old)).mappings().all():
         record: dict[str, Any] = {"index": row["point_index"]}
-        record.update({c: row[c] for c in _POINT_COLUMNS})
+        record.update({name: row[name] for name, _, _ in _OLD_COLUMNS})
         record["steady"] = bool(record["steady"])
-        bind.execute(sa.update(points).where(points.c.id == row["id"]).values(record=record))
+        bind.execute(sa.update(new).where(new.c.id == row["id"]).values(record=record))
     with op.batch_alter_table("points") as batch:
         batch.alter_column("record", existing_type=sa.JSON(), nullable=False)
-        for c in _POINT_COLUMNS:
-            batch.drop_column(c)
-
+        for name, _, _ in _OLD_COLUMNS:
+            batch.drop_column(name)
     with op.batch_alter_table("runs") as batch:
         batch.add_column(sa.Column("plan", sa.JSON(), nullable=True))
         batch.add_column(sa.Column("request_reason", sa.Text(), nullable=True))
@@ -126,6 +112,25 @@ def _compile_open_runs(bind: sa.Connection) -> None:
 
 
 def downgrade() -> None:
-    raise NotImplementedError(
-        "0002 cannot be reverted: restore the database from a backup taken before upgrading"
-    )
+    """Back to 0001's columns; the fields a record has beyond them are dropped, and so are the
+    runs' plans (0001's worker compiles the document again)."""
+    bind = op.get_bind()
+    with op.batch_alter_table("runs") as batch:
+        batch.drop_column("request_reason")
+        batch.drop_column("plan")
+    with op.batch_alter_table("points") as batch:
+        for name, kind, _ in _OLD_COLUMNS:
+            batch.add_column(sa.Column(name, kind, nullable=True))
+    full = _points("record", *(name for name, _, _ in _OLD_COLUMNS))
+    for row in bind.execute(sa.select(full.c.id, full.c.record)).mappings().all():
+        rec = row["record"] or {}
+        values = {name: rec.get(name) for name, _, _ in _OLD_COLUMNS}
+        values["stats"] = values["stats"] or {}
+        values["evidence"] = values["evidence"] or {}
+        values["steady"] = bool(values["steady"])
+        bind.execute(sa.update(full).where(full.c.id == row["id"]).values(**values))
+    with op.batch_alter_table("points") as batch:
+        for name, kind, nullable in _OLD_COLUMNS:
+            if not nullable:
+                batch.alter_column(name, existing_type=kind, nullable=False)
+        batch.drop_column("record")

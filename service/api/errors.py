@@ -49,15 +49,10 @@ def sequence_error_items(exc: SequenceError) -> list[dict[str, Any]]:
     for d in exc.details:
         item = d.to_dict()
         item["loc"] = ["body", *item.get("loc", [])]
-        items.append(_json_plain(item))
+        items.append(json_safe(item))
     if not items:
         items.append({"loc": ["body"], "msg": str(exc), "type": f"sequence_{exc.kind}"})
     return items
-
-
-def _json_plain(value: Any) -> Any:
-    """A detail item as plain JSON (the one helper: NaN -> null, tuples -> lists)."""
-    return json_safe(value)
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -152,7 +147,7 @@ async def json_invalid_handler(request: Request, exc: Exception) -> Response:
         item = {k: v for k, v in err.items() if k in ("loc", "msg", "type", "input", "ctx")}
         if err.get("type") == "json_invalid" and isinstance(err.get("ctx"), dict):
             item["msg"] = f"JSON decode error: {err['ctx'].get('error')}"
-        items.append(_json_plain(item))
+        items.append(json_safe(item))
     return JSONResponse(status_code=422, content={"detail": items})
 
 

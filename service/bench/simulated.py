@@ -137,9 +137,7 @@ class SimulatedBench(BenchBase):
             self._advance_until(
                 lambda b: (
                     abs(b["speed_cmd_rpm"][-1]) < 1e-9
-                    and bool(
-                        np.all(np.abs(b.truth.get("speed_rpm", b["speed_rpm"])) < STOPPED_RPM)
-                    )
+                    and bool(np.all(np.abs(b.truth.get("speed_rpm", b["speed_rpm"])) < STOPPED_RPM))
                 )
             )
         self.command(

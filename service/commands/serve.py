@@ -122,10 +122,10 @@ def run(args: argparse.Namespace) -> int:
 
     from service.api.app import create_app
     from service.composition import CompositionError
+    from service.runs.operations import mark_interrupted
     from service.store import DatabaseUnavailable, MigrationsNotFound, Repository, connect
     from service.store.db import safe_url
     from service.store.migrations import migrate
-    from service.runs.operations import mark_interrupted
 
     try:
         revision = migrate(settings.database_url)

@@ -104,14 +104,8 @@ class PointRecord:
     measure_s: float = quantity("length of the measuring window", unit="s")
     t_start_s: float = quantity("bench time at the point's start", unit="s")
     t_end_s: float = quantity("bench time at the end of the measuring window", unit="s")
-    evidence: dict[str, Any] = field(
-        default_factory=dict,
-        metadata={
-            "doc": "which steady criterion passed, window statistics",
-            "unit": "",
-            "csv": None,
-            "csv_scale": 1.0,
-        },
+    evidence: dict[str, Any] = quantity(
+        "which steady criterion passed, window statistics", csv=None, default_factory=dict
     )
 
     def mean(self, channel: str) -> float:

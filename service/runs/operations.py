@@ -18,14 +18,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.engine.records import Ending
 from service.runs import transitions
 from service.runs.actions import TARGET, Action, replaces
 from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
-from service.store import audit, results, run_store
-from service.store.repository import Repository, put_sequence_retrying
+from service.store import audit, catalog, results, run_store
+from service.store.repository import Repository
 from service.store.rows import RunRow
 from service.store.tables import utcnow
 
@@ -69,11 +70,13 @@ class _Conflict(Exception):
 
 
 def _retrying(repo: Repository, work: Callable[[Session], T]) -> T:
+    """``work`` in one transaction, again from a fresh read when it lost a race: a run moved
+    under its compare-and-set, or another process inserted the same new row (a sequence)."""
     for _ in range(_RETRIES):
         try:
             with repo.transaction() as s:
                 return work(s)
-        except _Conflict:
+        except (_Conflict, IntegrityError):
             continue
     raise RuntimeError("a run kept changing under this request; try again")  # pragma: no cover
 
@@ -153,7 +156,7 @@ def start(
                 raise BenchBusy(bench_id, busy.items[-1])
         seq_id = sequence_id
         if seq_id is None:
-            seq_id = put_sequence_retrying(s, sequence_name, document).id
+            seq_id = catalog.put_sequence(s, sequence_name, document).id
         run = run_store.insert_run(
             s,
             bench_id=bench_id,
@@ -305,7 +308,10 @@ def claim_next(repo: Repository, bench_id: str) -> RunRow | None:
         run_id = run_store.next_queued_id(s, bench_id)
         if run_id is None:
             return None
-        return _transition(s, run_store.get_run(s, run_id), RunState.RUNNING)
+        run = run_store.get_run(s, run_id)
+        if run.state != RunState.QUEUED:  # another worker claimed it since we looked
+            raise _Conflict
+        return _transition(s, run, RunState.RUNNING)
 
     return _retrying(repo, work)
 

@@ -12,7 +12,6 @@ from collections.abc import Mapping
 from typing import Any
 
 from sqlalchemy import func, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.jsonsafe import json_safe
@@ -55,8 +54,9 @@ def list_benches(s: Session) -> list[BenchRow]:
 
 
 def put_sequence(s: Session, name: str, body: Mapping[str, Any]) -> SequenceRow:
-    """The row of ``body`` (stored now if new). Inside a savepoint, so a concurrent insert of the
-    same body or version raises ``IntegrityError`` without spoiling the caller's transaction."""
+    """The row of ``body`` (stored now if new). A concurrent insert of the same body or version
+    raises ``IntegrityError`` at the flush: the caller retries its whole transaction (no
+    savepoints: pysqlite commits on releasing an outermost one)."""
     clean = json_safe(body)
     digest = content_hash(clean)
     found = s.scalars(select(SequenceTable).where(SequenceTable.content_hash == digest)).first()
@@ -64,8 +64,8 @@ def put_sequence(s: Session, name: str, body: Mapping[str, Any]) -> SequenceRow:
         return sequence_row(found)
     latest = s.scalar(select(func.max(SequenceTable.version)).where(SequenceTable.name == name))
     row = SequenceTable(name=name, version=(latest or 0) + 1, content_hash=digest, body=clean)
-    with s.begin_nested():
-        s.add(row)
+    s.add(row)
+    s.flush()
     return sequence_row(row)
 
 
@@ -85,15 +85,3 @@ def list_sequences(
         select(SequenceTable).where(*where).order_by(SequenceTable.id).offset(offset).limit(limit)
     )
     return Page([sequence_row(r) for r in rows], total, offset, limit)
-
-
-__all__ = [
-    "IntegrityError",
-    "content_hash",
-    "get_bench",
-    "get_sequence",
-    "list_benches",
-    "list_sequences",
-    "put_sequence",
-    "upsert_bench",
-]

@@ -20,6 +20,7 @@ from service.engine.records import EventRecord, PointRecord, Progress, TraceReco
 from service.runs.states import RunState
 from service.store import audit as audit_log
 from service.store import catalog, results, run_store, tokens
+from service.store.errors import TokenNameTaken
 from service.store.rows import (
     AuditRow,
     BenchRow,
@@ -79,8 +80,13 @@ class Repository:
 
     def put_sequence(self, name: str, body: Mapping[str, Any]) -> SequenceRow:
         """Store a sequence body (content-hashed: the same body is always the same row)."""
-        with self.transaction() as s:
-            return put_sequence_retrying(s, name, body)
+        for _ in range(CONFLICT_RETRIES):
+            try:
+                with self.transaction() as s:
+                    return catalog.put_sequence(s, name, body)
+            except IntegrityError:
+                continue  # the same body or version was stored at the same moment: look again
+        raise RuntimeError(f"could not store sequence {name!r}")  # pragma: no cover
 
     def get_sequence(self, sequence_id: int) -> SequenceRow:
         with self.reading() as s:
@@ -128,8 +134,12 @@ class Repository:
 
     def add_point(self, run_id: int, record: PointRecord) -> StoredPoint:
         """Commit one measured point now (``DuplicatePoint`` if its index has a result)."""
-        with self.transaction() as s:
-            return results.add_point(s, run_id, record)
+        try:
+            with self.transaction() as s:
+                return results.add_point(s, run_id, record)
+        except IntegrityError as exc:
+            with self.reading() as s:
+                raise results.explain_point_refusal(s, run_id, record.index) from exc
 
     def committed_point_indices(self, run_id: int) -> frozenset[int]:
         with self.reading() as s:
@@ -203,8 +213,11 @@ class Repository:
 
     def create_token(self, role: str, name: str | None = None) -> tuple[str, TokenRow]:
         """A new token: (secret, row). The secret cannot be shown again; only its hash is kept."""
-        with self.transaction() as s:
-            return tokens.create_token(s, role, name)
+        try:
+            with self.transaction() as s:
+                return tokens.create_token(s, role, name)
+        except IntegrityError as exc:
+            raise TokenNameTaken(name or role) from exc
 
     def verify_token(self, secret: str) -> TokenRow | None:
         with self.transaction() as s:
@@ -221,14 +234,3 @@ class Repository:
     def count_tokens(self, *, role: str | None = None, active_only: bool = True) -> int:
         with self.reading() as s:
             return tokens.count_tokens(s, role=role, active_only=active_only)
-
-
-def put_sequence_retrying(s: Session, name: str, body: Mapping[str, Any]) -> SequenceRow:
-    """``catalog.put_sequence``, again when a concurrent insert of the same body or version won
-    (its savepoint rolled back; the caller's transaction goes on)."""
-    for _ in range(CONFLICT_RETRIES):
-        try:
-            return catalog.put_sequence(s, name, body)
-        except IntegrityError:
-            continue
-    raise RuntimeError(f"could not store sequence {name!r}")  # pragma: no cover

@@ -7,7 +7,6 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.engine.records import EventRecord, PointRecord, TraceRecord
@@ -37,17 +36,20 @@ def decimate_columns(
 
 
 def add_point(s: Session, run_id: int, record: PointRecord) -> StoredPoint:
-    """Store one point. ``DuplicatePoint`` if the run has a result for its index already (the
-    stored one is kept; a savepoint keeps the caller's transaction usable)."""
+    """Store one point. A point index stored already (or an unknown run) raises
+    ``IntegrityError`` at the flush and fails the caller's transaction; ``explain_point_refusal``
+    says which."""
     row = PointTable(run_id=run_id, point_index=record.index, record=record.to_json())
-    try:
-        with s.begin_nested():
-            s.add(row)
-    except IntegrityError as exc:
-        if s.get(RunTable, run_id) is None:
-            raise NotFound("run", run_id) from exc
-        raise DuplicatePoint(run_id, record.index) from exc
+    s.add(row)
+    s.flush()
     return StoredPoint(row.id, run_id, row.created_at, record)
+
+
+def explain_point_refusal(s: Session, run_id: int, index: int) -> Exception:
+    """Why ``add_point`` was refused: ``NotFound`` (no such run) or ``DuplicatePoint``."""
+    if s.get(RunTable, run_id) is None:
+        return NotFound("run", run_id)
+    return DuplicatePoint(run_id, index)
 
 
 def committed_point_indices(s: Session, run_id: int) -> frozenset[int]:

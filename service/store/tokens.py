@@ -12,7 +12,6 @@ from datetime import timedelta
 from typing import Literal
 
 from sqlalchemy import ColumnElement, func, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.store.convert import token_row
@@ -67,11 +66,8 @@ def create_token(s: Session, role: str, name: str | None = None) -> tuple[str, T
         raise TokenNameTaken(name)
     secret = new_secret()
     row = ApiTokenTable(name=name, role=role, token_hash=hash_secret(secret))
-    try:
-        with s.begin_nested():
-            s.add(row)
-    except IntegrityError as exc:
-        raise TokenNameTaken(name) from exc
+    s.add(row)
+    s.flush()  # IntegrityError if another process took the name meanwhile
     return secret, token_row(row)
 
 

@@ -254,4 +254,3 @@ def _plan_of(run: RunRow) -> Plan:
             "was upgraded); start the sequence again as a new run"
         )
     return plan_from_json(run.plan)
-

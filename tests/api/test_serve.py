@@ -165,7 +165,7 @@ def test_sigkill_mid_map_then_restart_and_resume(tmp_path: Path) -> None:
             assert run["state"] == "interrupted" and "start-up" in run["reason"]
             kept = http.get(f"/runs/{run_id}/points").json()
             assert [p["index"] for p in kept] == indices_before
-            assert [p["efficiency"] for p in kept] == [p.efficiency for p in before]
+            assert [p["efficiency"] for p in kept] == [p.record.efficiency for p in before]
 
             r = http.post(f"/runs/{run_id}/resume")
             assert r.status_code == 202 and r.json()["state"] == "queued"

@@ -25,8 +25,8 @@ def _sim() -> Bench:
 
 
 #: receive timeouts of the CAN benches in this suite: the contract is not about timeouts (the
-#: fault tests in tests/integration/can/test_faults.py are), and the emulator runs in the test process,
-#: where a loaded machine's scheduling gaps would otherwise trip the shipped 40-50 ms ones
+#: fault tests in tests/integration/can/test_faults.py are), and the emulator runs in the test
+#: process, where a loaded machine's scheduling gaps would otherwise trip the shipped 40-50 ms ones
 CONTRACT_RX_TIMEOUT_S = 0.25
 
 

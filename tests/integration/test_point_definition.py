@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 NEW_FIELD = (
     '    ripple_nm: float = quantity("torque ripple, peak to peak", unit="N m", default=0.125)\n'
 )
-ANCHOR = "    evidence: dict[str, Any] = quantity("
+ANCHOR = "    evidence: dict[str, Any] = quantity(\n"
 
 CHECK = textwrap.dedent(
     """
@@ -70,7 +70,8 @@ CHECK = textwrap.dedent(
     code = main(["run", str(seq), "--csv", str(tmp / "run.csv"), "--json", str(tmp / "run.json"),
                  "--no-progress"])
     assert code == 0, code
-    found["run_json"] = [p["ripple_nm"] for p in json.loads((tmp / "run.json").read_text())["points"]]
+    report = json.loads((tmp / "run.json").read_text())
+    found["run_json"] = [p["ripple_nm"] for p in report["points"]]
     with (tmp / "run.csv").open() as f:
         found["run_csv"] = [float(r["ripple_nm"]) for r in csv.DictReader(f)]
     print(json.dumps(found))

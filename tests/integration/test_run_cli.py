@@ -9,6 +9,7 @@ import pandas as pd
 
 from sequences import library_text
 from service.cli import main
+from service.store.exports import EFFICIENCY_MAP_COLUMNS
 
 
 def test_run_writes_one_row_per_point_with_units_in_the_names(tmp_path: Path) -> None:
@@ -17,23 +18,14 @@ def test_run_writes_one_row_per_point_with_units_in_the_names(tmp_path: Path) ->
     csv, js = tmp_path / "points.csv", tmp_path / "all.json"
     assert main(["run", str(seq), "--csv", str(csv), "--json", str(js), "--seed", "2"]) == 0
     df = pd.read_csv(csv)
-    for column in (
-        "point",
-        "speed_rpm",
-        "torque_nm",
-        "p_mech_w",
-        "p_elec_w",
-        "efficiency",
-        "winding_temp_c",
-        "steady",
-        "settle_s",
-        "measure_s",
-    ):
-        assert column in df.columns
-    assert list(df["point"]) == list(range(6))
+    # the columns of GET /runs/{id}/efficiency-map.csv: one export, derived from the point
+    assert tuple(df.columns) == EFFICIENCY_MAP_COLUMNS
+    assert list(df["point_index"]) == list(range(6))
     report = json.loads(js.read_text())
     assert report["outcome"]["state"] == "completed"
     assert len(report["traces"]) == 6 and len(report["points"]) == 6
+    assert report["plan"]["name"] == "step_torque"  # the plan that ran
+    assert {p["index"] for p in report["points"]} == set(range(6))
 
 
 def test_an_invalid_sequence_exits_non_zero_and_says_why(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]

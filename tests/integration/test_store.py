@@ -6,6 +6,7 @@ PostgreSQL test server (dropped afterwards).
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections.abc import Iterator
@@ -416,7 +417,8 @@ def test_requested_actions(repo: Repository) -> None:
     assert (row.requested_action, row.requested_by, row.request_reason) == ("abort", "bob", "smoke")
     assert ops.request(repo, ALICE, run_id, "pause").requested_action == "abort"  # abort wins
     assert repo.requested_action(run_id) == "abort"
-    assert ops.resume(repo, ALICE, run_id).requested_action == "abort"  # nothing to resume
+    with pytest.raises(InvalidTransition, match="only a paused or interrupted run"):
+        ops.resume(repo, ALICE, run_id)  # an abort is pending: nothing to resume
     ended = ops.finish(repo, run_id, "aborted", "smoke")
     assert ended.requested_action is None and ended.request_reason is None
     other = new_run(repo)
@@ -522,3 +524,91 @@ def test_audit_log(repo: Repository) -> None:
     assert repo.list_audit(run_id=3).total == 1
     with pytest.raises(ValueError, match="outcome"):
         repo.audit("start", "maybe")
+
+
+def test_upgrading_from_0001_keeps_every_point_and_compiles_open_runs(
+    db_url: str, engines: list[Engine]
+) -> None:
+    """A lab's database from before points were records: nothing measured is lost, and the
+    runs that can still execute get the plan the worker now needs."""
+    from sequences import plan_from_json
+
+    command.downgrade(alembic_config(db_url), "0001")
+    engine = make_engine(db_url)
+    engines.append(engine)
+    doc = {
+        "name": "tiny",
+        "version": 1,
+        "steps": [{"type": "efficiency_map", "speeds_rpm": [500], "torques_nm": [10, 20]}],
+    }
+    ratings = {
+        "max_torque_nm": 52.0,
+        "max_speed_rpm": 2000.0,
+        "max_power_w": 11000.0,
+        "max_winding_temp_c": 155.0,
+        "max_housing_temp_c": 100.0,
+    }
+    with engine.begin() as c:
+        c.execute(
+            text(
+                "INSERT INTO benches (id, kind, profile, created_at, updated_at) VALUES "
+                "('sim-1', 'sim', :p, CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"
+            ),
+            {"p": json.dumps({"ratings": ratings})},
+        )
+        for run_id, state in ((1, "interrupted"), (2, "completed")):
+            c.execute(
+                text(
+                    "INSERT INTO runs (id, bench_id, sequence_snapshot, bench_snapshot, state, "
+                    "created_at, queued_at, updated_at, points_done, points_total, bench_time_s)"
+                    " VALUES (:id, 'sim-1', :doc, :bench, :state, CURRENT_TIMESTAMP, "
+                    "CURRENT_TIMESTAMP, CURRENT_TIMESTAMP, 1, 2, 3.5)"
+                ),
+                {
+                    "id": run_id,
+                    "doc": json.dumps(doc),
+                    "bench": json.dumps({"ratings": ratings}),
+                    "state": state,
+                },
+            )
+        c.execute(
+            text(
+                "INSERT INTO points (run_id, point_index, kind, label, speed_target_rpm, "
+                "torque_target_nm, quadrant, stats, p_mech_w, p_elec_w, efficiency, steady, "
+                "settle_s, measure_s, t_start_s, t_end_s, evidence, created_at) VALUES "
+                "(1, 0, 'map', '500 rpm 10 N m', 500, 10, 'motoring', :stats, 523.5, 590.1, "
+                "NULL, :steady, 1.25, 4.0, 0.0, 6.0, :ev, CURRENT_TIMESTAMP)"
+            ),
+            {
+                "stats": json.dumps(
+                    {
+                        "speed_rpm": {
+                            "mean": 500.1,
+                            "std": 0.5,
+                            "min": 499.0,
+                            "max": 501.0,
+                            "n": 4000,
+                        }
+                    }
+                ),
+                "steady": True,
+                "ev": json.dumps({"steady": {"method": "combined"}}),
+            },
+        )
+    assert migrate(db_url) == head_revision()
+    repo = open_repo(db_url, engines)
+    (stored,) = repo.list_points(1)
+    p = stored.record
+    assert (p.index, p.kind, p.label, p.quadrant, p.steady) == (
+        0,
+        "map",
+        "500 rpm 10 N m",
+        "motoring",
+        True,
+    )
+    assert (p.speed_target_rpm, p.p_mech_w, p.settle_s, p.t_end_s) == (500.0, 523.5, 1.25, 6.0)
+    assert math.isnan(p.efficiency) and p.stats["speed_rpm"].mean == 500.1
+    assert p.evidence == {"steady": {"method": "combined"}}
+    plan = plan_from_json(repo.get_run(1).plan or {})
+    assert plan.name == "tiny" and plan.points_total == 2
+    assert repo.get_run(2).plan is None  # ended before 0002: nothing to execute
