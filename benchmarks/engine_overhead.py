@@ -169,7 +169,8 @@ def replay(seed: int) -> tuple[float, float, int, int]:
 PROFILED = {
     "simulated bench (read, command, safe_stop)": (
         "simulated.py",
-        ("read", "command", "_advance_until"),  # safe_stop = command + _advance_until
+        # BenchBase.read/command call these; safe_stop = command + _advance_until
+        ("_read", "_applied", "_advance_until"),
     ),
     "steady detector (SteadyDetector.update)": ("steady.py", ("update",)),
     "supervisor (Supervisor.check)": ("supervisor.py", ("check",)),

@@ -77,7 +77,7 @@ def upgrade() -> None:
         batch.alter_column("record", existing_type=sa.JSON(), nullable=False)
         for name, _, _ in _OLD_COLUMNS:
             batch.drop_column(name)
-    with op.batch_alter_table("runs") as batch:
+    with op.batch_alter_table("runs", recreate="never") as batch:  # see downgrade()
         batch.add_column(sa.Column("plan", sa.JSON(), nullable=True))
         batch.add_column(sa.Column("request_reason", sa.Text(), nullable=True))
     _compile_open_runs(bind)
@@ -115,7 +115,9 @@ def downgrade() -> None:
     """Back to 0001's columns; the fields a record has beyond them are dropped, and so are the
     runs' plans (0001's worker compiles the document again)."""
     bind = op.get_bind()
-    with op.batch_alter_table("runs") as batch:
+    # never recreate runs on SQLite: dropping the old table would cascade to every point, event
+    # and trace (foreign keys are on); SQLite >= 3.35 drops a plain column in place
+    with op.batch_alter_table("runs", recreate="never") as batch:
         batch.drop_column("request_reason")
         batch.drop_column("plan")
     with op.batch_alter_table("points") as batch:

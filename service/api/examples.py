@@ -55,6 +55,7 @@ RUN_CREATE_EXAMPLES: dict[str, Any] = {
 
 RUN_EXAMPLE_RESPONSE = example_response(EXAMPLE_RUN)
 EXAMPLE_POINT: dict[str, Any] = {
+    "id": 1,
     "index": 0,
     "kind": "map",
     "label": "200 rpm 5 N m",

@@ -97,8 +97,9 @@ def request_action(
     to this process's worker at once if it executes the run."""
     row = operations.request(services.repo, actor(caller), run_id, action, reason)
     worker = services.workers.get(row.bench_id)
-    if worker is not None and row.state not in (RunState.QUEUED, RunState.INTERRUPTED):
-        worker.notify(run_id, action, reason or f"{action} requested by {caller.name}")
+    if worker is not None and row.requested_action is not None:
+        # the request in force after precedence (a pause after a stop stays a stop)
+        worker.notify(run_id, row.requested_action, row.request_reason, row.requested_by)  # type: ignore[arg-type]
     return row
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from service.bench.base import BenchBase
-from service.bench.commands import KEEP, CommandUpdate, Setpoint
+from service.bench.commands import AT_REST, KEEP, CommandUpdate, Setpoint
 from service.bench.port import Ratings, SampleBlock
 from sim import SimParams, Simulator
 
@@ -140,9 +140,13 @@ class SimulatedBench(BenchBase):
                     and bool(np.all(np.abs(b.truth.get("speed_rpm", b["speed_rpm"])) < STOPPED_RPM))
                 )
             )
+        # at rest, as every bench after a safe stop: zero set points, drives off, no decoupling
         self.command(
             CommandUpdate(
-                drive_torque_nm=Setpoint.step(0.0), speed_rpm=Setpoint.step(0.0), enabled=False
+                drive_torque_nm=AT_REST.drive_torque_nm,
+                speed_rpm=AT_REST.speed_rpm,
+                decoupling=AT_REST.decoupling,
+                enabled=AT_REST.enabled,
             )
         )
 

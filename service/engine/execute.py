@@ -11,20 +11,12 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from sequences import Plan
+from sequences.envelope import ratings_of
 from service.bench.port import Bench, SampleBlock
 from service.engine.control import RunControl
 from service.engine.records import Sink
 from service.engine.runner import Runner, RunOutcome
 from service.engine.supervisor import Limits
-
-#: the ratings a plan records (sequences' view of them)
-_RATING_KEYS = (
-    "max_torque_nm",
-    "max_speed_rpm",
-    "max_power_w",
-    "max_winding_temp_c",
-    "max_housing_temp_c",
-)
 
 
 class PlanMismatch(ValueError):
@@ -32,11 +24,11 @@ class PlanMismatch(ValueError):
 
 
 def check_ratings(plan: Plan, bench: Bench) -> None:
-    actual = bench.ratings.model_dump()
+    actual = ratings_of(bench.ratings)
     differ = [
-        f"{k}: plan {plan.ratings.get(k)!r}, bench {actual[k]!r}"
-        for k in _RATING_KEYS
-        if k in plan.ratings and float(plan.ratings[k]) != float(actual[k])
+        f"{k}: plan {plan.ratings.get(k)!r}, bench {v!r}"
+        for k, v in actual.items()
+        if k in plan.ratings and float(plan.ratings[k]) != v
     ]
     if differ:
         raise PlanMismatch(

@@ -83,11 +83,11 @@ class PointRecord:
     """
 
     index: int = quantity("the point's index in the expansion", csv="point_index")
-    kind: str = quantity("map, reference, setpoint, thermal or step")
     label: str = quantity("shown in records and plots")
+    kind: str = quantity("map, reference, setpoint, thermal or step")
+    quadrant: str | None = quantity("motoring or generating (none at zero power)")
     speed_target_rpm: float | None = quantity("commanded speed", unit="rpm")
     torque_target_nm: float | None = quantity("commanded drive torque", unit="N m")
-    quadrant: str | None = quantity("motoring or generating (none at zero power)")
     stats: dict[str, ChannelStats] = quantity(
         "channel -> window statistics {mean, std, min, max, n}", csv=None
     )

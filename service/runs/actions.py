@@ -24,6 +24,12 @@ TARGET: dict[Action, RunState] = {
 PRECEDENCE: dict[Action, int] = {"pause": 0, "stop": 1, "abort": 2}
 
 
+def default_reason(action: Action, by: str | None) -> str:
+    """What a request means when the operator gave no words of their own."""
+    verb = {"pause": "paused", "stop": "stopped", "abort": "aborted"}[action]
+    return f"{verb} by {by or 'operator'}"
+
+
 def replaces(new: Action, pending: Action | None) -> bool:
     """True if ``new`` may replace the ``pending`` request (it is at least as strong)."""
     return pending is None or PRECEDENCE[new] >= PRECEDENCE[pending]

@@ -26,6 +26,7 @@ from service.runs import transitions
 from service.runs.actions import TARGET, Action, replaces
 from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
 from service.store import audit, catalog, results, run_store
+from service.store.errors import is_unique_violation
 from service.store.repository import Repository
 from service.store.rows import RunRow
 from service.store.tables import utcnow
@@ -76,7 +77,11 @@ def _retrying(repo: Repository, work: Callable[[Session], T]) -> T:
         try:
             with repo.transaction() as s:
                 return work(s)
-        except (_Conflict, IntegrityError):
+        except _Conflict:
+            continue
+        except IntegrityError as exc:
+            if not is_unique_violation(exc):
+                raise
             continue
     raise RuntimeError("a run kept changing under this request; try again")  # pragma: no cover
 
@@ -104,6 +109,22 @@ def _transition(
         data["by"] = by
     results.add_event(s, run.id, "state", text, data, t_s=t_s)
     return run_store.get_run(s, run.id)
+
+
+def _set_request(
+    s: Session, run: RunRow, action: Action | None, actor: Actor, reason: str | None
+) -> None:
+    """Record (or, with ``None``, clear) the pending request (``_Conflict`` if the run moved)."""
+    values = {
+        "requested_action": action,
+        "requested_by": actor.name,
+        "request_reason": reason,
+        "updated_at": utcnow(),
+    }
+    if not run_store.compare_and_set(
+        s, run.id, run.state, values, expected_request=run.requested_action
+    ):
+        raise _Conflict  # the state or the pending request moved: read again, decide again
 
 
 def _audit(
@@ -150,6 +171,7 @@ def start(
     (``BenchBusy``) if the bench's queue holds another run."""
 
     def work(s: Session) -> RunRow:
+        run_store.lock_bench(s, bench_id)  # two starts on one bench: one after the other
         if now:
             busy = run_store.list_runs(s, state=ACTIVE, bench_id=bench_id, limit=1)
             if busy.items:
@@ -205,21 +227,8 @@ def request(
             )
             row = _transition(s, run, target, reason=why, by=actor.name)
         else:
-            pending = run.requested_action
-            if replaces(action, pending):  # type: ignore[arg-type]
-                ok = run_store.compare_and_set(
-                    s,
-                    run_id,
-                    run.state,
-                    {
-                        "requested_action": action,
-                        "requested_by": actor.name,
-                        "request_reason": reason,
-                        "updated_at": utcnow(),
-                    },
-                )
-                if not ok:
-                    raise _Conflict
+            if replaces(action, run.requested_action):  # type: ignore[arg-type]
+                _set_request(s, run, action, actor, reason)
             row = run_store.get_run(s, run_id)
         _audit(s, actor, action, run_id, "allowed", reason)
         return row
@@ -234,11 +243,22 @@ def request(
 def abort(
     repo: Repository, actor: Actor, run_id: int, reason: str | None = None
 ) -> tuple[RunRow, bool]:
-    """Abort; never refused. Returns the run and whether it had ended already (then nothing was
+    """Abort; never refused. Returns the run and whether it had ended already (then nothing
     changed, and the audit row says so)."""
+
+    def ended(s: Session) -> RunRow | None:
+        run = run_store.get_run(s, run_id)
+        if run.state not in TERMINAL:
+            return None
+        _audit(s, actor, "abort", run_id, "allowed", f"nothing to abort: the run is {run.state}")
+        return run
+
+    done = _retrying(repo, ended)
+    if done is not None:
+        return done, True
     try:
         return request(repo, actor, run_id, "abort", reason), False
-    except InvalidTransition:
+    except InvalidTransition:  # it ended between the two transactions
         row = repo.get_run(run_id)
         if row.state not in TERMINAL:
             raise
@@ -266,19 +286,7 @@ def resume(repo: Repository, actor: Actor, run_id: int, reason: str | None = Non
             if run.requested_action in ("abort", "stop"):
                 row = run  # a stronger request is pending: nothing to resume
             else:
-                ok = run_store.compare_and_set(
-                    s,
-                    run_id,
-                    run.state,
-                    {
-                        "requested_action": None,
-                        "requested_by": actor.name,
-                        "request_reason": None,
-                        "updated_at": utcnow(),
-                    },
-                )
-                if not ok:
-                    raise _Conflict
+                _set_request(s, run, None, actor, None)
                 row = run_store.get_run(s, run_id)
         else:
             exc = InvalidTransition(run.state, RunState.RUNNING)

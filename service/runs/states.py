@@ -1,8 +1,8 @@
 """Run states and the one table of allowed transitions (STYLE 3).
 
 queued -> running <-> paused -> completed | failed | aborted;
-running/paused -> interrupted (the owner died or lost the database; found when the bench's lease
-is free); interrupted -> queued (an operator resumes it; it continues at the first point without
+running/paused -> interrupted (the process executing it stopped; found at start-up);
+interrupted -> queued (an operator resumes it; it continues at the first point without
 a result); queued, interrupted -> aborted (nobody executes them: aborted at once).
 """
 

@@ -62,3 +62,13 @@ class TokenNameTaken(StoreError):
 
 class InvalidActionRequest(StoreError):
     """An operator request (pause/abort/stop) that does not apply to the run in its state."""
+
+
+def is_unique_violation(exc: Exception) -> bool:
+    """True if ``exc`` (an ``IntegrityError``) is a unique-constraint violation: another process
+    inserted the same new row at the same moment (worth retrying), not a broken CHECK or
+    foreign key (a bug, not a race)."""
+    orig = getattr(exc, "orig", None)
+    if getattr(orig, "sqlstate", None) == "23505":  # PostgreSQL unique_violation
+        return True
+    return "UNIQUE constraint failed" in str(orig)  # SQLite

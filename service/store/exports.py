@@ -24,10 +24,12 @@ from service.bench.port import CHANNELS
 from service.engine.records import PointRecord
 from service.store.rows import TraceRow
 
-#: channels whose window statistics are CSV columns, in this order (mean and std of each)
+#: channels whose window mean is a CSV column, in this order ...
 CSV_CHANNELS: tuple[str, ...] = tuple(
     c for c in CHANNELS if c not in ("drive_torque_cmd_nm", "speed_cmd_rpm")
 )
+#: ... and those whose standard deviation follows it (the shaft's: how steady the point was)
+CSV_STD_CHANNELS: tuple[str, ...] = ("speed_rpm", "torque_nm")
 
 
 def _std_name(channel: str) -> str:
@@ -60,14 +62,15 @@ def _stat(channel: str, key: str) -> Getter:
 
 def _record_columns() -> list[tuple[str, Getter]]:
     """The CSV columns, derived from the point definition (``PointRecord`` and its metadata):
-    every field with a CSV name in order, the window statistics (mean and standard deviation of
-    each channel) in place of ``stats``."""
+    every field with a CSV name in order, the window statistics (the mean of every channel, the
+    standard deviation of ``CSV_STD_CHANNELS``) in place of ``stats``."""
     columns: list[tuple[str, Getter]] = []
     for f in dataclasses.fields(PointRecord):
         if f.name == "stats":
             for ch in CSV_CHANNELS:
                 columns.append((ch, _stat(ch, "mean")))
-                columns.append((_std_name(ch), _stat(ch, "std")))
+                if ch in CSV_STD_CHANNELS:
+                    columns.append((_std_name(ch), _stat(ch, "std")))
             continue
         name = f.metadata.get("csv", "")
         if name is not None:

@@ -20,7 +20,7 @@ from service.engine.records import EventRecord, PointRecord, Progress, TraceReco
 from service.runs.states import RunState
 from service.store import audit as audit_log
 from service.store import catalog, results, run_store, tokens
-from service.store.errors import TokenNameTaken
+from service.store.errors import TokenNameTaken, is_unique_violation
 from service.store.rows import (
     AuditRow,
     BenchRow,
@@ -66,7 +66,9 @@ class Repository:
             try:
                 with self.transaction() as s:
                     return catalog.upsert_bench(s, bench_id, kind, profile)
-            except IntegrityError:
+            except IntegrityError as exc:
+                if not is_unique_violation(exc):
+                    raise
                 continue  # another process registered it at the same moment: update it
         raise RuntimeError(f"could not register bench {bench_id!r}")  # pragma: no cover
 
@@ -84,7 +86,9 @@ class Repository:
             try:
                 with self.transaction() as s:
                     return catalog.put_sequence(s, name, body)
-            except IntegrityError:
+            except IntegrityError as exc:
+                if not is_unique_violation(exc):
+                    raise
                 continue  # the same body or version was stored at the same moment: look again
         raise RuntimeError(f"could not store sequence {name!r}")  # pragma: no cover
 
@@ -139,7 +143,10 @@ class Repository:
                 return results.add_point(s, run_id, record)
         except IntegrityError as exc:
             with self.reading() as s:
-                raise results.explain_point_refusal(s, run_id, record.index) from exc
+                why = results.explain_point_refusal(s, run_id, record.index)
+            if why is None:
+                raise
+            raise why from exc
 
     def committed_point_indices(self, run_id: int) -> frozenset[int]:
         with self.reading() as s:

@@ -45,11 +45,14 @@ def add_point(s: Session, run_id: int, record: PointRecord) -> StoredPoint:
     return StoredPoint(row.id, run_id, row.created_at, record)
 
 
-def explain_point_refusal(s: Session, run_id: int, index: int) -> Exception:
-    """Why ``add_point`` was refused: ``NotFound`` (no such run) or ``DuplicatePoint``."""
+def explain_point_refusal(s: Session, run_id: int, index: int) -> Exception | None:
+    """Why ``add_point`` was refused: ``DuplicatePoint`` (the index has a result), ``NotFound``
+    (no such run), or ``None`` (neither: the original error stands)."""
+    if index in committed_point_indices(s, run_id):
+        return DuplicatePoint(run_id, index)
     if s.get(RunTable, run_id) is None:
         return NotFound("run", run_id)
-    return DuplicatePoint(run_id, index)
+    return None
 
 
 def committed_point_indices(s: Session, run_id: int) -> frozenset[int]:

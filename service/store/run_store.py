@@ -117,15 +117,44 @@ def next_queued_id(s: Session, bench_id: str) -> int | None:
     ).first()
 
 
-def compare_and_set(s: Session, run_id: int, expected: RunState, values: Mapping[str, Any]) -> bool:
-    """Write ``values`` if the run is still in state ``expected``; False if it is not."""
+_ANY: Any = object()
+
+
+def compare_and_set(
+    s: Session,
+    run_id: int,
+    expected: RunState,
+    values: Mapping[str, Any],
+    *,
+    expected_request: str | None = _ANY,
+) -> bool:
+    """Write ``values`` if the run is still in state ``expected`` (and, when given, still has
+    the pending request ``expected_request``); False if it is not."""
+    where = [RunTable.id == run_id, RunTable.state == expected.value]
+    if expected_request is not _ANY:
+        where.append(
+            RunTable.requested_action.is_(None)
+            if expected_request is None
+            else RunTable.requested_action == expected_request
+        )
     result = s.execute(
-        update(RunTable)
-        .where(RunTable.id == run_id, RunTable.state == expected.value)
-        .values(**values)
-        .execution_options(synchronize_session=False)
+        update(RunTable).where(*where).values(**values).execution_options(synchronize_session=False)
     )
     return bool(result.rowcount == 1)  # type: ignore[attr-defined]
+
+
+def lock_bench(s: Session, bench_id: str) -> None:
+    """Take the bench row's write lock for the rest of the transaction (an UPDATE: a row lock on
+    PostgreSQL, the database's write lock on SQLite), so that use cases that check the bench's
+    queue and then add to it are serialised. ``NotFound`` if there is no such bench."""
+    result = s.execute(
+        update(BenchTable)
+        .where(BenchTable.id == bench_id)
+        .values(updated_at=BenchTable.updated_at)
+        .execution_options(synchronize_session=False)
+    )
+    if result.rowcount != 1:  # type: ignore[attr-defined]
+        raise NotFound("bench", bench_id)
 
 
 def requested_action(s: Session, run_id: int) -> str | None:

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 from service.engine.control import Request, RunControl
 from service.runs import operations
+from service.runs.actions import default_reason
 from service.store import Repository
 
 log = logging.getLogger(__name__)
@@ -48,28 +49,26 @@ class DbRunControl(RunControl):
         except Exception:  # the database hiccuped: keep running, try again at the next poll
             log.warning("run %d: could not read operator requests", self._run_id, exc_info=True)
             return
-        action = run.requested_action
-        reason = run.request_reason or (
-            f"{action} requested by {run.requested_by}" if action and run.requested_by else None
-        )
-        self.apply(action, reason)  # type: ignore[arg-type]
+        self.apply(run.requested_action, run.request_reason, run.requested_by)  # type: ignore[arg-type]
 
-    def apply(self, action: Request | None, reason: str | None = None) -> None:
-        """Put what the store says in force: a cleared request ends a pause."""
+    def apply(
+        self, action: Request | None, reason: str | None = None, by: str | None = None
+    ) -> None:
+        """Put the request in force that the store holds (precedence was applied when it was
+        recorded): a cleared request ends a pause."""
         if action is None:
             self.resume()
         elif action != self.requested:
-            self.request(action, reason or _DEFAULT_REASON[action])
+            self.request(action, reason or default_reason(action, by))
 
     def paused(self, t_s: float) -> None:
-        operations.paused(self._repo, self._run_id, reason=self.reason, t_s=t_s)
+        try:
+            operations.paused(self._repo, self._run_id, reason=self.reason, t_s=t_s)
+        except Exception:  # the bench is paused either way; the record follows the state
+            log.exception("run %d: could not record the pause", self._run_id)
 
     def resumed(self, t_s: float) -> None:
-        operations.resumed(self._repo, self._run_id, t_s=t_s)
-
-
-_DEFAULT_REASON: dict[str, str] = {
-    "pause": "paused by operator",
-    "stop": "stopped by operator",
-    "abort": "aborted by operator",
-}
+        try:
+            operations.resumed(self._repo, self._run_id, t_s=t_s)
+        except Exception:
+            log.exception("run %d: could not record the resume", self._run_id)

@@ -79,13 +79,19 @@ class Worker:
         """A run was queued (or resumed from interruption): look now, not at the next poll."""
         self._wake.set()
 
-    def notify(self, run_id: int, action: Request | None, reason: str | None = None) -> bool:
-        """Hand an operator request to the run if this worker executes it now."""
+    def notify(
+        self,
+        run_id: int,
+        action: Request | None,
+        reason: str | None = None,
+        by: str | None = None,
+    ) -> bool:
+        """Hand the request in force to the run if this worker executes it now."""
         with self._lock:
             control = self._control if self._live.run_id == run_id else None
         if control is None:
             return False
-        control.apply(action, reason)
+        control.apply(action, reason, by)
         return True
 
     @property
@@ -157,17 +163,21 @@ class Worker:
             except Exception as exc:
                 log.exception("run %d: could not start", run.id)
                 return self._finish(run.id, RunState.FAILED, f"could not start: {exc}")
-            with bench:
-                if skip:
-                    sink.event(
-                        EventRecord(
-                            bench.time_s,
-                            "info",
-                            f"resuming: {len(skip)} points already committed",
-                            {"skipped": sorted(skip)},
+            try:
+                with bench:
+                    if skip:
+                        sink.event(
+                            EventRecord(
+                                bench.time_s,
+                                "info",
+                                f"resuming: {len(skip)} points already committed",
+                                {"skipped": sorted(skip)},
+                            )
                         )
-                    )
-                outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
+                    outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
+            except Exception as exc:  # whatever it was, the run ends (the bench is closed)
+                log.exception("run %d: failed outside the engine", run.id)
+                return self._finish(run.id, RunState.FAILED, f"{type(exc).__name__}: {exc}")
             if (
                 outcome.state == "aborted"
                 and self._stopping.is_set()

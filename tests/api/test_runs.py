@@ -152,8 +152,9 @@ def test_abort_is_never_blocked(api: Api) -> None:
     # already ended: accepted, nothing changes
     r = api.post(f"/runs/{running['id']}/abort")
     assert r.status_code == 200 and r.json()["state"] == "aborted"
-    allowed = [a.action for a in api.repo.list_audit().items if a.outcome == "allowed"]
-    assert allowed.count("abort") == 2
+    aborts = [a for a in api.repo.list_audit().items if a.action == "abort"]
+    assert [a.outcome for a in aborts] == ["allowed"] * 3  # an abort is never refused
+    assert "nothing to abort: the run is aborted" in (aborts[-1].detail or "")
 
 
 def test_stream_delivers_state_progress_points_while_the_run_executes(api: Api) -> None:
@@ -359,3 +360,81 @@ def test_admin_manages_tokens_and_nobody_else_may(api: Api) -> None:
     assert again.status_code == 409
     assert api.post("/tokens/carol/revoke", role="admin").json()["revoked_at"] is not None
     assert api.post("/tokens/nobody/revoke", role="admin").status_code == 404
+
+
+# --- compiled once, and the worker's failure paths ----------------------------------------
+
+
+def test_a_sequence_is_compiled_once_per_run(api: Api, monkeypatch: Any) -> None:
+    """At POST (one walk of the document); the worker executes the plan stored with the run
+    (it never compiles again)."""
+    import sequences.compiler as compiler
+
+    walks: list[str] = []
+    real = compiler.walk
+
+    def counting(seq: Any, ratings: Any) -> Any:
+        walks.append(seq.name)
+        return real(seq, ratings)
+
+    monkeypatch.setattr(compiler, "walk", counting)
+    run = api.start()
+    assert api.run_next()
+    assert api.get(f"/runs/{run['id']}").json()["state"] == "completed"
+    assert walks == ["tiny-map"]
+
+
+def test_a_plan_for_other_ratings_fails_the_run_before_anything_moves(api: Api) -> None:
+    from sqlalchemy import update
+
+    from service.store.tables import RunTable
+
+    run = api.start()
+    plan = dict(api.repo.get_run(run["id"]).plan or {})
+    plan["ratings"] = {**plan["ratings"], "max_torque_nm": 60.0}
+    with api.repo.transaction() as s:
+        s.execute(update(RunTable).where(RunTable.id == run["id"]).values(plan=plan))
+    assert api.run_next()
+    row = api.repo.get_run(run["id"])
+    assert row.state == RunState.FAILED and row.ended_at is not None
+    assert "other ratings" in (row.reason or "") and "max_torque_nm" in (row.reason or "")
+    assert api.repo.list_points(run["id"]) == []
+    assert api.get("/benches/sim-1").json()["state"] == "idle"  # the bench is free again
+
+
+def test_a_run_without_a_plan_fails_with_the_reason(api: Api) -> None:
+    from sqlalchemy import update
+
+    from service.store.tables import RunTable
+
+    run = api.start()
+    with api.repo.transaction() as s:
+        s.execute(update(RunTable).where(RunTable.id == run["id"]).values(plan=None))
+    assert api.run_next()
+    row = api.repo.get_run(run["id"])
+    assert row.state == RunState.FAILED and "no compiled plan" in (row.reason or "")
+
+
+def test_a_pause_after_a_stop_is_still_a_stop(make_api: Any) -> None:
+    """The worker in this process is told the request in force (abort beats stop beats pause),
+    not the latest one: a pause sent after a stop must not pause the bench."""
+    api = make_api(pace=8.0)
+    run = api.start()
+    claimed = claim_next(api.repo, "sim-1")
+    assert claimed is not None
+    worker = threading.Thread(target=api.services.workers["sim-1"].execute, args=(claimed,))
+    worker.start()
+    with api.client.stream(
+        "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
+    ) as stream:
+        for kind, _data in read_sse(stream.iter_lines()):
+            if kind == "point":  # during point 1
+                assert api.post(f"/runs/{run['id']}/stop").status_code == 202
+                r = api.post(f"/runs/{run['id']}/pause")
+                assert r.status_code == 202 and r.json()["requested_action"] == "stop"
+                break
+    worker.join()
+    row = api.repo.get_run(run["id"])
+    assert row.state == RunState.COMPLETED and "stopped" in (row.reason or "")
+    states = [e.data.get("to") for e in api.repo.list_events(run["id"]) if e.kind == "state"]
+    assert "paused" not in states

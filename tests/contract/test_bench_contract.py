@@ -16,6 +16,7 @@ from sequences.steps import (
     WaitSteady,
 )
 from service.bench.port import (
+    AT_REST,
     CHANNELS,
     RPM_TO_RAD_S,
     Bench,
@@ -24,6 +25,7 @@ from service.bench.port import (
     Ratings,
     Setpoint,
 )
+from service.bench.simulated import SimulatedBench
 from service.engine.records import MemorySink
 from service.engine.runner import Runner
 
@@ -75,8 +77,7 @@ def test_safe_stop_brings_the_shaft_to_rest_and_is_idempotent(bench: Bench) -> N
     bench.read(0.3)
     bench.safe_stop()
     bench.safe_stop()
-    assert not bench.commands.enabled
-    assert bench.commands.drive_torque_nm.value == 0.0 and bench.commands.speed_rpm.value == 0.0
+    assert bench.commands == AT_REST  # the same state on every bench: zero, off, no decoupling
     blk = bench.read(0.2)
     assert abs(blk["speed_rpm"].mean()) < 5.0
     assert abs(blk["drive_torque_cmd_nm"][-1]) < 1e-9
@@ -130,7 +131,7 @@ def test_the_engine_measures_a_point(bench: Bench) -> None:
 #: how far past ``command_period_s`` + one sample a CAN command may reach the bus: the command is
 #: issued by this test's thread, in wall time, after ``read`` returned (2 ms after the span) and
 #: whenever the machine schedules it; the simulator takes it at its very next sample
-SCHEDULING_SLACK_S = {"simulated": 0.0, "can": 0.03}
+SCHEDULING_SLACK_S = 0.03
 
 
 def _spinning(bench: Bench, decoupling: str = "p12") -> None:
@@ -163,7 +164,8 @@ def test_a_step_after_a_ramp_is_a_step(bench: Bench) -> None:
     first = int(np.argmax(at_target))
     assert at_target[first:].all(), "the command left the step's target"
     delay_s = float(t[first] - t_cmd)
-    limit_s = bench.command_period_s + dt + SCHEDULING_SLACK_S[str(getattr(bench, "kind", ""))]
+    slack_s = 0.0 if isinstance(bench, SimulatedBench) else SCHEDULING_SLACK_S
+    limit_s = bench.command_period_s + dt + slack_s
     assert delay_s <= limit_s + 1e-9, f"the step reached the command after {delay_s * 1e3:.1f} ms"
     # before the jump the ramp went on at its own rate (20 N m/s) and no further: one jump
     creep = 20.0 * (delay_s + bench.command_period_s) + 0.05
@@ -183,8 +185,9 @@ def test_a_ramp_survives_an_unrelated_update(bench: Bench) -> None:
     for block in (first, second, third):
         t, cmd = block.t_s, block["drive_torque_cmd_nm"]
         assert _slope_per_s(t, cmd) == pytest.approx(10.0, rel=0.05)
-        # no jump anywhere: consecutive samples differ by at most one command period's ramp
-        assert np.max(np.abs(np.diff(cmd))) <= 10.0 * (bench.command_period_s + 0.001) + 0.05
+        # no jump anywhere: a jump to the target would be 9-19 N m; the ramp moves the command
+        # 0.05 N m per 5 ms frame, and a frame a loaded machine delays by 30 ms 0.3 N m
+        assert np.max(np.abs(np.diff(cmd))) < 1.0
     assert float(third["drive_torque_cmd_nm"][-1]) == pytest.approx(15.0, abs=0.4)
     assert bench.commands.decoupling == "none" and bench.commands.speed_rpm.value == 600.0
     assert bench.commands.drive_torque_nm == Setpoint.ramp(24.0, 10.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from sequences.steps import BeginPoint, Hold, SetDecoupling, SetPoint, Step
-from service.bench.port import BenchError, SampleBlock
+from service.bench.port import KEEP, BenchError, CommandUpdate, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.engine.control import RunControl
 from service.engine.records import MemorySink
@@ -24,6 +24,12 @@ class CountingBench(SimulatedBench):
     def __init__(self, *args: object, **kw: object) -> None:
         super().__init__(*args, **kw)  # type: ignore[arg-type]
         self.read_starts: list[float] = []
+        self.decouplings: list[tuple[float, str]] = []  # (bench time, mode) commanded
+
+    def command(self, update: CommandUpdate) -> None:
+        if update.decoupling is not KEEP:
+            self.decouplings.append((self.time_s, update.decoupling))
+        super().command(update)
 
     def read(self, duration_s: float) -> SampleBlock:
         if self.fail_reads:
@@ -161,8 +167,9 @@ def test_resume_goes_straight_to_the_first_point_without_a_result() -> None:
     assert [p.index for p in sink.points] == [3]
     # not driven through the skipped points: one ramp (0 -> 1200 rpm at 2000 rpm/s) and settling
     assert sink.points[0].t_start_s < 1.0 and sink.points[0].t_end_s < 10.0
-    # the decoupling mode a skipped point left behind still applies
-    assert bench.commands.decoupling == "full"
+    # the decoupling mode a skipped point left behind applies to the point that is measured
+    measured_from = sink.points[0].t_start_s
+    assert [m for t, m in bench.decouplings if t <= measured_from][-1] == "full"
 
 
 def test_a_failure_while_paused_ends_failed_from_paused(bench: CountingBench) -> None:

@@ -9,7 +9,7 @@ import pandas as pd
 
 from sequences import library_text
 from service.cli import main
-from service.store.exports import EFFICIENCY_MAP_COLUMNS
+from tests.integration.test_store_exports import PINNED_HEADER
 
 
 def test_run_writes_one_row_per_point_with_units_in_the_names(tmp_path: Path) -> None:
@@ -19,7 +19,7 @@ def test_run_writes_one_row_per_point_with_units_in_the_names(tmp_path: Path) ->
     assert main(["run", str(seq), "--csv", str(csv), "--json", str(js), "--seed", "2"]) == 0
     df = pd.read_csv(csv)
     # the columns of GET /runs/{id}/efficiency-map.csv: one export, derived from the point
-    assert tuple(df.columns) == EFFICIENCY_MAP_COLUMNS
+    assert tuple(df.columns) == PINNED_HEADER
     assert list(df["point_index"]) == list(range(6))
     report = json.loads(js.read_text())
     assert report["outcome"]["state"] == "completed"

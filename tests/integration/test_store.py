@@ -612,3 +612,117 @@ def test_upgrading_from_0001_keeps_every_point_and_compiles_open_runs(
     plan = plan_from_json(repo.get_run(1).plan or {})
     assert plan.name == "tiny" and plan.points_total == 2
     assert repo.get_run(2).plan is None  # ended before 0002: nothing to execute
+
+
+def test_downgrading_to_0001_keeps_every_point_and_event(
+    repo: Repository, db_url: str, engines: list[Engine]
+) -> None:
+    """On SQLite a rebuilt runs table would cascade to every point, event and trace."""
+    run_id = new_run(repo)
+    repo.add_point(run_id, point(0))
+    repo.add_point(run_id, point(1))
+    command.downgrade(alembic_config(db_url), "0001")
+    engine = make_engine(db_url)
+    engines.append(engine)
+    with engine.connect() as conn:
+        counts = {
+            t: conn.execute(text(f"SELECT COUNT(*) FROM {t}")).scalar_one()
+            for t in ("runs", "points", "events")
+        }
+        effs = conn.execute(text("SELECT efficiency FROM points ORDER BY point_index")).scalars()
+        assert list(effs) == [0.9, 0.9]
+    assert counts == {"runs": 1, "points": 2, "events": 1}
+    assert migrate(db_url) == head_revision()
+    assert [p.record for p in repo.list_points(run_id)] == [point(0), point(1)]
+
+
+def test_a_pending_abort_survives_a_racing_resume_or_pause(
+    repo: Repository, db_url: str, engines: list[Engine]
+) -> None:
+    """Two operators at once on a run with a pause pending: one resumes (or pauses again), the
+    other aborts. Whatever the order, the abort is what is pending at the end (the
+    compare-and-set checks the pending request, not only the state)."""
+    for i in range(12):
+        run_id = new_run(repo)
+        claim(repo)
+        ops.request(repo, ALICE, run_id, "pause")
+        if i % 2:
+            ops.paused(repo, run_id, reason=None, t_s=None)
+        others = [open_repo(db_url, engines), open_repo(db_url, engines)]
+        start = threading.Barrier(2)
+        errors: list[BaseException] = []
+
+        def act(
+            r: Repository,
+            what: str,
+            run_id: int = run_id,
+            start: threading.Barrier = start,
+            errors: list[BaseException] = errors,
+        ) -> None:
+            try:
+                start.wait()
+                if what == "abort":
+                    ops.request(r, BOB, run_id, "abort", "smoke")
+                elif what == "resume":
+                    ops.resume(r, ALICE, run_id)
+                else:
+                    ops.request(r, ALICE, run_id, "pause")
+            except InvalidTransition:
+                pass  # resume after the abort: refused, fine
+            except BaseException as exc:
+                errors.append(exc)
+
+        second = "resume" if i % 3 else "pause"
+        threads = [
+            threading.Thread(target=act, args=(others[0], "abort")),
+            threading.Thread(target=act, args=(others[1], second)),
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert errors == []
+        run = repo.get_run(run_id)
+        assert (run.requested_action, run.request_reason) == ("abort", "smoke"), (i, second)
+        ops.finish(repo, run_id, "aborted", "smoke")
+
+
+def test_the_compare_and_set_refuses_a_request_that_moved(repo: Repository) -> None:
+    from service.store import run_store
+
+    run_id = new_run(repo)
+    claim(repo)
+    ops.request(repo, BOB, run_id, "abort")
+    with repo.transaction() as s:
+        cleared = run_store.compare_and_set(
+            s, run_id, RunState.RUNNING, {"requested_action": None}, expected_request="pause"
+        )
+    assert not cleared and repo.requested_action(run_id) == "abort"
+
+
+def test_two_starts_now_on_one_bench_one_wins(
+    repo: Repository, db_url: str, engines: list[Engine]
+) -> None:
+    for _ in range(4):
+        starters = [open_repo(db_url, engines) for _ in range(2)]
+        start = threading.Barrier(2)
+        outcomes: list[str] = []
+
+        def go(
+            r: Repository, start: threading.Barrier = start, outcomes: list[str] = outcomes
+        ) -> None:
+            start.wait()
+            try:
+                queued_run(r, now=True)
+                outcomes.append("queued")
+            except ops.BenchBusy:
+                outcomes.append("busy")
+
+        threads = [threading.Thread(target=go, args=(r,)) for r in starters]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert sorted(outcomes) == ["busy", "queued"]
+        (active,) = repo.list_runs(state="queued").items
+        ops.request(repo, ALICE, active.id, "abort")

@@ -27,6 +27,31 @@ from service.store.testing import fresh_database
 from tests.store_helpers import queued_run
 
 RPM_TO_RAD_S = 2 * math.pi / 60
+#: the header a lab's scripts read (derived from PointRecord, pinned here: a change is visible)
+PINNED_HEADER = (
+    "point_index",
+    "label",
+    "kind",
+    "quadrant",
+    "speed_target_rpm",
+    "torque_target_nm",
+    "speed_rpm",
+    "speed_std_rpm",
+    "torque_nm",
+    "torque_std_nm",
+    "dc_voltage_v",
+    "dc_current_a",
+    "winding_temp_c",
+    "housing_temp_c",
+    "p_mech_w",
+    "p_elec_w",
+    "efficiency_pct",
+    "steady",
+    "settle_s",
+    "measure_s",
+    "t_start_s",
+    "t_end_s",
+)
 SPEEDS_RPM = (500.0, 1000.0, 1500.0, 2000.0)
 TORQUES_NM = (-40.0, -20.0, -5.0, 5.0, 20.0, 40.0)
 
@@ -88,7 +113,7 @@ def test_efficiency_map_csv_opens_in_pandas_unmodified(stored_map: tuple[Reposit
     repo, run_id = stored_map
     points = [p.record for p in repo.list_points(run_id)]
     df = pd.read_csv(io.StringIO(efficiency_map_csv(points)))
-    assert tuple(df.columns) == EFFICIENCY_MAP_COLUMNS
+    assert tuple(df.columns) == EFFICIENCY_MAP_COLUMNS == PINNED_HEADER
     for name in ("speed_rpm", "torque_nm", "p_mech_w", "p_elec_w", "efficiency_pct", "settle_s"):
         assert any(name.endswith(unit) for unit in ("_rpm", "_nm", "_w", "_pct", "_s")), name
         assert df[name].dtype == np.float64, name

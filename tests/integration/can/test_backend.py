@@ -199,9 +199,10 @@ def test_a_torque_ramp_in_flight_survives_a_decoupling_and_a_speed_change(
     after = bench.read(0.2)["drive_torque_cmd_nm"]
     assert bench.commands.drive_torque_nm == Setpoint(20.0, 20.0)
     for prev, blk in ((before, during), (during, after)):
-        # no jump at the update, and the ramp goes on at 20 N m/s (4 N m per 0.2 s block;
-        # frames every 5 ms, sample and hold: 0.1 N m)
-        assert abs(blk[0] - prev[-1]) < 0.2
+        # no jump at the update (a jump to the target would be 8-16 N m; a transmit frame late
+        # by a loaded machine's 10-30 ms moves it 0.2-0.6 N m at 20 N m/s), and the ramp goes on
+        # at 20 N m/s (4 N m per 0.2 s block)
+        assert abs(blk[0] - prev[-1]) < 1.0
         assert blk[-1] - blk[0] == pytest.approx(4.0, abs=0.3)
     assert after[-1] == pytest.approx(12.0, abs=1.0) and after.max() < 20.0
 
