@@ -26,6 +26,7 @@ from service.store.rows import (
     BenchRow,
     EventRow,
     Page,
+    RunDocuments,
     RunRow,
     SequenceRow,
     StoredPoint,
@@ -124,6 +125,16 @@ class Repository:
     def executing_runs(self, bench_id: str | None = None) -> list[RunRow]:
         with self.reading() as s:
             return run_store.executing_runs(s, bench_id)
+
+    def get_run_documents(self, run_id: int) -> RunDocuments:
+        """The run's sequence document, compiled plan and bench snapshot."""
+        with self.reading() as s:
+            return run_store.get_documents(s, run_id)
+
+    def pending_request(self, run_id: int) -> tuple[str | None, str | None, str | None]:
+        """(action, by, reason) of the run's pending operator request."""
+        with self.reading() as s:
+            return run_store.pending_request(s, run_id)
 
     def requested_action(self, run_id: int) -> str | None:
         """The pending operator request for the run ("pause", "abort", "stop") or None."""

@@ -47,9 +47,7 @@ class RunRow:
     id: int
     bench_id: str
     sequence_id: int | None
-    sequence_snapshot: dict[str, Any]
-    plan: dict[str, Any] | None
-    bench_snapshot: dict[str, Any]
+    sequence_name: str | None
     state: RunState
     requested_action: str | None  # "pause" | "abort" | "stop" | None
     requested_by: str | None
@@ -70,6 +68,17 @@ class RunRow:
     @property
     def terminal(self) -> bool:
         return self.state in TERMINAL
+
+
+@dataclass(frozen=True, slots=True)
+class RunDocuments:
+    """What a run keeps beside its row: the sequence document as submitted, the compiled plan it
+    executes (``sequences.codec``; ``None`` for runs that ended before plans were stored) and the
+    bench snapshot it ran with."""
+
+    sequence_snapshot: dict[str, Any]
+    plan: dict[str, Any] | None
+    bench_snapshot: dict[str, Any]
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ from service.jsonsafe import finite_or_none, json_safe
 from service.runs.states import EXECUTING, RunState
 from service.store.convert import run_row
 from service.store.errors import NotFound
-from service.store.rows import Page, RunRow
+from service.store.rows import Page, RunDocuments, RunRow
 from service.store.tables import BenchTable, RunTable, SequenceTable, utcnow
 
 
@@ -48,9 +48,11 @@ def insert_run(
     if sequence_id is not None and s.get(SequenceTable, sequence_id) is None:
         raise NotFound("sequence", sequence_id)
     now = utcnow()
+    name = sequence_snapshot.get("name")
     row = RunTable(
         bench_id=bench_id,
         sequence_id=sequence_id,
+        sequence_name=str(name)[:200] if name is not None else None,
         sequence_snapshot=json_safe(sequence_snapshot),
         plan=json_safe(plan) if plan is not None else None,
         bench_snapshot=json_safe(bench_snapshot if bench_snapshot is not None else bench.profile),
@@ -73,6 +75,29 @@ def get_run(s: Session, run_id: int) -> RunRow:
     if row is None:
         raise NotFound("run", run_id)
     return run_row(row)
+
+
+def get_documents(s: Session, run_id: int) -> RunDocuments:
+    row = s.execute(
+        select(RunTable.sequence_snapshot, RunTable.plan, RunTable.bench_snapshot).where(
+            RunTable.id == run_id
+        )
+    ).first()
+    if row is None:
+        raise NotFound("run", run_id)
+    return RunDocuments(row[0], row[1], row[2])
+
+
+def pending_request(s: Session, run_id: int) -> tuple[str | None, str | None, str | None]:
+    """(requested_action, requested_by, request_reason) of the run: what the worker polls."""
+    row = s.execute(
+        select(RunTable.requested_action, RunTable.requested_by, RunTable.request_reason).where(
+            RunTable.id == run_id
+        )
+    ).first()
+    if row is None:
+        raise NotFound("run", run_id)
+    return row[0], row[1], row[2]
 
 
 def list_runs(

@@ -127,9 +127,12 @@ class RunTable(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"))
     sequence_id: Mapped[int | None] = mapped_column(ForeignKey("sequences.id"))
-    sequence_snapshot: Mapped[dict[str, Any]]  # the document as submitted
-    plan: Mapped[dict[str, Any] | None]  # the compiled plan the worker executes (sequences.codec)
-    bench_snapshot: Mapped[dict[str, Any]]
+    sequence_name: Mapped[str | None] = mapped_column(String(200))
+    # the documents a run keeps, loaded only when asked for (a plan is ~1 kB per point; the API
+    # lists and polls runs without them): repository.get_run_documents
+    sequence_snapshot: Mapped[dict[str, Any]] = mapped_column(deferred=True)  # as submitted
+    plan: Mapped[dict[str, Any] | None] = mapped_column(deferred=True)  # what the worker executes
+    bench_snapshot: Mapped[dict[str, Any]] = mapped_column(deferred=True)
     state: Mapped[str] = mapped_column(String(16))
     requested_action: Mapped[str | None] = mapped_column(String(16))
     requested_by: Mapped[str | None] = mapped_column(String(200))

@@ -45,11 +45,11 @@ class DbRunControl(RunControl):
             return
         self._next_poll = now + self._interval_s
         try:
-            run = self._repo.get_run(self._run_id)
+            action, by, reason = self._repo.pending_request(self._run_id)
         except Exception:  # the database hiccuped: keep running, try again at the next poll
             log.warning("run %d: could not read operator requests", self._run_id, exc_info=True)
             return
-        self.apply(run.requested_action, run.request_reason, run.requested_by)  # type: ignore[arg-type]
+        self.apply(action, reason, by)  # type: ignore[arg-type]
 
     def apply(
         self, action: Request | None, reason: str | None = None, by: str | None = None

@@ -28,7 +28,7 @@ from service.runs import operations
 from service.runs.states import RunState
 from service.store import Repository
 from service.store.artifacts import next_can_log_path
-from service.store.rows import RunRow
+from service.store.rows import RunDocuments, RunRow
 from service.worker.control import DbRunControl
 from service.worker.sink import RunSink
 
@@ -157,7 +157,7 @@ class Worker:
         sink = RunSink(self._repo, self._broker, run.id)
         try:
             try:
-                plan = _plan_of(run)
+                plan = _plan_of(run, self._repo.get_run_documents(run.id))
                 skip = self._repo.committed_point_indices(run.id)
                 bench = self.slot.open()
             except Exception as exc:
@@ -257,10 +257,10 @@ class Worker:
             self._live.last_sample_t_s = finite_or_none(block.t_s[-1])
 
 
-def _plan_of(run: RunRow) -> Plan:
-    if run.plan is None:
+def _plan_of(run: RunRow, documents: RunDocuments) -> Plan:
+    if documents.plan is None:
         raise SequenceError(
             f"run {run.id} has no compiled plan (its sequence did not compile when the database "
             "was upgraded); start the sequence again as a new run"
         )
-    return plan_from_json(run.plan)
+    return plan_from_json(documents.plan)

@@ -390,7 +390,7 @@ def test_a_plan_for_other_ratings_fails_the_run_before_anything_moves(api: Api) 
     from service.store.tables import RunTable
 
     run = api.start()
-    plan = dict(api.repo.get_run(run["id"]).plan or {})
+    plan = dict(api.repo.get_run_documents(run["id"]).plan or {})
     plan["ratings"] = {**plan["ratings"], "max_torque_nm": 60.0}
     with api.repo.transaction() as s:
         s.execute(update(RunTable).where(RunTable.id == run["id"]).values(plan=plan))

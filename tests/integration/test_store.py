@@ -483,12 +483,14 @@ def test_start_needs_a_known_bench_and_sequence_and_keeps_its_snapshots(
     with pytest.raises(NotFound, match="sequence"):
         new_run(repo, sequence_id=12345)
     run = repo.get_run(new_run(repo, document={"name": "map", "a": 1}))
-    assert run.bench_snapshot["ratings"]["max_torque_nm"] == 52.0  # snapshot of the profile
+    docs = repo.get_run_documents(run.id)
+    assert docs.bench_snapshot["ratings"]["max_torque_nm"] == 52.0  # snapshot of the profile
     assert run.created_by == "alice" and run.state == RunState.QUEUED
-    assert run.sequence_snapshot == {"name": "map", "a": 1} and run.plan == {"format": "stand-in"}
+    assert docs.sequence_snapshot == {"name": "map", "a": 1} and docs.plan == {"format": "stand-in"}
+    assert run.sequence_name == "map"
     assert run.sequence_id is not None  # the document was stored as a sequence
     repo.upsert_bench("sim-1", "sim", {"ratings": {"max_torque_nm": 10.0}})
-    assert repo.get_run(run.id).bench_snapshot["ratings"]["max_torque_nm"] == 52.0
+    assert repo.get_run_documents(run.id).bench_snapshot["ratings"]["max_torque_nm"] == 52.0
     with pytest.raises(ops.BenchBusy, match=rf"run {run.id} is waiting in its queue"):
         new_run(repo, now=True)
 
@@ -609,9 +611,10 @@ def test_upgrading_from_0001_keeps_every_point_and_compiles_open_runs(
     assert (p.speed_target_rpm, p.p_mech_w, p.settle_s, p.t_end_s) == (500.0, 523.5, 1.25, 6.0)
     assert math.isnan(p.efficiency) and p.stats["speed_rpm"].mean == 500.1
     assert p.evidence == {"steady": {"method": "combined"}}
-    plan = plan_from_json(repo.get_run(1).plan or {})
+    plan = plan_from_json(repo.get_run_documents(1).plan or {})
     assert plan.name == "tiny" and plan.points_total == 2
-    assert repo.get_run(2).plan is None  # ended before 0002: nothing to execute
+    assert repo.get_run_documents(2).plan is None  # ended before 0002: nothing to execute
+    assert repo.get_run(1).sequence_name == "tiny"  # 0003
 
 
 def test_downgrading_to_0001_keeps_every_point_and_event(

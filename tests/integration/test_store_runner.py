@@ -100,7 +100,7 @@ def queue_run(repo: Repository) -> int:
 
 def run_once(repo: Repository, run_id: int, control: RunControl | None = None) -> Any:
     """The stored plan on a fresh bench, as the worker executes it."""
-    plan = plan_from_json(repo.get_run(run_id).plan or {})
+    plan = plan_from_json(repo.get_run_documents(run_id).plan or {})
     with SimulatedBench(name="sim-1", seed=0) as bench:
         return execute(
             bench,

@@ -57,12 +57,11 @@ RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])
 
 
 def run_public(row: RunRow) -> RunPublic:
-    name = row.sequence_snapshot.get("name") if isinstance(row.sequence_snapshot, dict) else None
     return RunPublic(
         id=row.id,
         bench_id=row.bench_id,
         sequence_id=row.sequence_id,
-        sequence_name=str(name) if name is not None else None,
+        sequence_name=row.sequence_name,
         state=row.state,
         requested_action=row.requested_action,
         requested_by=row.requested_by,
@@ -328,7 +327,7 @@ def efficiency_map_csv(run_id: RunId, services: ServicesDep, _caller: Viewer) ->
 )
 def efficiency_map_png(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
     run = services.repo.get_run(run_id)
-    name = run.sequence_snapshot.get("name", "") if isinstance(run.sequence_snapshot, dict) else ""
+    name = run.sequence_name or ""
     png = exports.efficiency_map_png(
         [p.record for p in services.repo.list_points(run_id)],
         title=f"Run {run_id} {name} on {run.bench_id}",
