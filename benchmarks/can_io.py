@@ -284,7 +284,8 @@ def main() -> None:
                 f"{r['overruns']:.0f}; faults {r['faults']:.0f}"
             )
             print(
-                f"  process stalls > 10 ms seen by the transmit loop: {r['process_stalls']:.0f}; "
+                f"  process stalls longer than a receive timeout (each a process_stall fault): "
+                f"{r['process_stalls']:.0f}; "
                 f"garbage collections {r['gc_pauses']:.0f}, longest {r['gc_max_ms']:.1f} ms"
             )
             print(

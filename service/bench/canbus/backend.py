@@ -9,7 +9,7 @@
   implements ``on_error``); frames are decoded with ``decode_choices=False`` and kept,
   time-stamped on arrival with the monotonic clock;
 * ``history.py``: what was received and sent, on bench time, until ``read`` resamples it;
-* ``supervision.py``: receive timeouts, the process's own stalls, thread liveness, bus state,
+* ``supervision.py``: receive timeouts, stalls of the process, thread liveness, bus state,
   the fault latch, and the table of limits (which faults ramp down, which silence the bus);
 * ``context.py``: what they share (bus, lock, clock, counters, raw log).
 
@@ -110,6 +110,7 @@ class CanBench(BenchBase):
         self._liveness = Liveness(profile.rx, ctx.clock.t_open)
         self._rx = Receiver(ctx, self._history, self._liveness, self._faults)
         self._supervisor = Supervisor(ctx, self._liveness, self._faults, self._rx)
+        self._rx.on_gap = self._supervisor.frame_gap
         # set points: self._commands (BenchBase); the values as sent: self._ramps
         self._ramps = Ramps(self.name, profile.model.safe_stop, self.codec.clamp_setpoint)
         self._tx = Transmitter(
@@ -180,6 +181,8 @@ class CanBench(BenchBase):
         t_end = t0 + n * self._dt_s
         faults = self._faults
         faults.raise_if_latched()
+        supervisor = self._supervisor
+        late_s = 0.0
         while True:
             now = time.monotonic()
             remaining = self._ctx.clock.origin + t_end + RX_LATENCY_S - now
@@ -187,11 +190,14 @@ class CanBench(BenchBase):
                 break
             wait_s = min(remaining, 0.02)
             faults.event.wait(wait_s)
-            # if this thread woke late, the process stalled: the transmit thread gets as long
-            excused_s = time.monotonic() - now - wait_s
-            self._supervisor.check_transmit(self._tx.alive, excused_s=excused_s)
+            # woke this late: this thread (and perhaps the whole process) did not run meanwhile
+            late_s = time.monotonic() - now - wait_s
+            supervisor.check_transmit(self._tx.alive, late_s)
             faults.raise_if_latched()
-        self._supervisor.check_transmit(self._tx.alive)
+        # the last look before the block goes out: the loop runs and every message is fresh
+        # (after a stall of the process, whichever thread runs first latches it: here too)
+        supervisor.check_transmit(self._tx.alive, late_s)
+        supervisor.check_ages(time.monotonic())
         faults.raise_if_latched()
         grid = t0 + self._dt_s * np.arange(1, n + 1, dtype=np.float64)
         with self._lock:
@@ -232,8 +238,7 @@ class CanBench(BenchBase):
         with self._lock:
             self._commands = AT_REST
             if bound:  # the ramp took bench time, as on the simulator: skip past it
-                k = math.floor(self.bench_now_s() / self._dt_s)
-                self._t_read_s = max(self._t_read_s, k * self._dt_s)
+                self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
 
     def _force_off(self) -> None:
         """Stop transmitting: the drives' own command timeouts take them to zero torque."""
@@ -242,8 +247,11 @@ class CanBench(BenchBase):
 
     def reset(self) -> None:
         """Operator reset: clear a latched fault and start over from stopped (drives disabled,
-        setpoints zero, receive timeouts counted from now). A cause that persists faults
-        again within its timeout."""
+        setpoints zero, receive timeouts counted from now). Nothing received before the reset
+        is data for after it (what queued up during a stall, the values held through a
+        silence): reads go on from the reset, and it returns once every receive message has
+        been seen again, as when the bench opened. A cause that persists faults again within
+        its timeout."""
         self._check_open()
         if not self._rx.alive():  # restart first: the supervisor must not see the dead one
             self._rx.restart()
@@ -258,7 +266,15 @@ class CanBench(BenchBase):
             self._commands = AT_REST
             self._ramps.reset()
             self._tx.clear_send_errors()
-            self._liveness.restart(time.monotonic())
+            now = time.monotonic()
+            self._liveness.restart(now)
+            self._history.clear()
+            self._history.add_sent(self._ctx.clock.bench_s(now), 0.0, 0.0)
+            self._t_read_s = max(self._t_read_s, self._grid_at(self._ctx.clock.bench_s(now)))
+            self._last_sample = {}
+        self._wait_seen(deadline=now + max(s.timeout_s for s in self.profile.rx.values()))
+        with self._lock:
+            self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -333,14 +349,21 @@ class CanBench(BenchBase):
 
     # --- internals ----------------------------------------------------------------------------
 
-    def _wait_first_frames(self) -> None:
-        """Bench time starts once every receive message has been seen (or timed out)."""
-        clock = self._ctx.clock
-        deadline = clock.t_open + max(s.timeout_s for s in self.profile.rx.values())
+    def _grid_at(self, t_s: float) -> float:
+        """The last time of the sample grid at or before bench time ``t_s``."""
+        return math.floor(t_s / self._dt_s) * self._dt_s
+
+    def _wait_seen(self, deadline: float) -> None:
+        """Until every receive message has been seen, a fault latched, or ``deadline``."""
         while time.monotonic() < deadline:
             if self._liveness.all_seen() or self._faults.fault is not None:
                 break
             self._faults.event.wait(0.001)
+
+    def _wait_first_frames(self) -> None:
+        """Bench time starts once every receive message has been seen (or timed out)."""
+        clock = self._ctx.clock
+        self._wait_seen(clock.t_open + max(s.timeout_s for s in self.profile.rx.values()))
         with self._lock:
             shift = time.monotonic() - clock.t_open
             clock.origin = clock.t_open + shift

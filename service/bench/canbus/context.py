@@ -26,12 +26,12 @@ STATS: tuple[str, ...] = (
     "unknown_frames",  # an id no receive message has
     "error_frames",
     "lost_frames",  # gaps in rolling counters
+    "stale_counter_frames",  # a rolling counter that did not advance: not fresh, ignored
     "send_errors",
     "receive_errors",
     "tx_overruns",  # transmit slots skipped because the loop fell a whole period behind
-    "process_stalls",  # stalls of this process excused from the receive timeouts
-    "excused_stall_us",
-    "tx_max_late_us",  # the transmit loop's latest wake-up, excused or not
+    "process_stalls",  # stalls of this process longer than a receive timeout (process_stall)
+    "tx_max_late_us",  # the transmit loop's latest wake-up
 )
 
 

@@ -5,15 +5,29 @@ the profile's *transmit* messages (the commands), advances :class:`sim.Simulator
 and encodes the profile's *receive* messages (the measurements) at their periods, with rolling
 counters where the profile has them.
 
-Like a real inverter it has its own command timeout (``emulator.command_timeout_s`` in the
-profile): if no fresh command frame arrives for that long (a frame whose rolling counter did not
-advance is not fresh), the drive torque goes to zero and ``drive_state`` reports
-``COMMAND_TIMEOUT`` until command frames resume.
+Like real drives, the two emulated drives have their own command timeout
+(``emulator.command_timeout_s`` in the profile), each on its own command message: the one that
+carries ``drive_torque_nm`` for the drive, the one that carries ``speed_rpm`` for the
+dynamometer. If no fresh frame of it arrives for that long (a frame whose rolling counter did
+not advance is not fresh), the drive's torque goes to zero and ``drive_state`` reports
+``COMMAND_TIMEOUT``; the dynamometer drops its torque feed-forward and ramps its speed to zero
+at ``emulator.dyno_stop_ramp_rpm_per_s``. Both follow their commands again once fresh frames
+come. The timeouts run on their own clock, as a device's do: time in which this process did not
+run is not excused, and the simulation catching up after such a stall has each timeout trip at
+the instant it fell due.
 
 Decoupling: a dynamometer torque feed-forward equal to ``-mu_c1`` (what the backend sends in
 ``p12`` mode, eq. (9) with ``P12 = -1``) is the simulator's ``p12`` mode, so the physics is
 exactly the simulator's; any other feed-forward value is applied as the disturbance torque
 ``T_F`` (eq. 2), i.e. without the dynamometer's torque lag.
+
+Fault injection (``drivebench emulate --drop/--freeze-drive/--bus-off``, and tests):
+:meth:`Emulator.silence` stops sending receive messages, :meth:`Emulator.ignore` stops
+receiving command messages, :meth:`Emulator.freeze` hangs the drive (its messages repeat the
+same bytes, rolling counters included, and it no longer reacts to commands),
+:meth:`Emulator.bus_off` takes the devices off the bus (an error frame with ``CAN_ERR_BUSOFF``
+where the interface can send one, then nothing is sent or received), :meth:`Emulator.inject_fault`
+reports a fault code.
 """
 
 from __future__ import annotations
@@ -22,7 +36,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +49,27 @@ from sim import SimParams, Simulator
 
 log = logging.getLogger(__name__)
 
-#: a loop wake-up this late may mean the process stalled; command frames could not come
-STALL_EXCUSE_S = 0.010
-#: at most this many command timeouts are excused as the process's own stalls between two
-#: fresh command frames (a silent sender then trips the timeout within twice its length)
-MAX_EXCUSED_TIMEOUTS = 1.0
-
 #: drive_state codes the emulator reports (the shipped DBCs name them in VAL_ tables)
 DISABLED, ENABLED, COMMAND_TIMEOUT, FAULT = 0, 1, 2, 3
+#: the emulated devices that watch a command message, and the command channel that names it
+DEVICES = {"drive": "drive_torque_nm", "dyno": "speed_rpm"}
+#: measured channels the drive inverter reports (a receive message with any of them is the
+#: drive's: it freezes with the drive)
+DRIVE_CHANNELS = frozenset(
+    {
+        "dc_voltage_v",
+        "dc_current_a",
+        "winding_temp_c",
+        "housing_temp_c",
+        "drive_state",
+        "fault_code",
+    }
+)
+#: error-frame id bit for bus-off (Linux SocketCAN ``CAN_ERR_BUSOFF``)
+CAN_ERR_BUSOFF = 0x40
+#: an interface's time stamp of a frame is taken if it lies this close before now (a stamp on
+#: another clock, such as a device's time since power-up, is not)
+STAMP_TRUSTED_S = 60.0
 
 SimParamsLike = SimParams | Mapping[str, Any] | str | Path | None
 
@@ -90,27 +117,44 @@ class Emulator:
             fid: False for fid, c in self._cmd.items() if c.enables
         }
         self._last_counter: dict[int, int] = {}
-        self._last_fresh: float | None = None
-        self._excused_s = 0.0  # stall time excused since the last fresh command frame
-        self.command_timed_out = False
+        #: the command message each device watches, and when a fresh frame of it last came
+        self._device_msg = {
+            dev: self._cmd_id(profile.commands[ch].message.name) for dev, ch in DEVICES.items()
+        }
+        self._last_fresh: dict[str, float | None] = dict.fromkeys(DEVICES)
+        self._timed_out: dict[str, bool] = dict.fromkeys(DEVICES, False)
         self._fault_code = 0.0
         self._silent_ids: set[int] | None = None  # None: all talk; empty set: all silent
+        self._ignored_ids: set[int] = set()
+        self._drive_ids = {
+            c.frame_id
+            for c in self._meas.values()
+            if DRIVE_CHANNELS & {s.channel for s in c.channels}
+        }
+        #: while the drive is frozen: the frame each of its messages repeats (None: not frozen)
+        self._frozen: dict[int, can.Message] | None = None
+        self._bus_off = False
         self._latest: dict[str, float] = {}
         self._state = DISABLED
+        self._t0 = 0.0
+        self._done = 0  # simulator samples computed
         self.stats: dict[str, int] = {
             "command_frames": 0,
             "stale_counter_frames": 0,
             "malformed_frames": 0,
+            "ignored_frames": 0,
             "command_timeouts": 0,
             "frames_sent": 0,
             "send_errors": 0,
-            "process_stalls": 0,
         }
         tq = profile.commands["drive_torque_nm"]
         ff = profile.commands.get("dyno_torque_ff_nm")
         self._ff_tol = abs(tq.signal.scale * tq.scale) + (
             abs(ff.signal.scale * ff.scale) if ff else 0.0
         )
+
+    def _cmd_id(self, name: str) -> int:
+        return next(fid for fid, c in self._cmd.items() if c.message.name == name)
 
     # --- control ------------------------------------------------------------------------------
 
@@ -141,7 +185,23 @@ class Emulator:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def silence(self, messages: list[str] | None = None) -> None:
+    @property
+    def command_timed_out(self) -> bool:
+        """A device's command timeout has tripped (the drive's or the dynamometer's)."""
+        return any(self._timed_out.values())
+
+    @property
+    def timed_out(self) -> dict[str, bool]:
+        """Per device (``drive``, ``dyno``): its command timeout has tripped."""
+        return dict(self._timed_out)
+
+    def receive_messages(self) -> list[str]:
+        return list(self._meas)
+
+    def command_messages(self) -> list[str]:
+        return [c.message.name for c in self._cmd.values()]
+
+    def silence(self, messages: Iterable[str] | None = None) -> None:
         """Stop sending the named receive messages (all of them with ``None``): a dead link."""
         with self._lock:
             self._silent_ids = (
@@ -151,6 +211,41 @@ class Emulator:
     def unsilence(self) -> None:
         with self._lock:
             self._silent_ids = None
+
+    def ignore(self, messages: Iterable[str] | None) -> None:
+        """Stop receiving the named command messages (``None``: receive all again): the device
+        that watches one sees no command and its timeout trips."""
+        names = {c.message.name: fid for fid, c in self._cmd.items()}
+        with self._lock:
+            self._ignored_ids = set() if messages is None else {names[m] for m in messages}
+
+    def freeze(self, frozen: bool = True) -> None:
+        """Hang the drive inverter (``False``: let it go on): each of its messages repeats the
+        bytes of its first frame since (rolling counters included: a stuck controller whose CAN
+        mailbox keeps sending), and it no longer reacts to commands (its torque stays as it
+        was, its command timeout does not trip). The dynamometer and the transducer go on."""
+        with self._lock:
+            if not frozen and self._frozen is not None and self._last_fresh["drive"] is not None:
+                self._last_fresh["drive"] = time.monotonic()  # its timeout counts from now
+            self._frozen = {} if frozen else None
+
+    def bus_off(self, off: bool = True) -> bool:
+        """Take the devices off the bus (``False``: back on): an error frame with
+        ``CAN_ERR_BUSOFF`` first, then nothing is sent or received (so the drives' command
+        timeouts trip). ``False`` if the interface could not send the error frame (most real
+        ones cannot: then the devices only fall silent)."""
+        sent = True
+        if off and not self._bus_off:
+            try:
+                self.bus.send(
+                    can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8)),
+                    timeout=0.01,
+                )
+            except (can.CanError, OSError, ValueError) as exc:
+                sent = False
+                log.warning("emulator: this interface cannot send an error frame (%s)", exc)
+        self._bus_off = off
+        return sent
 
     def inject_fault(self, code: float) -> None:
         """Report ``code`` in the fault signal (0 clears it); the drive stops producing torque."""
@@ -167,22 +262,16 @@ class Emulator:
     def _loop(self) -> None:
         if self._realtime:
             promote_current_thread()
-        dt = self.sim.dt_s
         tick = self._settings.tick_s
-        t0 = time.monotonic()
-        done = 0
-        next_due = {name: t0 for name in self._meas}
+        self._t0 = time.monotonic()
+        next_due = {name: self._t0 for name in self._meas}
         specs = self.profile.rx
         while not self._stop.is_set():
             self._drain()
             now = time.monotonic()
+            self._catch_up(now)
             self._apply_commands(now)
-            target = math.floor((now - t0) / dt) + 1  # lead by one sample: never send empty
-            if target > done:
-                blk = self.sim.advance((target - done) * dt)
-                done = target
-                with self._lock:
-                    self._latest = {k: float(v[-1]) for k, v in blk.channels.items()}
+            self._advance_to(now + self.sim.dt_s)  # lead by one sample: never send empty
             for name, codec in self._meas.items():
                 if next_due[name] <= now:
                     self._send(codec)
@@ -192,28 +281,48 @@ class Emulator:
             delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
-            late = time.monotonic() - max(wake, now)
-            if late > STALL_EXCUSE_S and self._last_fresh is not None:
-                self._excuse_stall(late)
 
-    def _excuse_stall(self, late_s: float) -> None:
-        """This loop woke ``late_s`` late. If command frames came meanwhile (they are drained
-        first), the sender ran and nothing is excused. If none came, the whole process (which
-        also runs the backend) may have stalled: that is not the drive's business, so the
-        command timeout is extended by it, by at most ``MAX_EXCUSED_TIMEOUTS`` timeouts between
-        two fresh frames (a sender that is really silent is still found)."""
-        before = self.stats["command_frames"]
-        self._drain()
-        if self.stats["command_frames"] != before or self._last_fresh is None:
-            return
-        room = MAX_EXCUSED_TIMEOUTS * self._settings.command_timeout_s - self._excused_s
-        add = min(late_s, max(room, 0.0))
-        if add > 0.0:
-            self._last_fresh += add
-            self._excused_s += add
-            self.stats["process_stalls"] += 1
+    def _advance_to(self, t: float) -> None:
+        """Simulate up to monotonic time ``t`` with the inputs as they are."""
+        dt = self.sim.dt_s
+        target = math.floor((t - self._t0) / dt)
+        if target > self._done:
+            blk = self.sim.advance((target - self._done) * dt)
+            self._done = target
+            with self._lock:
+                self._latest = {k: float(v[-1]) for k, v in blk.channels.items()}
+
+    def _catch_up(self, t: float) -> None:
+        """The simulation up to monotonic time ``t`` with the commands in force until then,
+        each command timeout that fell due on the way tripping at its own instant (after a
+        stall of this process, a span of seconds: the devices' clocks did not stop)."""
+        self._timeouts_due(t)
+        self._advance_to(t)
+
+    def _timeouts_due(self, now: float) -> None:
+        """Command timeouts that fell due since the last pass (late, if the process stalled)
+        trip at their own instant: the simulation goes there with the old commands, then on
+        with the timeout's."""
+        timeout_s = self._settings.command_timeout_s
+        hung = self._frozen is not None
+        due = sorted(
+            last + timeout_s
+            for dev, last in self._last_fresh.items()
+            if last is not None
+            and not self._timed_out[dev]
+            and last + timeout_s < now
+            and not (hung and dev == "drive")
+        )
+        for t in due:
+            self._advance_to(t)
+            self._apply_commands(t + 1e-6)
 
     def _drain(self) -> None:
+        """Take the command frames waiting, each from the moment it arrived (the interface's
+        time stamp where it gives one on the wall clock, as the virtual bus and SocketCAN do;
+        else the moment it is read): the simulation is caught up to that moment with the
+        commands before it first. (A stall between reading a frame and looking at the clock
+        would otherwise make a frame of before the stall a fresh command after it.)"""
         while True:
             try:
                 msg = self.bus.recv(0)
@@ -222,46 +331,71 @@ class Emulator:
                 return
             if msg is None:
                 return
-            self._on_command(msg)
+            t = time.monotonic()
+            stamp = msg.timestamp - (time.time() - t)
+            if t - STAMP_TRUSTED_S < stamp < t:
+                t = stamp
+            if not self._bus_off:  # a node that is off the bus hears nothing
+                self._catch_up(t)
+                if self._on_command(msg, t):
+                    self._apply_commands(t)
 
-    def _on_command(self, msg: can.Message) -> None:
+    def _on_command(self, msg: can.Message, now: float) -> bool:
+        """Decode a command frame read at ``now``; ``True`` if it changed the commands."""
         if msg.is_error_frame or msg.is_remote_frame:
-            return
+            return False
         codec: MessageCodec | None = self._cmd.get(msg.arbitration_id)
         if codec is None:
-            return
+            return False
+        fid = msg.arbitration_id
+        with self._lock:
+            ignored = fid in self._ignored_ids
+            frozen = self._frozen is not None and fid == self._device_msg["drive"]
+        if ignored or frozen:
+            self.stats["ignored_frames"] += 1
+            return False
         try:
             frame = codec.decode(msg.data)
         except FrameError:
             self.stats["malformed_frames"] += 1
-            return
-        fid = msg.arbitration_id
+            return False
         if frame.counter is not None:
             if self._last_counter.get(fid) == frame.counter:
                 self.stats["stale_counter_frames"] += 1
-                return  # a repeated frame is not a fresh command
+                return False  # a repeated frame is not a fresh command
             self._last_counter[fid] = frame.counter
         self.stats["command_frames"] += 1
         self._values.update(frame.channels)
         if frame.enabled is not None:
             self._enabled_by_msg[fid] = frame.enabled
-        self._last_fresh = time.monotonic()
-        self._excused_s = 0.0
+        for dev, dev_fid in self._device_msg.items():
+            if dev_fid == fid:
+                self._last_fresh[dev] = now
+        return True
 
     def _apply_commands(self, now: float) -> None:
-        timed_out = (
-            self._last_fresh is not None
-            and now - self._last_fresh > self._settings.command_timeout_s
-        )
-        if timed_out and not self.command_timed_out:
-            self.stats["command_timeouts"] += 1
-            log.warning("emulator: command timeout; drive torque to zero")
-        self.command_timed_out = timed_out
+        timeout_s = self._settings.command_timeout_s
+        frozen = self._frozen is not None
+        for dev, last in self._last_fresh.items():
+            if frozen and dev == "drive":
+                continue  # a hung drive does not time out either
+            timed_out = last is not None and now - last > timeout_s
+            if timed_out and not self._timed_out[dev]:
+                self.stats["command_timeouts"] += 1
+                log.warning(
+                    "emulator: %s command timeout; %s",
+                    dev,
+                    "drive torque to zero" if dev == "drive" else "dynamometer speed ramps to zero",
+                )
+            self._timed_out[dev] = timed_out
+        drive_out, dyno_out = self._timed_out["drive"], self._timed_out["dyno"]
         enabled = bool(self._enabled_by_msg) and all(self._enabled_by_msg.values())
         torque = self._values.get("drive_torque_nm", 0.0)
         ff = self._values.get("dyno_torque_ff_nm", 0.0)
-        if timed_out or self._fault_code:
+        if drive_out or self._fault_code:
             torque, ff = 0.0, 0.0
+        if dyno_out:
+            ff = 0.0
         kwargs: dict[str, Any] = {}
         if abs(ff) <= 1e-12:
             kwargs.update(decoupling="none" if torque else None, t_f_nm=0.0)
@@ -269,34 +403,49 @@ class Emulator:
             kwargs.update(decoupling="p12", t_f_nm=0.0)  # mu2 = P12 * mu_c1 + mu_c2, eq. (9)
         else:
             kwargs.update(decoupling="none", t_f_nm=ff)  # eq. (2): T_F
+        if frozen:
+            kwargs.pop("decoupling", None)  # the drive's torque (and its mode) stay as they were
+        else:
+            kwargs["drive_torque_cmd_nm"] = torque
         self.sim.set_inputs(
-            drive_torque_cmd_nm=torque,
-            speed_cmd_rpm=self._values.get("speed_rpm", 0.0),
+            speed_cmd_rpm=0.0 if dyno_out else self._values.get("speed_rpm", 0.0),
             torque_ramp_nm_per_s=None,
-            speed_ramp_rpm_per_s=None,
+            # the dynamometer's own ramp to zero after its timeout; commands are steps (the
+            # backend ramps them)
+            speed_ramp_rpm_per_s=self._settings.dyno_stop_ramp_rpm_per_s if dyno_out else 0.0,
             enabled=enabled,
             **kwargs,
         )
-        self._state = (
-            FAULT
-            if self._fault_code
-            else COMMAND_TIMEOUT
-            if timed_out
-            else ENABLED
-            if enabled
-            else DISABLED
-        )
+        if not frozen:
+            self._state = (
+                FAULT
+                if self._fault_code
+                else COMMAND_TIMEOUT
+                if drive_out
+                else ENABLED
+                if enabled
+                else DISABLED
+            )
 
     def _send(self, codec: MessageCodec) -> None:
+        if self._bus_off:
+            return
         with self._lock:
             silent = self._silent_ids
             if silent is not None and (not silent or codec.frame_id in silent):
                 return
-            values = dict(self._latest)
-            values["drive_state"] = float(self._state)
-            values["fault_code"] = self._fault_code
+            frozen = self._frozen if codec.frame_id in self._drive_ids else None
+            msg = None if frozen is None else frozen.get(codec.frame_id)
+            if msg is None:
+                values = dict(self._latest)
+                values["drive_state"] = float(self._state)
+                values["fault_code"] = self._fault_code
+        if msg is None:
+            msg = codec.frame(values)
+            if frozen is not None:
+                frozen[codec.frame_id] = msg
         try:
-            self.bus.send(codec.frame(values), timeout=0.01)
+            self.bus.send(msg, timeout=0.01)
             self.stats["frames_sent"] += 1
         except can.CanError as exc:
             self.stats["send_errors"] += 1

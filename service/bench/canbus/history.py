@@ -101,6 +101,12 @@ class History:
         self.trim_before(t_s)
         self.start_s = max(self.start_s, t_s)
 
+    def clear(self) -> None:
+        """Drop every value received and sent (an operator reset: nothing before it is data)."""
+        for s in self._all():
+            s.t.clear()
+            s.v.clear()
+
     def shift(self, dt_s: float) -> None:
         """Bench time moved ``dt_s`` later (its origin was set): restamp what is kept."""
         for s in self._all():

@@ -162,8 +162,11 @@ class Supervision(_Model):
 
 
 class EmulatorSettings(_Model):
-    #: the emulated drive sets its torque to zero when no fresh command frame came this long
+    #: the emulated drive sets its torque to zero, and the emulated dynamometer ramps its speed
+    #: to zero, when no fresh frame of its command message came this long
     command_timeout_s: float = Field(0.05, gt=0)
+    #: the rate of the dynamometer's own ramp to zero speed after its command timeout
+    dyno_stop_ramp_rpm_per_s: float = Field(2000.0, gt=0)
     tick_s: float = Field(0.001, gt=0, le=0.05)
 
 

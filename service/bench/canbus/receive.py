@@ -5,7 +5,11 @@ Frames are time-stamped on arrival with the monotonic clock, decoded with
 kept in the bench's :class:`~service.bench.canbus.history.History` until ``read`` resamples
 them. Error frames, a non-zero fault signal and interface errors (``on_error``) are latched as
 faults; malformed frames and unknown ids are counted and ignored; gaps in rolling counters are
-counted as lost frames.
+counted as lost frames, and a frame whose rolling counter did not advance (a device that hangs
+and repeats its last frame) is not fresh: counted, neither stored nor taken as a sign of life.
+A frame that arrives longer than its message's timeout after the previous one is reported to
+the supervisor (``on_gap``), which latches the fault: a silence, or a stall of this process,
+that ended before the supervision saw it is still a fault.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
@@ -45,6 +50,9 @@ class Receiver:
         self.last_speed_rpm = math.nan
         self._listener = _Listener(self)
         self._notifier: can.Notifier | None = None
+        #: called (receive thread) with a message name, its gap since its previous frame and
+        #: the time of arrival, when the gap exceeds the message's timeout
+        self.on_gap: Callable[[str, float, float], None] = lambda name, gap_s, now: None
 
     # --- the thread -----------------------------------------------------------------------
 
@@ -112,19 +120,25 @@ class Receiver:
             ctx.stats["malformed_frames"] += 1
             log.debug("%s: malformed frame ignored: %s", ctx.name, exc)
             return
-        ctx.stats["frames_received"] += 1
+        timeout_s = ctx.profile.rx[name].timeout_s
         with ctx.lock:
-            t_b = ctx.clock.bench_s(now)
-            self._history.add_frame(t_b, frame.channels)
-            self._live.message_seen(name, now)
             if frame.counter is not None:
                 last = self._last_counter.get(name)
+                if last == frame.counter:  # a device that hangs repeats its last frame
+                    ctx.stats["stale_counter_frames"] += 1
+                    return
                 if last is not None:
                     ctx.stats["lost_frames"] += (frame.counter - last - 1) % codec.counter_modulo
                 self._last_counter[name] = frame.counter
+            ctx.stats["frames_received"] += 1
+            t_b = ctx.clock.bench_s(now)
+            self._history.add_frame(t_b, frame.channels)
+            gap_s = self._live.message_seen(name, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
             fault_code = frame.channels.get("fault_code", 0.0)
+        if gap_s is not None and gap_s > timeout_s:
+            self.on_gap(name, gap_s, now)
         if fault_code:
             self._faults.latch(
                 BenchFault(

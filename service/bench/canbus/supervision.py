@@ -1,15 +1,17 @@
-"""Supervision of a CAN bench: receive timeouts, the process's own stalls, thread liveness, bus
+"""Supervision of a CAN bench: receive timeouts, stalls of the process, thread liveness, bus
 state, and the latch that holds the first fault.
 
 The transmit thread runs :meth:`Supervisor.check` every ``supervision.check_period_s`` (so a
 dead receive thread is found well within 0.5 s); ``read`` checks that the transmit loop itself
-still runs. Faults are *latched*: until the operator's reset (``CanBench.reset``) every
-``read`` raises the first one.
+still runs and that what it returns is fresh. Faults are *latched*: until the operator's reset
+(``CanBench.reset``) every ``read`` raises the first one.
 
 =================  ===========================================  =================================
 limit              cause                                        commands
 =================  ===========================================  =================================
 ``stale_data``     a receive message older than its timeout     ramp to zero (safe stop), safe
+``process_stall``  this process did not run for longer than     safe values at once (drives off)
+                   the shortest receive timeout
 ``drive_fault``    the drive's fault signal is non-zero         ramp to zero (safe stop), safe
 ``receive_error``  the interface raised while receiving         ramp to zero (safe stop), safe
 ``receive_thread`` the receive thread died                      ramp to zero (safe stop), safe
@@ -22,6 +24,16 @@ limit              cause                                        commands
 
 (``drive_fault``, ``receive_error``, ``bus_off``/``bus_error`` from error frames are found by the
 receive path, ``send_error`` and ``transmit_error`` by the transmit loop; the rest here.)
+
+A gap is never excused. Time during which this process did not run (stopped with SIGSTOP, a
+garbage collection or a C call holding the interpreter lock, the machine swapping) is time in
+which nobody watched the devices and nobody refreshed the commands: the devices' own command
+timeouts may have tripped, and whatever the interface queued meanwhile is old. Whichever of the
+bench's threads runs first afterwards finds it (the transmit loop by the gap since its own last
+pass, the receive thread by the gap between two frames of a message, ``read`` by the age of the
+newest frame) and latches ``process_stall``; the transmit loop sends the safe values before
+anything else (never the old torque with the drives enabled), and no ``read`` returns data from
+the gap.
 """
 
 from __future__ import annotations
@@ -46,14 +58,13 @@ log = logging.getLogger(__name__)
 #: (and at least TX_STALL_MIN_S)
 TX_STALL_PERIODS = 10.0
 TX_STALL_MIN_S = 0.1
-#: a transmit-loop wake-up this late may mean the whole process stalled (see excuse_own_stall)
-STALL_EXCUSE_S = 0.010
-#: at most this many receive timeouts of a message are excused as the process's own stalls
-#: between two of its frames (a silent device is then found within twice its timeout)
-MAX_EXCUSED_TIMEOUTS = 1.0
 
 #: faults after which nothing more is sent (the bus itself is the problem)
 SILENCING = frozenset({"bus_off", "bus_error", "send_error", "transmit_stall", "transmit_error"})
+#: faults after which the safe values are sent at once, without a ramp: the commands were not
+#: refreshed for longer than a receive timeout, so the drives may have timed out by themselves,
+#: and a ramp would first send the old torque with the drives enabled again
+SAFE_AT_ONCE = frozenset({"process_stall"})
 
 
 class FaultLatch:
@@ -91,14 +102,14 @@ class FaultLatch:
 
 
 class Liveness:
-    """The evidence the supervisor judges: when each receive message last arrived, how much of
-    its timeout was excused since, and when the receive and transmit threads last ran
-    (monotonic times). Written by those threads, per message under the bench's lock."""
+    """The evidence the supervisor judges: when each receive message last arrived, and when the
+    receive and transmit threads last ran (monotonic times). Written by those threads, per
+    message under the bench's lock."""
 
     def __init__(self, messages: Iterable[str], t_open: float) -> None:
         self.last_rx: dict[str, float | None] = dict.fromkeys(messages)
-        #: stall time excused per receive message since its last frame (see excuse_own_stall)
-        self.excused: dict[str, float] = dict.fromkeys(self.last_rx, 0.0)
+        #: a message not seen yet is as old as the time since this (the opening, a reset)
+        self.since = t_open
         self.rx_heartbeat = t_open
         self.tx_heartbeat = t_open
         #: the receive thread's longest gap between frames since the transmit loop last looked
@@ -110,13 +121,20 @@ class Liveness:
             self.rx_max_gap_s = gap_s
         self.rx_heartbeat = now
 
-    def message_seen(self, name: str, now: float) -> None:
+    def message_seen(self, name: str, now: float) -> float | None:
+        """A frame of ``name`` arrived; the gap since its previous frame (``None``: the first)."""
+        last = self.last_rx[name]
         self.last_rx[name] = now
-        self.excused[name] = 0.0
+        return None if last is None else now - last
+
+    def rx_gap(self, now: float) -> float:
+        """The receive thread's longest gap since the transmit loop last looked (counting the
+        one running)."""
+        return max(self.rx_max_gap_s, now - self.rx_heartbeat)
 
     def take_rx_gap(self, now: float) -> float:
-        """The receive thread's longest gap since the last call (counting the one running)."""
-        gap_s = max(self.rx_max_gap_s, now - self.rx_heartbeat)
+        """:meth:`rx_gap`, and start over (the transmit loop, once per pass)."""
+        gap_s = self.rx_gap(now)
         self.rx_max_gap_s = 0.0
         return gap_s
 
@@ -124,10 +142,11 @@ class Liveness:
         return all(t is not None for t in self.last_rx.values())
 
     def restart(self, now: float) -> None:
-        """Timeouts counted from ``now`` (an operator reset)."""
-        self.last_rx = dict.fromkeys(self.last_rx, now)
-        self.excused = dict.fromkeys(self.excused, 0.0)
-        self.tx_heartbeat = now
+        """Start over at ``now`` (an operator reset): no message seen yet, timeouts counted from
+        now."""
+        self.last_rx = dict.fromkeys(self.last_rx)
+        self.since = self.rx_heartbeat = self.tx_heartbeat = now
+        self.rx_max_gap_s = 0.0
 
 
 class Supervisor:
@@ -146,7 +165,24 @@ class Supervisor:
         min_period = min(s.period_s for s in profile.tx.values())
         #: how long the transmit loop may not run before it counts as stalled
         self.stall_s = max(TX_STALL_PERIODS * min_period, TX_STALL_MIN_S)
+        #: the shortest receive timeout: a gap in this process's running longer than this is a
+        #: ``process_stall`` (a device could have fallen silent unnoticed for longer than that)
+        self._shortest, shortest = min(profile.rx.items(), key=lambda kv: kv[1].timeout_s)
+        self.unsupervised_s = shortest.timeout_s
         self._speed_message = profile.measurements["speed_rpm"].message.name
+
+    # --- the transmit loop -------------------------------------------------------------------
+
+    def check_pass(self, gap_s: float, now: float) -> None:
+        """The transmit loop's pass at ``now`` came ``gap_s`` after its previous one (called
+        before anything is sent). If that is longer than the shortest receive timeout and the
+        receive thread did not run either (its longest gap between frames spans at least half
+        of it), the whole process stalled: ``process_stall``. If the receive thread kept
+        receiving, only this loop was late (a slow ``send``): that is ``transmit_stall``'s
+        business (``check_transmit``), judged by ``read``."""
+        rx_gap_s = self._live.take_rx_gap(now)
+        if gap_s > self.unsupervised_s and rx_gap_s >= gap_s / 2:
+            self.process_stall(gap_s, now, "the transmit loop's gap between two passes")
 
     def check(self, now: float) -> None:
         """Receive thread alive, bus state, receive timeouts (the transmit loop calls this)."""
@@ -173,78 +209,106 @@ class Supervisor:
                     t_s=ctx.clock.bench_s(now),
                 )
             )
+        self.check_ages(now)
+
+    # --- any thread ----------------------------------------------------------------------------
+
+    def check_ages(self, now: float) -> None:
+        """Every receive message's newest frame is within its timeout (also before its first
+        frame). Past it: ``stale_data``, or ``process_stall`` if the transmit loop did not run
+        either for longer than the shortest timeout (``read`` got here first after a stall)."""
+        ctx = self._ctx
+        if self._faults.fault is not None:
+            return
         for name, spec in ctx.profile.rx.items():
             last = self._live.last_rx[name]
-            age = now - (ctx.clock.t_open if last is None else last)
-            excused = self._live.excused[name]
-            if age - excused > spec.timeout_s:
-                what = "no frame yet" if last is None else "no frame"
-                excuse = (
-                    f", {excused * 1e3:.0f} ms of it excused as this process's own stalls"
-                    if excused
-                    else ""
+            age = now - (self._live.since if last is None else last)
+            if age <= spec.timeout_s:
+                continue
+            tx_age = now - self._live.tx_heartbeat
+            if tx_age > self.unsupervised_s:
+                self.process_stall(
+                    tx_age, now, f"the newest frame of {name} is {age * 1e3:.0f} ms old"
                 )
-                self._faults.latch(
-                    StaleData(
-                        f"bench {ctx.name}: receive message {name}: {what} for "
-                        f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms{excuse})",
-                        value=age,
-                        t_s=ctx.clock.bench_s(now),
-                    )
+                return
+            what = "no frame yet" if last is None else "no frame"
+            self._faults.latch(
+                StaleData(
+                    f"bench {ctx.name}: receive message {name}: {what} for "
+                    f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                    value=age,
+                    t_s=ctx.clock.bench_s(now),
                 )
-                break
+            )
+            return
 
-    def check_transmit(self, thread_alive: bool, excused_s: float = 0.0) -> None:
-        """``transmit_stall`` if the transmit thread died or has not run for ``stall_s`` (plus
-        ``excused_s``, a stall of the calling thread) while the receive thread ran."""
+    def frame_gap(self, name: str, gap_s: float, now: float) -> None:
+        """A frame of ``name`` arrived ``gap_s`` after its previous one (the receive thread).
+        Longer than its timeout: ``stale_data``, or ``process_stall`` if the transmit loop did
+        not run either meanwhile; the frame and what follows it are not data until a reset."""
+        if self._faults.fault is not None:
+            return
+        spec = self._ctx.profile.rx[name]
+        if gap_s <= spec.timeout_s:
+            return
+        tx_age = now - self._live.tx_heartbeat
+        if tx_age >= gap_s / 2 and tx_age > self.unsupervised_s:
+            self.process_stall(
+                gap_s, now, f"a gap of {gap_s * 1e3:.0f} ms between frames of {name}"
+            )
+            return
+        self._faults.latch(
+            StaleData(
+                f"bench {self._ctx.name}: receive message {name}: a gap of {gap_s * 1e3:.0f} ms "
+                f"between two frames (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                value=gap_s,
+                t_s=self._ctx.clock.bench_s(now),
+            )
+        )
+
+    def process_stall(self, gap_s: float, now: float, evidence: str) -> None:
+        ctx = self._ctx
+        if self._faults.fault is None:
+            ctx.stats["process_stalls"] += 1
+        self._faults.latch(
+            BenchFault(
+                "process_stall",
+                f"bench {ctx.name}: this process did not run for {gap_s * 1e3:.0f} ms "
+                f"({evidence}), longer than the shortest receive timeout "
+                f"({self.unsupervised_s * 1e3:.0f} ms, {self._shortest}): the devices went "
+                "unwatched and their commands unrefreshed; the safe values were sent and what "
+                "arrived meanwhile is not used. Reset the bench to go on",
+                value=gap_s,
+                t_s=ctx.clock.bench_s(now),
+            )
+        )
+
+    # --- read ----------------------------------------------------------------------------------
+
+    def check_transmit(self, thread_alive: bool, late_s: float = 0.0) -> None:
+        """``transmit_stall`` if the transmit thread died, or has not run for ``stall_s`` while
+        the rest of the process ran. If the process did not run either (the receive thread's
+        gap, or the caller's own lateness ``late_s``, spans at least half of it), it is a
+        ``process_stall``."""
         if self._faults.fault is not None:
             return
         now = time.monotonic()
         age = now - self._live.tx_heartbeat
-        # the whole process stalled (the receive thread did not run either): not the loop's fault
-        others_ran = now - self._live.rx_heartbeat < self.stall_s / 2
-        if not thread_alive or (age > self.stall_s + max(excused_s, 0.0) and others_ran):
-            self._faults.latch(
-                BenchFault(
-                    "transmit_stall",
-                    f"bench {self._ctx.name}: the transmit loop has not run for "
-                    f"{age * 1e3:.0f} ms (limit {self.stall_s * 1e3:.0f} ms); commands stopped",
-                    value=age,
-                    t_s=self._ctx.clock.now_s(),
-                )
-            )
-
-    def excuse_own_stall(self, late_s: float, now: float) -> None:
-        """Time this process did not run (GIL held by a long C call, a garbage collection, the
-        machine overloaded) is not evidence against the devices: the receive timeouts are
-        extended by it.
-
-        Only a stall the receive thread shared counts: its longest gap between frames since
-        the transmit loop last looked must span at least half of ``late_s`` (if it kept
-        receiving, the process ran and only this loop was late: a slow ``send``, say). And at
-        most ``MAX_EXCUSED_TIMEOUTS`` timeouts are excused per message between two of its
-        frames, so a silent device is found within twice its timeout however often the
-        process stalls."""
-        ctx = self._ctx
-        rx_gap_s = self._live.take_rx_gap(now)
-        if late_s <= STALL_EXCUSE_S or rx_gap_s < late_s / 2:
+        if thread_alive and age <= self.stall_s:
             return
-        added = 0.0
-        with ctx.lock:
-            for name, spec in ctx.profile.rx.items():
-                room = MAX_EXCUSED_TIMEOUTS * spec.timeout_s - self._live.excused[name]
-                add = min(late_s, max(room, 0.0))
-                self._live.excused[name] += add
-                added = max(added, add)
-            if added <= 0.0:
-                return
-            ctx.stats["process_stalls"] += 1
-            ctx.stats["excused_stall_us"] += round(added * 1e6)
-        log.warning(
-            "%s: this process stalled for %.0f ms; receive timeouts extended by %.0f ms",
-            ctx.name,
-            late_s * 1e3,
-            added * 1e3,
+        stalled = max(self._live.rx_gap(now), late_s) >= age / 2
+        if thread_alive and stalled:
+            if age > self.unsupervised_s:
+                self.process_stall(age, now, "the transmit loop had not run since")
+            return
+        self._faults.latch(
+            BenchFault(
+                "transmit_stall",
+                f"bench {self._ctx.name}: the transmit loop has not run for "
+                f"{age * 1e3:.0f} ms (limit {self.stall_s * 1e3:.0f} ms); commands stopped",
+                value=age,
+                t_s=self._ctx.clock.bench_s(now),
+            )
         )
 
     def measured_speed_rpm(self, now: float) -> float | None:
@@ -252,6 +316,6 @@ class Supervisor:
         name = self._speed_message
         last = self._live.last_rx[name]
         timeout_s = self._ctx.profile.rx[name].timeout_s
-        if last is None or now - last - self._live.excused[name] > timeout_s:
+        if last is None or now - last > timeout_s:
             return None
         return self._receiver.last_speed_rpm

@@ -9,6 +9,11 @@ SocketCAN the kernel would keep repeating the last torque frame. A new set point
 at once (:meth:`Transmitter.send_now`), so a step reaches the bus within one command period. The
 same thread runs the supervision (``Supervisor.check``, every ``check_period_s``) and the
 safe-stop ramp.
+
+After a stall (the pass comes longer than the shortest receive timeout after the previous one,
+see ``Supervisor.check_pass``) the first frames are the safe values, never the set points of
+before: the stall is judged before anything is built, and frames built before a stall that
+caught the loop between building and sending them are dropped.
 """
 
 from __future__ import annotations
@@ -26,7 +31,13 @@ from service.bench.canbus.context import BenchContext
 from service.bench.canbus.history import History
 from service.bench.canbus.profile import SafeStop
 from service.bench.canbus.realtime import promote_current_thread
-from service.bench.canbus.supervision import SILENCING, FaultLatch, Liveness, Supervisor
+from service.bench.canbus.supervision import (
+    SAFE_AT_ONCE,
+    SILENCING,
+    FaultLatch,
+    Liveness,
+    Supervisor,
+)
 from service.bench.commands import Commands, Setpoint, toward
 from service.bench.port import BenchFault
 
@@ -92,6 +103,14 @@ class Ramps:
         self.torque_nm = self.speed_rpm = 0.0
         self.mode = Mode.STOPPED
         self.stopped.set()
+
+    def stop_at_once(self) -> None:
+        """Safe values from the next frame on, without a ramp (after a process stall); nothing
+        changes if nothing is sent anyway."""
+        if self.mode is not Mode.SILENT:
+            if self.mode is not Mode.STOPPED:
+                log.warning("%s: safe values sent at once (drives disabled, no ramp)", self._name)
+            self.reset()
 
     def stop_bound_s(self) -> float:
         """How long the safe stop from here may take, at most (with a second to spare)."""
@@ -187,12 +206,16 @@ class Transmitter:
         self._wake.set()
 
     def on_fault(self, fault: BenchFault) -> None:
-        """A fault was latched (lock held): after a silencing one nothing more is sent; after
-        any other the drives ramp down, the first ramp frame at once."""
+        """A fault was latched (lock held): after a silencing one nothing more is sent; after a
+        process stall the safe values go out at once; after any other the drives ramp down,
+        the first ramp frame at once."""
         ramps = self._ramps
         if fault.limit in SILENCING:
             ramps.mode = Mode.SILENT
             ramps.stopped.set()
+        elif fault.limit in SAFE_AT_ONCE:
+            ramps.stop_at_once()
+            self._send_now = True
         elif ramps.mode is Mode.RUN:
             ramps.begin_stop(self._commands().enabled)
             self._send_now = True
@@ -236,8 +259,11 @@ class Transmitter:
         next_due = {name: start for name, _ in specs}
         check = ctx.profile.model.supervision.check_period_s
         next_check = start
+        unsupervised_s = self._supervisor.unsupervised_s
         while not self._closing:
             now = time.monotonic()
+            # judged before the heartbeat moves: a thread that runs meanwhile sees the stall too
+            self._supervisor.check_pass(now - self._live.tx_heartbeat, now)
             self._live.tx_heartbeat = now
             if self._send_now:
                 self._send_now = False
@@ -249,8 +275,9 @@ class Transmitter:
             if due:
                 frames = self._build_frames(now, [n for n, _ in due])
                 for (name, spec), msg in zip(due, frames, strict=True):
-                    if msg is not None:
-                        self._send(msg)
+                    if msg is not None and time.monotonic() - now <= unsupervised_s:
+                        self._send(msg)  # (not a frame built before a stall: the next pass
+                        # finds the stall and sends the safe values instead)
                     nd = next_due[name] + spec.period_s
                     if nd <= now:  # fell a whole period behind: skip, do not burst
                         stats["tx_overruns"] += 1
@@ -261,11 +288,9 @@ class Transmitter:
             if delay > 0:
                 self._wake.wait(delay)
                 self._wake.clear()
-            after = time.monotonic()
-            late_s = after - max(wake, now)
+            late_s = time.monotonic() - max(wake, now)
             if late_s * 1e6 > stats["tx_max_late_us"]:  # how late checks may have run
                 stats["tx_max_late_us"] = round(late_s * 1e6)
-            self._supervisor.excuse_own_stall(late_s, after)
 
     def _build_frames(self, now: float, names: list[str]) -> list[can.Message | None]:
         ctx = self._ctx

@@ -37,9 +37,10 @@ def rig(
     channel = f"test-{uuid.uuid4().hex[:8]}"
     sniffer = Sniffer(channel)
     profile = relaxed[request.param]
+    codec = ProfileCodec(load_profile(profile))  # before: bench time runs from the opening
     bench = open_can_bench(profile, channel=channel, seed=1)
     try:
-        yield bench, sniffer, ProfileCodec(load_profile(profile))
+        yield bench, sniffer, codec
     finally:
         bench.close()
         sniffer.close()
@@ -192,19 +193,27 @@ def test_a_torque_ramp_in_flight_survives_a_decoupling_and_a_speed_change(
             enabled=True,
         )
     )
-    before = bench.read(0.2)["drive_torque_cmd_nm"]
+    first = bench.read(0.2)
+    before = first["drive_torque_cmd_nm"]
     bench.command(CommandUpdate(decoupling="p12"))
     during = bench.read(0.2)["drive_torque_cmd_nm"]
     bench.command(CommandUpdate(speed_rpm=Setpoint.step(400.0)))
-    after = bench.read(0.2)["drive_torque_cmd_nm"]
+    last = bench.read(0.2)
+    after = last["drive_torque_cmd_nm"]
     assert bench.commands.drive_torque_nm == Setpoint(20.0, 20.0)
+    # a transmit frame late by a loaded machine's 10-30 ms moves the ramp 0.2-0.6 N m at
+    # 20 N m/s; by the bench's own account of its lateness, more if it was later
+    late_nm = 20.0 * bench.stats["tx_max_late_us"] * 1e-6
     for prev, blk in ((before, during), (during, after)):
-        # no jump at the update (a jump to the target would be 8-16 N m; a transmit frame late
-        # by a loaded machine's 10-30 ms moves it 0.2-0.6 N m at 20 N m/s), and the ramp goes on
+        # no jump at the update (a jump to the target would be 8-16 N m), and the ramp goes on
         # at 20 N m/s (4 N m per 0.2 s block)
-        assert abs(blk[0] - prev[-1]) < 1.0
-        assert blk[-1] - blk[0] == pytest.approx(4.0, abs=0.3)
-    assert after[-1] == pytest.approx(12.0, abs=1.0) and after.max() < 20.0
+        assert abs(blk[0] - prev[-1]) < 1.0 + late_nm
+        assert blk[-1] - blk[0] == pytest.approx(4.0, abs=0.3 + 2 * late_nm)
+    # 20 N m/s from where the ramp began in bench time (the first frame with torque: this
+    # thread may have commanded it some time after the bench opened)
+    t_start = first.t_s[np.flatnonzero(before > 0.0)[0]]
+    expected = 20.0 * (last.t_s[-1] - t_start)
+    assert after[-1] == pytest.approx(expected, abs=0.3 + late_nm) and after.max() < 20.0
 
 
 def test_a_refused_update_stores_nothing(tmp_path: Path, relaxed: dict[str, Path]) -> None:

@@ -9,86 +9,29 @@ from __future__ import annotations
 
 import itertools
 import time
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
-from service.bench.canbus import CanBench, Mode, open_can_bench
-from service.bench.canbus.codec import ProfileCodec
-from service.bench.canbus.emulator import Emulator
-from service.bench.canbus.faultbus import FaultInjectingBus
+from service.bench.canbus import Mode
 from service.bench.commands import CommandUpdate, Setpoint
 from service.bench.port import BenchFault, StaleData
-from tests.can_helpers import Sniffer, relaxed_profile
+from tests.can_helpers import (
+    DRIVE_CMD,
+    DRIVE_STAT,
+    DYNO_CMD,
+    XDCR,
+    Rig,
+    open_rig,
+    relaxed_profile,
+    retried_if_this_process_stalls,
+)
 
-DRIVE_CMD, DYNO_CMD, DRIVE_STAT, XDCR = 0x100, 0x101, 0x200, 0x210
 STAT_PERIOD_S = 0.020  # receive.DB_DRIVE_STAT.period_s of drivebench-default
 TX_PERIOD_S = 0.005
-
-
-@dataclass
-class Rig:
-    bench: CanBench
-    emulator: Emulator
-    sniffer: Sniffer
-    bench_bus: FaultInjectingBus
-    emulator_bus: FaultInjectingBus
-    codec: ProfileCodec
-
-    def torques(self, since: float = 0.0) -> list[tuple[float, float]]:
-        c = self.codec.tx["DB_DRIVE_CMD"]
-        return [
-            (t, c.decode(m.data).channels["drive_torque_nm"])
-            for t, m in self.sniffer.of(DRIVE_CMD, since)
-        ]
-
-    def read_until_fault(self, max_s: float = 2.0) -> BenchFault:
-        t_end = time.monotonic() + max_s
-        while time.monotonic() < t_end:
-            try:
-                self.bench.read(0.005)
-            except BenchFault as exc:
-                return exc
-        raise AssertionError(f"no fault within {max_s} s")
-
-    def running(self, torque_nm: float = 10.0) -> None:
-        self.bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(300.0, 6000.0), enabled=True))
-        self.bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(torque_nm)))
-        self.bench.read(0.1)
-
-
-def _open(drop_all_at_start: bool = False, profile: Path | str = "drivebench-default") -> Rig:
-    channel = f"fault-{uuid.uuid4().hex[:8]}"
-    sniffer = Sniffer(channel)
-    wrapped: dict[str, FaultInjectingBus] = {}
-
-    def wrap(key: str) -> object:
-        def _wrap(bus: can.BusABC) -> FaultInjectingBus:
-            wrapped[key] = FaultInjectingBus(bus)
-            wrapped[key].drop_all = key == "emulator" and drop_all_at_start
-            return wrapped[key]
-
-        return _wrap
-
-    bench = open_can_bench(
-        profile,
-        channel=channel,
-        bus_wrapper=wrap("bench"),
-        emulator_bus_wrapper=wrap("emulator"),
-    )
-    assert bench.emulator is not None
-    return Rig(
-        bench,
-        bench.emulator,
-        sniffer,
-        wrapped["bench"],
-        wrapped["emulator"],
-        ProfileCodec(bench.profile),
-    )
 
 
 @pytest.fixture(scope="module")
@@ -96,30 +39,20 @@ def relaxed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return relaxed_profile(tmp_path_factory.mktemp("profiles"), timeout_s=1.0)
 
 
-def _rig(profile: Path | str) -> Iterator[Rig]:
-    r = _open(profile=profile)
+@pytest.fixture
+def rig(relaxed: Path) -> Iterator[Rig]:
+    """drivebench-default with relaxed (1 s) receive timeouts. The tests whose subject is a
+    receive timeout as shipped get theirs from ``retried_if_this_process_stalls``."""
+    r = open_rig(profile=relaxed)
     try:
         yield r
     finally:
-        r.bench_bus.release_sends()
-        r.bench.close()
-        r.sniffer.close()
+        r.close()
 
 
-@pytest.fixture
-def rig(relaxed: Path) -> Iterator[Rig]:
-    """drivebench-default with relaxed (1 s) receive timeouts."""
-    yield from _rig(relaxed)
-
-
-@pytest.fixture
-def shipped_rig() -> Iterator[Rig]:
-    """drivebench-default as shipped, for the tests whose subject is a receive timeout."""
-    yield from _rig("drivebench-default")
-
-
-def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: Rig) -> None:
-    rig = shipped_rig
+@retried_if_this_process_stalls()
+def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped: Rig) -> None:
+    rig = shipped  # drivebench-default as shipped (see the decorator)
     bench = rig.bench
     rig.running(torque_nm=10.0)
     rig.emulator_bus.drop_ids = {DRIVE_STAT}  # the inverter falls silent, the rest talks
@@ -127,11 +60,11 @@ def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: 
     assert isinstance(fault, StaleData) and "DB_DRIVE_STAT" in str(fault)
     # the bench's own evidence (a sniffer's time stamps would add this test's scheduling):
     # the silence is found within timeout_s plus one check period, which is 3 receive periods,
-    # except for what the bench's loop itself ran late (reported, and excused if shared)
+    # except for what the bench's loop itself ran late (reported; never excused)
     timeout_s = bench.profile.rx["DB_DRIVE_STAT"].timeout_s
     check_s = bench.profile.model.supervision.check_period_s
     assert timeout_s + check_s <= 3 * STAT_PERIOD_S
-    late_s = (bench.stats["tx_max_late_us"] + bench.stats["excused_stall_us"]) * 1e-6
+    late_s = bench.stats["tx_max_late_us"] * 1e-6
     assert fault.value is not None and fault.t_s is not None
     assert timeout_s < fault.value <= timeout_s + check_s + late_s + 0.001, bench.stats
     bench.safe_stop()
@@ -154,14 +87,10 @@ def test_silent_drive_stops_within_three_receive_periods_plus_ramp(shipped_rig: 
     assert last.channels["speed_rpm"] == 0.0 and last.enabled is False
 
 
-def test_no_frame_before_the_first_is_stale_data() -> None:
-    r = _open(drop_all_at_start=True)
-    try:
-        with pytest.raises(StaleData, match="no frame yet"):
-            r.bench.read(0.01)
-    finally:
-        r.bench.close()
-        r.sniffer.close()
+@retried_if_this_process_stalls(drop_all_at_start=True)
+def test_no_frame_before_the_first_is_stale_data(silent: Rig) -> None:
+    with pytest.raises(StaleData, match="no frame yet"):
+        silent.bench.read(0.01)
 
 
 def assert_nothing_more_sent(rig: Rig) -> None:
@@ -270,8 +199,9 @@ def test_malformed_and_short_frames_are_counted_and_ignored(rig: Rig) -> None:
     assert blk["speed_rpm"].min() > 100.0  # nothing of the bad frames got through
 
 
-def test_recovery_only_after_an_operator_reset(shipped_rig: Rig) -> None:
-    rig = shipped_rig
+@retried_if_this_process_stalls()
+def test_recovery_only_after_an_operator_reset(shipped: Rig) -> None:
+    rig = shipped  # drivebench-default as shipped (see the decorator)
     rig.running()
     rig.emulator.silence()
     assert isinstance(rig.read_until_fault(), StaleData)
@@ -287,6 +217,25 @@ def test_recovery_only_after_an_operator_reset(shipped_rig: Rig) -> None:
     rig.bench.command(CommandUpdate(speed_rpm=Setpoint.step(100.0), enabled=True))
     assert rig.bench.mode is Mode.RUN
     rig.bench.read(0.05)
+
+
+@retried_if_this_process_stalls()
+def test_after_a_reset_nothing_from_before_it_is_read(shipped: Rig) -> None:
+    rig = shipped  # drivebench-default as shipped (see the decorator)
+    rig.running(torque_nm=10.0)
+    t_silent = rig.bench.bench_now_s()
+    rig.emulator.silence()
+    assert isinstance(rig.read_until_fault(), StaleData)
+    rig.emulator.unsilence()
+    rig.sniffer.wait_frames(XDCR, 5)
+    t_reset = rig.bench.bench_now_s()
+    rig.bench.reset()
+    # the next block starts at the reset, not where the last read stopped (which would hold
+    # the values of before the silence through it), and every value in it is a fresh frame's
+    blk = rig.bench.read(0.05)
+    assert blk.t_s[0] >= t_reset > t_silent
+    assert all(np.isfinite(blk[ch]).all() for ch in ("speed_rpm", "dc_voltage_v", "winding_temp_c"))
+    assert blk["drive_torque_cmd_nm"].max() == 0.0 and rig.bench.fault is None
 
 
 def test_drive_fault_signal(rig: Rig) -> None:
@@ -324,12 +273,14 @@ def test_dead_receive_thread_found_within_half_a_second(rig: Rig) -> None:
     rig.bench.read(0.05)
 
 
-def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
+@retried_if_this_process_stalls()
+def test_engine_run_over_can_aborts_on_stale_data(shipped: Rig) -> None:
     from sequences.steps import BeginPoint, ChannelCriterion, SetPoint, SteadyCriteria, WaitSteady
     from service.engine.records import MemorySink
     from service.engine.runner import Runner
 
-    rig = shipped_rig
+    rig = shipped  # drivebench-default as shipped (see the decorator)
+
     criteria = SteadyCriteria(
         channels=(ChannelCriterion("speed_rpm", max_slope_per_s=0.001, band=0.001),), window_s=0.5
     )  # never steady: the run is still waiting when the drive falls silent
@@ -354,10 +305,11 @@ def test_engine_run_over_can_aborts_on_stale_data(shipped_rig: Rig) -> None:
     assert not rig.bench.commands.enabled and rig.bench.mode is Mode.STOPPED
 
 
-def test_a_slow_transmit_loop_does_not_delay_stale_data(shipped_rig: Rig) -> None:
+@retried_if_this_process_stalls()
+def test_a_slow_transmit_loop_does_not_delay_stale_data(shipped: Rig) -> None:
     """Every send takes 12 ms, so the transmit loop wakes late all the time, while the receive
     thread keeps receiving: that is no process stall, and no timeout is extended by it."""
-    rig = shipped_rig
+    rig = shipped  # drivebench-default as shipped (see the decorator)
     rig.running(torque_nm=10.0)
     rig.bench_bus.send_delay_s = 0.012
     rig.sniffer.wait_frames(DRIVE_STAT, 2)
@@ -368,10 +320,10 @@ def test_a_slow_transmit_loop_does_not_delay_stale_data(shipped_rig: Rig) -> Non
     t_fault = time.monotonic() - rig.bench.bench_now_s() + fault.t_s
     t_last = rig.sniffer.of(DRIVE_STAT)[-1][0]
     timeout_s = rig.bench.profile.rx["DB_DRIVE_STAT"].timeout_s
-    # detection: the timeout, plus one loop pass (two 12 ms sends), plus what a real stall of
-    # this process may have been excused (at most one timeout); before, every late pass was
-    # excused and the silent drive was found after ~600 ms
-    assert t_fault - t_last < 2 * timeout_s + 4 * 0.012 + 0.010
+    # detection: the timeout, plus one loop pass (two 12 ms sends), plus a margin for this
+    # busy process (nothing is excused: before issue 5 every late pass was, and the silent
+    # drive was found after ~600 ms)
+    assert t_fault - t_last < timeout_s + 4 * 0.012 + 0.050
 
 
 def test_the_emulators_command_timeout_fires_though_its_loop_runs_late(rig: Rig) -> None:
@@ -383,5 +335,6 @@ def test_the_emulators_command_timeout_fires_though_its_loop_runs_late(rig: Rig)
     t_seen = time.monotonic()
     t_last = rig.sniffer.of(DRIVE_CMD)[-1][0]
     timeout_s = rig.bench.profile.model.emulator.command_timeout_s
-    # at most one timeout excused between fresh frames, one loop pass (three 12 ms sends)
-    assert t_seen - t_last < 2 * timeout_s + 3 * 0.012 + 0.05
+    # the timeout (nothing excused), one loop pass (three 12 ms sends), a margin for this busy
+    # process (the sniffer's and this thread's scheduling)
+    assert t_seen - t_last < timeout_s + 3 * 0.012 + 0.05
