@@ -51,6 +51,19 @@ TemperatureChannel = Literal["winding_temp_c", "housing_temp_c"]
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
 
+#: The longest one step may keep the bench busy, in bench seconds (24 h): a hold, a thermal hold,
+#: a wait for steady state, a cooldown. A longer soak is several steps; a larger number is a typo
+#: that would occupy a real bench for days.
+MAX_HOLD_S = 86_400.0
+#: The longest span whose samples a step keeps in memory (10 min; at 1 kHz ~5 MB per channel): a
+#: measuring window, the steady-state window, a step response's capture.
+MAX_WINDOW_S = 600.0
+
+HoldSpan = Annotated[float, Field(gt=0, le=MAX_HOLD_S)]
+"""A positive span of bench time, at most ``MAX_HOLD_S``."""
+Window = Annotated[float, Field(gt=0, le=MAX_WINDOW_S)]
+"""A positive span whose samples are kept, at most ``MAX_WINDOW_S``."""
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(
@@ -83,9 +96,15 @@ class SteadySettings(_Model):
 
     method: SteadyMethod | None = None
     channels: list[Channel | SteadyChannel] | None = Field(None, min_length=1)
-    window_s: Positive | None = Field(None, description="moving window of the slope test")
-    min_s: NonNegative | None = Field(None, description="never steady before this")
-    max_s: Positive | None = Field(None, description="give up after this (see on_timeout)")
+    window_s: Window | None = Field(
+        None, description=f"moving window of the slope test (at most {MAX_WINDOW_S:g} s)"
+    )
+    min_s: Annotated[float, Field(ge=0, le=MAX_HOLD_S)] | None = Field(
+        None, description=f"never steady before this (at most {MAX_HOLD_S:g} s)"
+    )
+    max_s: HoldSpan | None = Field(
+        None, description=f"give up after this (see on_timeout; at most {MAX_HOLD_S:g} s)"
+    )
     on_timeout: OnTimeout | None = Field(
         None, description="fail: end the run; record: measure and mark the point not steady"
     )
@@ -95,7 +114,7 @@ class SteadySettings(_Model):
     r_critical: Annotated[float, Field(gt=1)] | None = Field(
         None, description="R-statistic below this counts as steady"
     )
-    r_sample_s: Positive | None = None
+    r_sample_s: Window | None = None
 
     @field_validator("channels")
     @classmethod
@@ -113,7 +132,9 @@ class SteadySettings(_Model):
 class MeasureSettings(_Model):
     """The measuring window of a point. Unset fields are inherited (sequence, then built-in)."""
 
-    window_s: Positive | None = Field(None, description="averaging window, bench seconds")
+    window_s: Window | None = Field(
+        None, description=f"averaging window, bench seconds (at most {MAX_WINDOW_S:g} s)"
+    )
     channels: list[Channel] | None = Field(None, min_length=1)
 
 
@@ -169,7 +190,7 @@ class CooldownRule(_Model):
     channel: TemperatureChannel = "winding_temp_c"
     above_c: Positive
     below_c: Positive
-    max_s: Positive = 3600.0
+    max_s: HoldSpan = Field(3600.0, description=f"at most {MAX_HOLD_S:g} s")
 
     @model_validator(mode="after")
     def _hysteresis(self) -> Self:
@@ -246,7 +267,7 @@ class HoldStep(_Step):
     """Keep the current commands for a fixed span of bench time (a soak)."""
 
     type: Literal["hold"]
-    duration_s: Positive
+    duration_s: HoldSpan = Field(description=f"bench seconds, at most {MAX_HOLD_S:g} (24 h)")
 
 
 class ThermalHoldStep(_Step):
@@ -268,9 +289,9 @@ class ThermalHoldStep(_Step):
     prediction_tolerance_k: Positive = 0.5
     sample_s: Positive = 1.0
     min_s: NonNegative = 0.0
-    max_s: Positive = 4.0 * 3600.0
+    max_s: HoldSpan = Field(4.0 * 3600.0, description=f"at most {MAX_HOLD_S:g} s (24 h)")
     on_timeout: OnTimeout = "fail"
-    estimate_s: Positive | None = Field(
+    estimate_s: HoldSpan | None = Field(
         None, description="your expectation of the hold, for the preview only"
     )
 
@@ -370,8 +391,8 @@ class StepResponseStep(_Step):
     torque_nm: float | None = Field(None, description="speed step: the constant torque")
     speed_from_rpm: float | None = None
     speed_to_rpm: float | None = None
-    pre_s: NonNegative = 0.2
-    capture_s: Positive = 1.0
+    pre_s: Annotated[float, Field(ge=0, le=MAX_WINDOW_S)] = 0.2
+    capture_s: Window = 1.0
     band_rpm: Positive = 2.0
     band_nm: Positive = 0.5
     settle: bool = True

@@ -1,16 +1,18 @@
 """The FastAPI app factory. Everything is built here from ``Settings``; nothing at import time.
 
-``create_app(settings)`` connects the repository, builds the benches (``service.composition``),
-one worker per bench (started in the lifespan when ``settings.start_workers``), the SSE broker,
-the routers and the offline docs UI (Swagger UI 5 assets served from the ``swagger-ui-py``
-package, no CDN). Migrations and crash recovery are the caller's (``drivebench serve``): the
-factory assumes a migrated database.
+``create_app(settings)`` connects the repository, describes the benches from their configuration
+(``service.composition``: nothing is opened; each bench's worker owns it, in a process of its own,
+``drivebench worker``), the wake-up channel to the workers, the SSE broker, the routers, the
+reconciler of runs whose owner is gone, and the offline docs UI (Swagger UI 5 assets served
+from the ``swagger-ui-py`` package, no CDN). Migrations are the caller's (``drivebench
+serve``): the factory assumes a migrated database.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -21,15 +23,15 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from service.api.auth import TokenCache
+from service.api.auth import TokenCache, install_request_audit
 from service.api.cache import PointsCache
 from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
 from service.api.services import Services
 from service.composition import build_benches
 from service.live import Broker
 from service.settings import Settings
-from service.store import Repository, connect
-from service.worker import Worker
+from service.store import Repository, catalog, connect
+from service.wakeup import wakeup_for
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +57,28 @@ TAGS = [
     {"name": "tokens", "description": "API tokens (admin role)"},
     {"name": "health", "description": "liveness of the service and its database"},
 ]
+
+
+#: how often the API looks for runs whose worker is gone (their bench's lease is free)
+RECONCILE_S = 1.0
+
+
+def reconcile_forever(services: Services, stop: threading.Event) -> None:
+    """Every ``RECONCILE_S``: runs left executing on a bench whose lease is free and whose
+    heartbeat stands still (``service.runs.orphans``) become interrupted (aborted, with an abort
+    pending), without waiting for a restart."""
+    from service.ownership import probe_free
+    from service.runs.orphans import OrphanWatch
+
+    url = services.settings.database_url
+    watch = OrphanWatch(services.repo)
+    while not stop.wait(RECONCILE_S):
+        try:
+            with services.repo.engine.connect() as conn:
+                for run in watch.look(lambda bench_id: probe_free(url, bench_id, conn)):
+                    log.warning("run %d: %s (%s)", run.id, run.state.value, run.reason)
+        except Exception:  # the database may be away: look again later
+            log.debug("reconciling orphaned runs failed", exc_info=True)
 
 
 def _swagger_assets_dir() -> str:
@@ -86,7 +110,9 @@ def _version() -> str:
 
 
 def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI:
-    """The app for ``settings``: benches, workers, routes, docs. Pass ``repo`` to share one."""
+    """The app for ``settings``: benches (from their configuration; their workers run in
+    processes of their own), routes, docs, and the reconciler of runs whose owner is gone.
+    Pass ``repo`` to share one."""
     from service.api.routers import benches, health, library, runs, sequences, tokens
 
     if repo is None:
@@ -101,25 +127,30 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
         {s.id: s for s in slots},
         PointsCache(repo),
         TokenCache(settings.token_cache_s),
+        wakeup_for(settings.database_url, repo.engine, settings.data_dir),
         version=_version(),
     )
     broker.add_listener(services.points.on_message)
-    for slot in slots:
-        repo.upsert_bench(slot.id, slot.kind, slot.snapshot)
-        services.workers[slot.id] = Worker(
-            slot, repo, broker, poll_s=settings.worker_poll_s, data_dir=settings.data_dir
-        )
+    for slot in slots:  # so that runs can be queued before the bench's worker registered it
+        with repo.transaction() as s:
+            catalog.ensure_bench(s, slot.id, slot.kind, slot.snapshot)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        if settings.start_workers:
-            for worker in services.workers.values():
-                worker.start()
+        stop = threading.Event()
+        reconciler = threading.Thread(
+            target=reconcile_forever,
+            args=(services, stop),
+            name="reconciler",
+            daemon=True,
+        )
+        reconciler.start()
         try:
             yield
         finally:
-            for worker in services.workers.values():
-                worker.stop()
+            services.shutting_down.set()
+            stop.set()
+            reconciler.join(5.0)
 
     app = FastAPI(
         title="drivebench",
@@ -133,6 +164,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     app.state.services = services
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     install_error_handlers(app)
+    install_request_audit(app)
     app.add_exception_handler(RequestValidationError, json_invalid_handler)
 
     for module in (benches, sequences, library, runs, tokens, health):

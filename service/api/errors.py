@@ -5,9 +5,15 @@ Every error body has the same shape as FastAPI's validation errors: ``{"detail":
 
 * ``SequenceError`` (the sequence does not fit the language or the bench) -> 422 with details
 * ``InvalidTransition`` (a run state change the table refuses) -> 409
-* ``NotFound`` (store) -> 404; ``BenchBusy`` (``start: "now"`` on a busy bench) -> 409
+* ``NotFound`` (store), ``UnknownBench`` -> 404; ``BenchBusy`` (``start: "now"`` on a busy bench)
+  -> 409
 * ``DatabaseUnavailable`` while serving -> 503
 * a body over the limit -> 413 (``BodyLimitMiddleware``), NaN/Infinity in JSON -> 422
+* text that is not text (a NUL, a lone surrogate, bytes that are not UTF-8) anywhere in a JSON
+  body or a query or path parameter, or a body nested deeper than ``MAX_JSON_DEPTH`` -> 422
+  naming the field (``StrictJSONRoute``); an abort's body is never read this way
+
+Every refusal's message also goes into the request's audit row (``service.api.auth``).
 """
 
 from __future__ import annotations
@@ -18,14 +24,17 @@ import re
 from collections.abc import Callable
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from sequences import SequenceError
+from service.api.auth import note_refusal
 from service.jsonsafe import json_safe
 from service.runs.operations import BenchBusy
 from service.runs.states import InvalidTransition
@@ -35,7 +44,8 @@ log = logging.getLogger(__name__)
 
 
 class UnknownBench(Exception):
-    """A run asked for a bench this service does not have (422: the request names it)."""
+    """A request named a bench no process has registered (404, like a stored sequence id that
+    does not exist: the request is well formed, what it names is not there)."""
 
     def __init__(self, bench_id: str, known: list[str]) -> None:
         super().__init__(f"bench {bench_id!r} does not exist; known benches: {', '.join(known)}")
@@ -56,32 +66,39 @@ def sequence_error_items(exc: SequenceError) -> list[dict[str, Any]]:
 
 
 def install_error_handlers(app: FastAPI) -> None:
-    async def sequence_error(_request: Request, exc: Exception) -> Response:
+    async def sequence_error(request: Request, exc: Exception) -> Response:
         assert isinstance(exc, SequenceError)
-        return JSONResponse(status_code=422, content={"detail": sequence_error_items(exc)})
+        items = sequence_error_items(exc)
+        note_refusal(request, _summary(items))
+        return JSONResponse(status_code=422, content={"detail": items})
 
-    async def transition(_request: Request, exc: Exception) -> Response:
+    async def transition(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
-    async def not_found(_request: Request, exc: Exception) -> Response:
+    async def not_found(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
         return JSONResponse(status_code=404, content={"detail": str(exc)})
 
-    async def busy(_request: Request, exc: Exception) -> Response:
+    async def busy(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
-    async def unknown_bench(_request: Request, exc: Exception) -> Response:
-        assert isinstance(exc, UnknownBench)
-        item = {
-            "loc": ["body", "bench"],
-            "msg": str(exc),
-            "type": "unknown_bench",
-            "input": exc.bench_id,
-        }
-        return JSONResponse(status_code=422, content={"detail": [item]})
+    async def unknown_bench(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
+        return JSONResponse(status_code=404, content={"detail": str(exc)})
 
-    async def unavailable(_request: Request, exc: Exception) -> Response:
+    async def unavailable(request: Request, exc: Exception) -> Response:
         log.error("%s", exc)
+        note_refusal(request, str(exc))
         return JSONResponse(status_code=503, content={"detail": str(exc)})
+
+    async def http_error(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, StarletteHTTPException)
+        if not getattr(request.state, "audit_detail", None):
+            detail = exc.detail
+            note_refusal(request, detail if isinstance(detail, str) else _summary(detail))
+        return await http_exception_handler(request, exc)
 
     handlers: dict[type[Exception], Callable[[Request, Exception], Any]] = {
         SequenceError: sequence_error,
@@ -90,14 +107,88 @@ def install_error_handlers(app: FastAPI) -> None:
         BenchBusy: busy,
         UnknownBench: unknown_bench,
         DatabaseUnavailable: unavailable,
+        StarletteHTTPException: http_error,
     }
     for exc_type, handler in handlers.items():
         app.add_exception_handler(exc_type, handler)
+    declare_text_rule(app)
+
+
+# --- the OpenAPI document says what StrictJSONRoute enforces --------------------------------------
+
+#: what every free text field of a request matches (``StrictJSONRoute`` refuses a NUL; a lone
+#: surrogate is not a Unicode character, so no JSON Schema string holds one)
+TEXT_PATTERN = "^[^\\u0000]*$"
+
+
+def declare_text_rule(app: FastAPI) -> None:
+    """``TEXT_PATTERN`` on every string of the requests' schemas (parameters and bodies) that has
+    no pattern, enumeration or format of its own, in the app's OpenAPI document."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        first = app.openapi_schema is None
+        schema = build()
+        if first:
+            _declare_text(schema)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _declare_text(document: dict[str, Any]) -> None:
+    components = document.get("components", {}).get("schemas", {})
+    todo: list[Any] = []
+    for item in document.get("paths", {}).values():
+        for operation in item.values():
+            if not isinstance(operation, dict):
+                continue
+            todo += [p.get("schema") for p in operation.get("parameters", [])]
+            for media in operation.get("requestBody", {}).get("content", {}).values():
+                todo.append(media.get("schema"))
+    seen: set[str] = set()
+    while todo:
+        node = todo.pop()
+        if isinstance(node, list):
+            todo += node
+            continue
+        if not isinstance(node, dict):
+            continue
+        ref = node.get("$ref")
+        if isinstance(ref, str) and ref.startswith("#/components/schemas/"):
+            name = ref.rsplit("/", 1)[1]
+            if name not in seen:
+                seen.add(name)
+                todo.append(components.get(name))
+        if node.get("type") == "string" and not {"pattern", "enum", "const", "format"} & set(node):
+            node["pattern"] = TEXT_PATTERN
+        for key in ("properties", "patternProperties", "$defs"):
+            if isinstance(node.get(key), dict):
+                todo += list(node[key].values())
+        for key in ("items", "additionalProperties", "anyOf", "oneOf", "allOf", "prefixItems"):
+            if key in node:
+                todo.append(node[key])
+
+
+def _summary(items: Any) -> str:
+    """A 422's problems in one line (for the audit row)."""
+    if not isinstance(items, list):
+        return str(items)
+    texts = []
+    for item in items[:5]:
+        if isinstance(item, dict):
+            loc = ".".join(str(p) for p in item.get("loc", []))
+            texts.append(f"{loc}: {item.get('msg', '')}")
+    more = f" (and {len(items) - 5} more)" if len(items) > 5 else ""
+    return "; ".join(texts) + more
 
 
 # --- strict JSON: NaN and Infinity are not numbers a bench may be sent --------------------------
 
 _NON_FINITE = re.compile(rb"-?\b(?:NaN|Infinity)\b")
+
+#: deeper than this, a body is refused (a sequence document nests about 7 levels)
+MAX_JSON_DEPTH = 32
 
 
 def _refuse_constant(name: str) -> Any:
@@ -105,10 +196,24 @@ def _refuse_constant(name: str) -> Any:
 
 
 def strict_json_loads(body: bytes) -> Any:
-    """``json.loads`` that refuses ``NaN``, ``Infinity`` and ``-Infinity`` (not JSON numbers)."""
+    """``json.loads`` that refuses ``NaN``, ``Infinity`` and ``-Infinity`` (not JSON numbers),
+    bytes that are not UTF-8 and nesting too deep to parse; every refusal a ``JSONDecodeError``
+    (API: 422) saying what is wrong and where."""
     doc = body.decode("utf-8", errors="replace")
     try:
-        return json.loads(body, parse_constant=_refuse_constant)
+        text = body.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise json.JSONDecodeError(
+            f"the body is not UTF-8 text (byte {exc.start}: {body[exc.start : exc.start + 1]!r})",
+            doc,
+            exc.start,
+        ) from None
+    try:
+        return json.loads(text, parse_constant=_refuse_constant)
+    except RecursionError:
+        raise json.JSONDecodeError(
+            f"nested too deeply (a body may nest at most {MAX_JSON_DEPTH} levels)", doc, 0
+        ) from None
     except ValueError as exc:
         if isinstance(exc, json.JSONDecodeError):
             raise
@@ -119,20 +224,95 @@ def strict_json_loads(body: bytes) -> Any:
         ) from None
 
 
+# --- text that is not text ---------------------------------------------------------------------
+
+_NOT_TEXT = re.compile("[\x00\ud800-\udfff]")
+
+
+def _text_problem(text: str) -> str | None:
+    """Why ``text`` cannot be stored as text (PostgreSQL refuses NUL; a lone surrogate is not
+    Unicode, and is not UTF-8), or None."""
+    found = _NOT_TEXT.search(text)
+    if found is None:
+        return None
+    char, at = found.group(), found.start()
+    if char == "\x00":
+        return f"contains a NUL character (U+0000) at position {at}; text may not contain NUL"
+    return (
+        f"contains a lone surrogate (U+{ord(char):04X}) at position {at}: not valid Unicode; "
+        "send the character itself or a complete surrogate pair"
+    )
+
+
+def bad_text(value: Any, loc: tuple[str | int, ...]) -> list[dict[str, Any]]:
+    """Every string (object keys too) in a parsed JSON value that is not storable text, and
+    every place nested deeper than ``MAX_JSON_DEPTH``, as 422 items naming the field."""
+    items: list[dict[str, Any]] = []
+    stack: list[tuple[Any, tuple[str | int, ...], int]] = [(value, loc, 0)]
+    while stack:
+        item, where, depth = stack.pop()
+        if isinstance(item, str):
+            why = _text_problem(item)
+            if why is not None:
+                name = next((p for p in reversed(where) if isinstance(p, str)), "body")
+                items.append(
+                    {"loc": list(where), "msg": f"{name}: {why}", "type": "string_not_text"}
+                )
+            continue
+        if not isinstance(item, dict | list):
+            continue
+        if depth >= MAX_JSON_DEPTH:
+            items.append(
+                {
+                    "loc": list(where),
+                    "msg": f"nested deeper than {MAX_JSON_DEPTH} levels",
+                    "type": "too_deep",
+                }
+            )
+            continue
+        if isinstance(item, dict):
+            for key, child in item.items():
+                why = _text_problem(key)
+                if why is not None:
+                    items.append(
+                        {"loc": [*where, "(key)"], "msg": f"a key {why}", "type": "string_not_text"}
+                    )
+                    continue
+                stack.append((child, (*where, key), depth + 1))
+        else:
+            stack.extend((child, (*where, i), depth + 1) for i, child in enumerate(item))
+    items.sort(key=lambda i: [str(p) for p in i["loc"]])
+    return items
+
+
+def _refuse_items(items: list[dict[str, Any]]) -> HTTPException:
+    return HTTPException(status_code=422, detail=items)
+
+
 class StrictJSONRequest(Request):
     async def json(self) -> Any:
         if not hasattr(self, "_json"):
-            self._json = strict_json_loads(await self.body())
+            value = strict_json_loads(await self.body())
+            problems = bad_text(value, ("body",))
+            if problems:
+                raise _refuse_items(problems)
+            self._json = value
         return self._json
 
 
 class StrictJSONRoute(APIRoute):
-    """Route class of every router: JSON bodies parsed without NaN/Infinity."""
+    """Route class of every router: JSON bodies parsed without NaN/Infinity, and text in the
+    body and the parameters that is text (``bad_text``)."""
 
     def get_route_handler(self) -> Callable[[Request], Any]:
         handler = super().get_route_handler()
 
         async def strict_handler(request: Request) -> Response:
+            problems = bad_text(dict(request.path_params), ("path",))
+            for key, value in request.query_params.multi_items():
+                problems += bad_text({key: value}, ("query",))
+            if problems:
+                raise _refuse_items(problems)
             result: Response = await handler(StrictJSONRequest(request.scope, request.receive))
             return result
 
@@ -147,7 +327,9 @@ async def json_invalid_handler(request: Request, exc: Exception) -> Response:
         item = {k: v for k, v in err.items() if k in ("loc", "msg", "type", "input", "ctx")}
         if err.get("type") == "json_invalid" and isinstance(err.get("ctx"), dict):
             item["msg"] = f"JSON decode error: {err['ctx'].get('error')}"
+            item.pop("input", None)  # the body as received: it may not be text
         items.append(json_safe(item))
+    note_refusal(request, _summary(items))
     return JSONResponse(status_code=422, content={"detail": items})
 
 

@@ -9,13 +9,24 @@ from __future__ import annotations
 
 import dataclasses
 from datetime import datetime
-from typing import Any, Generic, Literal, TypeVar, get_type_hints
+from typing import Annotated, Any, Generic, Literal, TypeVar, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    create_model,
+    field_validator,
+    model_validator,
+)
+from pydantic.json_schema import SkipJsonSchema
 
+from sequences.models import Sequence
 from service.engine.records import ChannelStats, PointRecord
 from service.runs.states import RunState
 from service.store.rows import StoredPoint
+from service.store.tokens import MAX_LIFETIME
 
 T = TypeVar("T")
 
@@ -23,6 +34,20 @@ T = TypeVar("T")
 BENCH_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$"
 #: database ids are 32-bit on every backend
 MAX_ID = 2**31 - 1
+
+#: a small efficiency map, valid on the simulated bench (the shipped ones: GET /library)
+EXAMPLE_DOCUMENT: dict[str, Any] = {
+    "name": "small-map",
+    "version": 1,
+    "description": "3 x 2 efficiency map, motoring",
+    "steps": [
+        {
+            "type": "efficiency_map",
+            "speeds_rpm": [500, 1000, 1500],
+            "torques_nm": [10, 20],
+        }
+    ],
+}
 
 #: the shipped efficiency map, as an inline document example (a library name also works)
 EXAMPLE_RUN_CREATE: dict[str, Any] = {
@@ -66,16 +91,22 @@ class ErrorBody(BaseModel):
 
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """``responses=`` for a route: each listed status documented with ``ErrorBody``."""
+    """``responses=`` for a route: each listed status documented with ``ErrorBody``. A route
+    that can answer 401 can answer 429 too (too many failed authentications from the client)."""
     text = {
-        401: "missing or unknown bearer token",
-        403: "the token's role is too small",
+        401: "missing, unknown, revoked or expired bearer token",
+        403: "the token's role does not have this duty (admin manages tokens, operator runs "
+        "benches)",
         404: "no such resource",
         409: "the run's state (or a busy bench) does not allow this",
         413: "request body too large",
         422: "the request (or the sequence) is invalid; every problem is listed",
+        429: "too many failed authentications from this client within a minute; wait "
+        "Retry-After seconds",
         503: "the database does not answer",
     }
+    if 401 in codes and 429 not in codes:
+        codes = (*codes, 429)
     return {c: {"model": ErrorBody, "description": text.get(c, "error")} for c in codes}
 
 
@@ -100,6 +131,20 @@ class RatingsPublic(Public):
     max_housing_temp_c: float
 
 
+class OwnerPublic(BaseModel):
+    host: str
+    pid: int
+    since: datetime
+    heartbeat_at: datetime
+    heartbeat_age_s: float
+    released: bool = Field(description="the owner let go of the bench cleanly")
+
+
+class StopPublic(BaseModel):
+    at: datetime
+    reason: str | None
+
+
 class BenchPublic(Public):
     id: str = Field(examples=["sim-1"])
     kind: str = Field(description="'sim' (simulated) or 'can' (CAN-attached)", examples=["sim"])
@@ -109,25 +154,57 @@ class BenchPublic(Public):
     parameters: dict[str, Any] = Field(
         description="the bench snapshot stored with every run (model parameters or CAN profile)"
     )
-    state: Literal["idle", "running", "paused", "offline"] = Field(
-        description="'offline': registered in the database, not driven by this process"
+    state: Literal["idle", "running", "paused", "stopping", "stopped", "offline"] = Field(
+        description="what the bench's owner (its worker) says in its heartbeat; 'stopping': it "
+        "lost its lease and is bringing the bench to a safe stop; 'stopped': at rest after a "
+        "safe stop; 'offline': no owner beat in the last 3 s"
+    )
+    owner: OwnerPublic | None = Field(
+        None, description="the process that holds (or last held) the bench's lease"
     )
     current_run_id: int | None = None
     last_sample: dict[str, float | None] | None = Field(
         None, description="latest value of every channel of the last sample block read"
     )
     last_sample_t_s: float | None = Field(None, description="bench time of that sample")
+    last_stop: StopPublic | None = Field(
+        None, description="the bench's last safe stop (the sample above is from after it)"
+    )
 
 
 # --- sequences -------------------------------------------------------------------------------
 
 
-class SequenceCreate(Strict):
-    """A sequence document (the JSON form of a library YAML file)."""
+def _document(value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ValueError("a sequence document is a JSON object: name, version, steps")
+    return value
 
-    sequence: dict[str, Any] = Field(
-        description="the sequence document: name, steps (see GET /library for complete ones)"
-    )
+
+SequenceDocument = Annotated[
+    dict[str, Any], PlainValidator(_document, json_schema_input_type=Sequence)
+]
+"""A sequence document in a request: declared with the language's own schema (``Sequence``),
+checked by the language itself (``service.sequencing``: 422 naming every problem, under the
+document's place in the body)."""
+
+
+def _library_names(schema: dict[str, Any]) -> None:
+    from service import sequencing
+
+    schema["enum"] = sorted(sequencing.library())
+
+
+def _one_source(schema: dict[str, Any]) -> None:
+    """Exactly one source of the document; a source not given is left out (null is none)."""
+    schema["oneOf"] = [
+        {"required": ["sequence"]},
+        {"required": ["sequence_id"]},
+        {"required": ["library"]},
+    ]
+    for prop in schema.get("properties", {}).values():
+        if "default" in prop and prop["default"] is None:
+            del prop["default"]  # absent, not null
 
 
 class SequencePublic(Public):
@@ -142,17 +219,30 @@ class SequencePublic(Public):
 class SequenceCheck(Strict):
     """A sequence to validate or preview: inline, a stored id or a library name."""
 
-    bench: str | None = Field(
+    # each source optional, none nullable: what is not given is left out
+    bench: Annotated[str, Field(pattern=BENCH_ID_PATTERN)] | SkipJsonSchema[None] = Field(
+        None, description="bench whose ratings apply (default: the first bench)", examples=["sim-1"]
+    )
+    sequence: SequenceDocument | SkipJsonSchema[None] = Field(
+        None, description="inline sequence document", examples=[EXAMPLE_DOCUMENT]
+    )
+    sequence_id: Annotated[int, Field(ge=1, le=MAX_ID)] | SkipJsonSchema[None] = Field(
+        None, description="a stored sequence"
+    )
+    library: Annotated[str, Field(max_length=100)] | SkipJsonSchema[None] = Field(
         None,
-        description="bench whose ratings apply (default: the first bench)",
-        examples=["sim-1"],
-        pattern=BENCH_ID_PATTERN,
+        description="a shipped sequence by name (GET /library)",
+        examples=["efficiency_map"],
+        json_schema_extra=_library_names,
     )
-    sequence: dict[str, Any] | None = Field(None, description="inline sequence document")
-    sequence_id: int | None = Field(None, ge=1, le=MAX_ID, description="a stored sequence")
-    library: str | None = Field(
-        None, max_length=100, description="a shipped sequence by name", examples=["efficiency_map"]
-    )
+    model_config = ConfigDict(json_schema_extra=_one_source)
+
+    @field_validator("bench", "sequence", "sequence_id", "library", mode="before")
+    @classmethod
+    def _null_is_not_a_value(cls, value: Any) -> Any:
+        if value is None:
+            raise ValueError("null is not a value here: leave the field out")
+        return value
 
     @model_validator(mode="after")
     def _exactly_one_source(self) -> SequenceCheck:
@@ -189,6 +279,11 @@ class LibraryEntry(BaseModel):
 # --- runs --------------------------------------------------------------------------------
 
 
+def _run_create_schema(schema: dict[str, Any]) -> None:
+    _one_source(schema)
+    schema["examples"] = [EXAMPLE_RUN_CREATE]
+
+
 class RunCreate(SequenceCheck):
     """Start a run: a bench and one of an inline sequence, a stored sequence id, a library name."""
 
@@ -197,7 +292,7 @@ class RunCreate(SequenceCheck):
         "queue",
         description="'queue': wait behind the bench's other runs; 'now': 409 if the bench is busy",
     )
-    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_RUN_CREATE]})
+    model_config = ConfigDict(json_schema_extra=_run_create_schema)
 
 
 class ActionRequest(Strict):
@@ -300,11 +395,21 @@ class TracePublic(Public):
 
 
 class TokenCreate(Strict):
-    role: Literal["viewer", "operator", "admin"]
+    role: Literal["viewer", "operator", "admin"] = Field(
+        description="viewer: reads; operator: reads and runs benches; admin: reads and manages "
+        "tokens"
+    )
     name: str | None = Field(
         default=None,
         pattern=r"^[A-Za-z0-9][A-Za-z0-9_.@\-]{0,199}$",
         description="unique; default: role and a random suffix",
+    )
+    expires_in_s: int | None = Field(
+        default=None,
+        ge=1,
+        le=int(MAX_LIFETIME.total_seconds()),
+        description="the token stops working this many seconds from now; default: never",
+        examples=[86400],
     )
 
 
@@ -314,6 +419,7 @@ class TokenPublic(Public):
     created_at: datetime
     last_used_at: datetime | None
     revoked_at: datetime | None
+    expires_at: datetime | None = Field(None, description="when it stops working; null: never")
 
 
 class TokenCreated(TokenPublic):

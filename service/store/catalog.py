@@ -42,6 +42,17 @@ def upsert_bench(s: Session, bench_id: str, kind: str, profile: Mapping[str, Any
     return bench_row(row)
 
 
+def ensure_bench(s: Session, bench_id: str, kind: str, profile: Mapping[str, Any]) -> BenchRow:
+    """The bench's row, inserted if it is not registered yet (an existing one is left as it
+    is: its profile is its owner's to refresh)."""
+    row = s.get(BenchTable, bench_id)
+    if row is None:
+        row = BenchTable(id=bench_id, kind=kind, profile=json_safe(profile))
+        s.add(row)
+        s.flush()
+    return bench_row(row)
+
+
 def get_bench(s: Session, bench_id: str) -> BenchRow:
     row = s.get(BenchTable, bench_id)
     if row is None:

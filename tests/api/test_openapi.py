@@ -63,3 +63,46 @@ def test_docs_page_uses_only_assets_served_by_the_app(api: Api) -> None:
         assert r.status_code == 200 and len(r.content) > 100, url
     assert "validatorUrl" in html and '"validatorUrl": null' in html.replace(" :", ":")
     assert api.client.get("/redoc").status_code == 404  # ReDoc would load from a CDN
+
+
+def test_the_schema_declares_what_the_service_refuses(api: Api) -> None:
+    """What schemathesis generates from (tests/api/test_schemathesis.py): the sequence document
+    in the language's own schema, exactly one source and no nulls for a run, the shipped names,
+    text without NUL, 429 wherever a token is checked, the holds' limits."""
+    spec = api.client.get("/openapi.json").json()
+    schemas = spec["components"]["schemas"]
+    body = spec["paths"]["/sequences"]["post"]["requestBody"]["content"]["application/json"]
+    assert body["schema"]["$ref"] == "#/components/schemas/Sequence"
+    run = schemas["RunCreate"]
+    assert run["properties"]["sequence"]["$ref"] == "#/components/schemas/Sequence"
+    assert run["oneOf"] == [
+        {"required": ["sequence"]},
+        {"required": ["sequence_id"]},
+        {"required": ["library"]},
+    ]
+    assert "efficiency_map" in run["properties"]["library"]["enum"]
+    assert all(
+        "anyOf" not in p and "default" not in p
+        for n, p in run["properties"].items()
+        if n != "start"
+    )
+    label = schemas["SetPointStep"]["properties"]["label"]["anyOf"][0]
+    assert label["pattern"] == "^[^\\u0000]*$"
+    assert (
+        schemas["ActionRequest"]["properties"]["reason"]["anyOf"][0]["pattern"] == label["pattern"]
+    )
+    assert schemas["HoldStep"]["properties"]["duration_s"]["maximum"] == 86400
+    assert schemas["TokenCreate"]["properties"]["expires_in_s"]["anyOf"][0]["minimum"] == 1
+    for path, item in spec["paths"].items():
+        for method, op in item.items():
+            if "401" in op["responses"]:
+                assert "429" in op["responses"], (method, path)
+
+
+def test_every_answer_carries_its_request_id_and_a_405_lists_every_method(api: Api) -> None:
+    r = api.client.get("/health", headers={"X-Request-ID": "lab-42"})
+    assert r.headers["x-request-id"] == "lab-42"
+    r = api.client.request("OPTIONS", "/runs")
+    assert r.status_code == 405 and r.headers["allow"] == "GET, POST"
+    r = api.client.request("OPTIONS", "/sequences/validate")
+    assert r.status_code == 405 and r.headers["allow"] == "POST"

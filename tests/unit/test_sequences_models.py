@@ -14,6 +14,7 @@ from sequences import (
     load_sequence,
     parse_sequence,
 )
+from sequences.models import MAX_HOLD_S, MAX_WINDOW_S
 from service.jsonsafe import json_safe
 
 HEADER = "name: t\nversion: 1\nsteps:\n"
@@ -203,3 +204,50 @@ def test_error_hierarchy_and_json_shape() -> None:
         "msg",
     }
     assert body["details"][0]["loc"] == ["steps", 0, "window_s"]
+
+
+@pytest.mark.parametrize(
+    ("step", "field"),
+    [
+        ("{type: hold, duration_s: 90000}", "duration_s"),
+        ("{type: thermal_hold, max_s: 1000000, interval_s: 900}", "max_s"),
+        ("{type: wait_steady, max_s: 86401}", "max_s"),
+        (
+            "{type: efficiency_map, speeds_rpm: [500], torques_nm: [10],"
+            " cooldown: {above_c: 130, below_c: 100, max_s: 999999999}}",
+            "cooldown.max_s",
+        ),
+        (
+            "{type: efficiency_map, speeds_rpm: [500], torques_nm: [10], steady: {max_s: 100000}}",
+            "steady.max_s",
+        ),
+    ],
+)
+def test_holds_are_at_most_a_day_and_the_error_names_field_value_and_limit(
+    step: str, field: str
+) -> None:
+    """A typo (an hour written as 3.6e6 s) would keep a real bench busy for weeks."""
+    (d,) = schema_error(f"  - {step}\n").details
+    assert (d.step, d.field, d.limit, d.limit_name) == (0, field, MAX_HOLD_S, "le")
+    assert d.value > MAX_HOLD_S
+    assert field.split(".")[-1] in d.msg and "86400" in d.msg and f"got {d.value!r}" in d.msg
+
+
+def test_windows_kept_in_memory_are_at_most_ten_minutes() -> None:
+    for step in (
+        "{type: measure, window_s: 601}",
+        "{type: step_response, kind: torque, speed_rpm: 500, torque_from_nm: 0,"
+        " torque_to_nm: 5, capture_s: 3600}",
+    ):
+        (d,) = schema_error(f"  - {step}\n").details
+        assert (d.limit, d.limit_name) == (MAX_WINDOW_S, "le"), step
+
+
+def test_a_day_long_hold_is_fine() -> None:
+    seq = load_sequence(
+        HEADER
+        + "  - {type: set_point, speed_rpm: 500}\n"
+        + f"  - {{type: hold, duration_s: {MAX_HOLD_S:g}}}\n"
+        + f"  - {{type: thermal_hold, max_s: {MAX_HOLD_S:g}}}\n"
+    )
+    assert len(seq.steps) == 3

@@ -43,6 +43,7 @@ from service.api.schemas import (
 )
 from service.api.sse import run_stream
 from service.engine.records import EventKind
+from service.runs.actions import default_reason
 from service.runs.states import RunState
 from service.store import exports
 from service.store.artifacts import can_logs
@@ -172,8 +173,9 @@ def resume_run(
 ABORT_BODY: dict[str, Any] = {
     "requestBody": {
         "required": False,
-        "description": "optional; a text 'reason' is recorded. Nothing in the body can refuse an "
-        "abort: a body that is not JSON, or a reason that is not text, is ignored.",
+        "description": "optional; a text 'reason' is recorded. Nothing in the body can refuse or "
+        "delay an abort: the abort is delivered before the body is read, and a body that is not "
+        "JSON, or a reason that is not text, is ignored.",
         "content": {
             "application/json": {
                 "schema": {},
@@ -185,15 +187,35 @@ ABORT_BODY: dict[str, Any] = {
 
 
 def _abort_reason(raw: bytes, caller: Principal) -> str:
-    """The reason in an abort body, if there is a usable one; never an error."""
+    """The reason in an abort body, if there is a usable one; never an error, whatever the
+    body (not UTF-8, not JSON, nested too deep to parse, a reason with a NUL in it)."""
+    reason: object = None
     try:
         body = json.loads(raw) if raw.strip() else None
-    except ValueError:
-        body = None
-    reason = body.get("reason") if isinstance(body, dict) else None
-    if isinstance(reason, str) and reason.strip():
-        return reason.strip()[:500]
-    return f"aborted by {caller.name}"
+        reason = body.get("reason") if isinstance(body, dict) else None
+    except Exception:  # ValueError, RecursionError, MemoryError...: there is no reason, then
+        reason = None
+    if isinstance(reason, str):
+        # text the database can store: a NUL or a lone surrogate becomes U+FFFD
+        text = "".join(
+            "\ufffd" if c == "\x00" or "\ud800" <= c <= "\udfff" else c for c in reason[:2000]
+        ).strip()[:500]
+        if text:
+            return text
+    return default_reason("abort", caller.name)
+
+
+#: how long an abort waits for its body (for the reason) once it has been delivered in memory
+ABORT_BODY_WAIT_S = 1.0
+
+
+async def _body_or_nothing(request: Request) -> bytes:
+    """The body if it arrives within ``ABORT_BODY_WAIT_S``; else (a slow or vanished client)
+    nothing: the abort is recorded without a reason rather than late."""
+    try:
+        return await asyncio.wait_for(request.body(), timeout=ABORT_BODY_WAIT_S)
+    except Exception:  # TimeoutError, the client went away mid-body...
+        return b""
 
 
 @router.post(
@@ -210,8 +232,9 @@ def _abort_reason(raw: bytes, caller: Principal) -> str:
 async def abort_run(
     run_id: RunId, request: Request, services: ServicesDep, caller: Operator
 ) -> RunPublic | JSONResponse:
-    reason = _abort_reason(await request.body(), caller)
-    operations.signal_abort(services, run_id, reason)  # in memory, before any thread or query
+    # the body is read for at most 1 s and parsed by a function that cannot fail: whatever it
+    # holds, the abort is recorded (and the bench's worker woken) in the next statement
+    reason = _abort_reason(await _body_or_nothing(request), caller)
     row, ended = await run_in_threadpool(operations.abort_run, services, caller, run_id, reason)
     if ended:  # nothing left to abort: 200 with the run as it is
         return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
@@ -406,7 +429,7 @@ async def stream_run(
 ) -> StreamingResponse:
     run = await asyncio.to_thread(services.repo.get_run, run_id)  # NotFound: 404, not a stream
     return StreamingResponse(
-        run_stream(services.repo, services.broker, run, request),
+        run_stream(services.repo, services.broker, run, request, services.shutting_down),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )

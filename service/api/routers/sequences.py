@@ -1,41 +1,39 @@
-"""``/sequences``: store, list, fetch, validate and preview test sequences."""
+"""``/sequences``: store, list, fetch, validate and preview test sequences.
+
+Storing a sequence is an operator's action: the row and its audit row commit together.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Path, Query, status
+from sqlalchemy.exc import IntegrityError
 
 from service import sequencing
+from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
 from service.api.operations import document_loc, ratings_for, resolve_document
 from service.api.schemas import (
+    EXAMPLE_DOCUMENT,
     MAX_ID,
     Page,
     PreviewPublic,
     SequenceCheck,
+    SequenceDocument,
     SequencePublic,
     ValidationReport,
     error_responses,
     example_response,
 )
+from service.store import Repository, audit, catalog
+from service.store.errors import is_unique_violation
+from service.store.repository import CONFLICT_RETRIES
+from service.store.rows import SequenceRow
 
 router = APIRouter(prefix="/sequences", tags=["sequences"], route_class=StrictJSONRoute)
-
-#: a small efficiency map, valid on the simulated bench (the shipped one: GET /library)
-EXAMPLE_SEQUENCE: dict[str, Any] = {
-    "name": "small-map",
-    "version": 1,
-    "description": "3 x 2 efficiency map, motoring",
-    "steps": [
-        {
-            "type": "efficiency_map",
-            "speeds_rpm": [500, 1000, 1500],
-            "torques_nm": [10, 20],
-        }
-    ],
-}
 
 EXAMPLE_CHECK: dict[str, Any] = {"bench": "sim-1", "library": "efficiency_map"}
 EXAMPLE_STORED: dict[str, Any] = {
@@ -43,7 +41,7 @@ EXAMPLE_STORED: dict[str, Any] = {
     "name": "small-map",
     "version": 1,
     "content_hash": "5f1c0e3a9b7d4c2e8f6a1b3c5d7e9f0a2b4c6d8e0f1a3b5c7d9e1f3a5b7c9d1e",
-    "body": EXAMPLE_SEQUENCE,
+    "body": EXAMPLE_DOCUMENT,
     "created_at": "2026-01-05T09:00:00Z",
 }
 
@@ -59,16 +57,41 @@ def create_sequence(
     services: ServicesDep,
     caller: Operator,
     document: Annotated[
-        dict[str, Any],
+        SequenceDocument,
         Body(
             description="a sequence document (GET /library shows complete ones)",
-            examples=[EXAMPLE_SEQUENCE],
+            examples=[EXAMPLE_DOCUMENT],
         ),
     ],
 ) -> SequencePublic:
     seq = sequencing.parse(document)
-    row = services.repo.put_sequence(seq.name, document)
-    return SequencePublic.model_validate(row)
+    return SequencePublic.model_validate(_store(services.repo, caller, seq.name, document))
+
+
+def _store(
+    repo: Repository, caller: Principal, name: str, document: Mapping[str, Any]
+) -> SequenceRow:
+    """The sequence stored (or found: content-hashed) with its audit row, in one transaction;
+    again from the start if another process stored the same body or version meanwhile."""
+    for _ in range(CONFLICT_RETRIES):
+        try:
+            with repo.transaction() as s:
+                row = catalog.put_sequence(s, name, document)
+                audit.add_audit(
+                    s,
+                    "store_sequence",
+                    "allowed",
+                    actor_name=caller.name,
+                    actor_role=caller.role.value,
+                    target=f"sequence {row.id}",
+                    detail=f"{row.name} version {row.version} ({row.content_hash[:12]})",
+                    request_id=caller.request_id,
+                )
+                return row
+        except IntegrityError as exc:
+            if not is_unique_violation(exc):
+                raise
+    raise RuntimeError(f"could not store sequence {name!r}")  # pragma: no cover
 
 
 @router.get(
@@ -94,20 +117,6 @@ def list_sequences(
         offset=page.offset,
         limit=page.limit,
     )
-
-
-@router.get(
-    "/{sequence_id}",
-    summary="One stored sequence",
-    response_model=SequencePublic,
-    responses={200: example_response(EXAMPLE_STORED), **error_responses(401, 403, 404, 422)},
-)
-def get_sequence(
-    sequence_id: Annotated[int, Path(ge=1, le=MAX_ID, examples=[1])],
-    services: ServicesDep,
-    _caller: Viewer,
-) -> SequencePublic:
-    return SequencePublic.model_validate(services.repo.get_sequence(sequence_id))
 
 
 @router.post(
@@ -152,3 +161,17 @@ def preview_sequence(
     document, _ = resolve_document(services, check)
     result = sequencing.preview(document, ratings, loc=document_loc(check))
     return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)
+
+
+@router.get(
+    "/{sequence_id:int}",
+    summary="One stored sequence",
+    response_model=SequencePublic,
+    responses={200: example_response(EXAMPLE_STORED), **error_responses(401, 403, 404, 422)},
+)
+def get_sequence(
+    sequence_id: Annotated[int, Path(ge=1, le=MAX_ID, examples=[1])],
+    services: ServicesDep,
+    _caller: Viewer,
+) -> SequencePublic:
+    return SequencePublic.model_validate(services.repo.get_sequence(sequence_id))
