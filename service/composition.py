@@ -4,8 +4,9 @@
 -> a simulated bench with the paper's Table 1 parameters (``sim-1``, ``sim-2``, ... when repeated;
 ``"sim:NAME"`` names it, so that hosts sharing one database do not both have a ``sim-1``),
 anything else -> a CAN profile path (``service.bench.canbus``), talking to the in-process
-emulator when ``emulate`` is set. A slot opens a fresh bench for each run, so every run starts
-from the same bench state (a simulated bench at ambient temperature).
+emulator when ``emulate`` is set. Building a slot opens nothing: a slot opens a fresh bench for
+each run (``slot.open()``, in the worker that holds the bench's lease), so every run starts from
+the same bench state (a simulated bench at ambient temperature).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import logging
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from service.bench.port import Bench, Ratings
@@ -50,34 +50,26 @@ def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
     def open_bench() -> Bench:
         return SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace)
 
-    probe = open_bench()
-    try:
+    with SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace) as probe:
         return BenchSlot(bench_id, "sim", open_bench, probe.ratings, dict(probe.snapshot()))
-    finally:
-        probe.close()
 
 
 def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSlot:
     """A CAN bench from a profile file (or the name of a shipped profile). With ``emulate`` it
     talks to the in-process emulator on a virtual bus, else to ``can_interface``/``can_channel``.
-    """
+    Building the slot loads the profile and its DBC only: nothing is opened, nothing is sent
+    (that is the worker's, after it took the bench's lease)."""
     try:
         canbus: Any = importlib.import_module("service.bench.canbus")
         opener = canbus.open_bench
+        profile = canbus.load_profile(profile_path)
     except (ImportError, AttributeError) as exc:
         raise CompositionError(
             f"bench {profile_path!r}: the CAN adapter (service.bench.canbus.open_bench) is not "
             f"available in this build ({exc})"
         ) from exc
-    path = Path(profile_path)
-    if not path.exists():
-        try:
-            path = Path(canbus.builtin_profile(profile_path))
-        except Exception as exc:
-            raise CompositionError(
-                f"bench {profile_path!r}: no such profile file, and no shipped profile of that "
-                f"name ({exc})"
-            ) from exc
+    except Exception as exc:  # ProfileError names the file, the key and the value
+        raise CompositionError(f"bench {profile_path!r}: {exc}") from exc
     if settings.emulate:
         bus: dict[str, Any] = {"interface": "virtual", "emulate": True}
     else:
@@ -86,24 +78,24 @@ def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSl
             "channel": settings.can_channel,
             "emulate": False,
         }
+    if profile.name in taken:
+        raise CompositionError(
+            f"bench {profile_path!r}: the name {profile.name!r} is already used by another bench"
+        )
 
     def open_bench() -> Bench:
-        bench: Bench = opener(path, **bus)
+        bench: Bench = opener(profile, **bus)
         return bench
 
-    try:
-        probe = open_bench()
-    except Exception as exc:
-        raise CompositionError(f"bench {profile_path!r}: cannot open it: {exc}") from exc
-    try:
-        name = probe.name
-        if name in taken:
-            raise CompositionError(
-                f"bench {profile_path!r}: the name {name!r} is already used by another bench"
-            )
-        return BenchSlot(name, "can", open_bench, probe.ratings, dict(probe.snapshot()))
-    finally:
-        probe.close()
+    snapshot = {
+        "kind": "can",
+        "name": profile.name,
+        "ratings": profile.ratings.model_dump(),
+        "profile": profile.snapshot(),
+        "interface": bus["interface"],
+        "channel": bus.get("channel") or "virtual (emulated)",
+    }
+    return BenchSlot(profile.name, "can", open_bench, profile.ratings, snapshot)
 
 
 def build_benches(settings: Settings) -> list[BenchSlot]:

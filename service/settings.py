@@ -59,13 +59,41 @@ class Settings(BaseSettings):
         "also woken at once when this process queues a run)",
     )
     token_cache_s: float = Field(
-        default=5.0,
+        default=1.0,
         ge=0,
-        description="a verified API token is remembered this long (a revoked one stops working "
-        "within it); 0: look every request up",
+        le=1.0,
+        description="a verified API token is remembered this long, at most 1 s: a token revoked "
+        "through this process stops working at once, one revoked elsewhere (the CLI, another "
+        "host) within this time; 0: look every request up",
+    )
+    auth_failures_per_minute: int = Field(
+        default=20,
+        ge=1,
+        description="failed authentications (401) a client may have within a minute; beyond "
+        "them its requests get 429 until the oldest is a minute old (an operator's abort is "
+        "never refused)",
     )
     start_workers: bool = Field(
-        default=True, description="run one worker thread per bench inside the API process"
+        default=True,
+        description="drivebench serve starts one worker process per bench (off: the workers run "
+        "elsewhere, drivebench worker on the bench hosts)",
+    )
+    worker_rt_priority: int = Field(
+        default=5,
+        ge=0,
+        le=9,
+        description="a CAN bench's worker runs SCHED_FIFO at this priority (Linux; needs "
+        "CAP_SYS_NICE or an rtprio limit, else it says so and runs at normal priority), so other "
+        "load on the host cannot delay its frames; below the bus threads' own 10, so they still "
+        "preempt the engine; 0: normal scheduling. Simulated benches always run at normal "
+        "priority",
+    )
+    lease_takeover_s: float = Field(
+        default=10.0,
+        gt=0,
+        description="PostgreSQL: a worker that takes a bench's lease while the last holder's "
+        "heartbeat is younger than this waits until it is this old before commanding (the "
+        "last holder, cut off, stops within a heartbeat and a safe stop)",
     )
 
     @field_validator("benches")

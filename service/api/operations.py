@@ -19,14 +19,15 @@ from service.bench.port import Ratings
 from service.runs import operations
 from service.runs.actions import Action
 from service.runs.operations import Actor
-from service.runs.states import RunState
 from service.store.rows import RunRow
 
 log = logging.getLogger(__name__)
 
 
 def actor(who: Principal) -> Actor:
-    return Actor(who.name, who.role.name)
+    """The run lifecycle's actor for a caller: its token's name and role, and the request id
+    its audit row carries."""
+    return Actor(who.name, who.role.value, who.request_id)
 
 
 def resolve_document(services: Services, check: SequenceCheck) -> tuple[dict[str, Any], int | None]:
@@ -84,22 +85,17 @@ def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
         bench_snapshot=slot.snapshot if slot is not None else None,  # None: as registered
         now=body.start == "now",
     )
-    worker = services.workers.get(bench_id)
-    if worker is not None:
-        worker.wake()
+    services.wakeup.wake(bench_id)
     return row
 
 
 def request_action(
     services: Services, caller: Principal, run_id: int, action: Action, reason: str | None
 ) -> RunRow:
-    """Pause, stop or abort: recorded on the run (a worker in any process reads it) and handed
-    to this process's worker at once if it executes the run."""
+    """Pause, stop or abort: recorded on the run (its worker, in any process, reads it), and
+    the worker woken so that it reads it now."""
     row = operations.request(services.repo, actor(caller), run_id, action, reason)
-    worker = services.workers.get(row.bench_id)
-    if worker is not None and row.requested_action is not None:
-        # the request in force after precedence (a pause after a stop stays a stop)
-        worker.notify(run_id, row.requested_action, row.request_reason, row.requested_by)  # type: ignore[arg-type]
+    services.wakeup.wake(row.bench_id)
     return row
 
 
@@ -107,23 +103,15 @@ def resume_run(services: Services, caller: Principal, run_id: int, reason: str |
     """A paused run continues; an interrupted one is queued again (its worker skips the points
     that already have a committed result)."""
     row = operations.resume(services.repo, actor(caller), run_id, reason)
-    worker = services.workers.get(row.bench_id)
-    if worker is not None:
-        if row.state == RunState.QUEUED:
-            worker.wake()
-        else:
-            worker.notify(run_id, None)
+    services.wakeup.wake(row.bench_id)
     return row
-
-
-def signal_abort(services: Services, run_id: int, reason: str) -> bool:
-    """Tell this process's worker executing the run, in memory, without waiting for anything
-    (no database, no thread): call it first, from the event loop. True if one was."""
-    return any(worker.notify(run_id, "abort", reason) for worker in services.workers.values())
 
 
 def abort_run(
     services: Services, caller: Principal, run_id: int, reason: str
 ) -> tuple[RunRow, bool]:
     """Abort; never refused (a run that has ended already is returned as it is: ``True``)."""
-    return operations.abort(services.repo, actor(caller), run_id, reason)
+    row, ended = operations.abort(services.repo, actor(caller), run_id, reason)
+    if not ended:
+        services.wakeup.wake(row.bench_id)
+    return row, ended

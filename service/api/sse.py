@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
 from collections.abc import AsyncIterator, Mapping
 from typing import Any
 
@@ -21,8 +22,9 @@ from service.runs.states import TERMINAL
 from service.store import Repository
 from service.store.rows import RunRow
 
-#: how often an open stream re-reads the run from the database (a worker in another process)
-STREAM_POLL_S = 1.0
+#: how often an open stream re-reads the run from the database (the worker is in another
+#: process: the database is how its points reach the stream)
+STREAM_POLL_S = 0.5
 STREAM_KEEPALIVE_S = 15.0
 
 
@@ -38,7 +40,11 @@ def format_sse(type_: str, data: Mapping[str, Any], event_id: str | None = None)
 
 
 async def run_stream(
-    repo: Repository, broker: Broker, run: RunRow, request: Request
+    repo: Repository,
+    broker: Broker,
+    run: RunRow,
+    request: Request,
+    stop: threading.Event | None = None,
 ) -> AsyncIterator[str]:
     """The events of ``GET /runs/{id}/stream`` until the run ends (or the client leaves)."""
     run_id = run.id
@@ -82,7 +88,7 @@ async def run_stream(
                 yield chunk
         idle_s = 0.0
         while current.state not in TERMINAL:
-            if await request.is_disconnected():
+            if await request.is_disconnected() or (stop is not None and stop.is_set()):
                 return
             try:
                 msg = await asyncio.wait_for(sub.queue.get(), STREAM_POLL_S)

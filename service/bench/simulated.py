@@ -32,6 +32,8 @@ SAFE_STOP_BLOCK_S = 0.1
 SAFE_STOP_MAX_S = 10.0
 #: below this speed the shaft counts as stopped
 STOPPED_RPM = 1.0
+#: what the bench commands (not measured: a dead sensor link does not blank them)
+COMMAND_CHANNELS = frozenset({"drive_torque_cmd_nm", "speed_cmd_rpm"})
 
 
 def _ramp_arg(sp: Setpoint) -> float:
@@ -119,7 +121,10 @@ class SimulatedBench(BenchBase):
         if self._stale_after_s is not None:
             dead = blk.t_s > self._stale_after_s
             if dead.any():
-                channels = {k: np.where(dead, np.nan, v) for k, v in channels.items()}
+                channels = {
+                    k: v if k in COMMAND_CHANNELS else np.where(dead, np.nan, v)
+                    for k, v in channels.items()
+                }
         block = SampleBlock(blk.t_s, channels, dict(blk.truth))
         with self._lock:
             self._last_sample = {k: float(v[-1]) for k, v in channels.items()}
@@ -169,8 +174,9 @@ class SimulatedBench(BenchBase):
     # --- test and demo hooks ------------------------------------------------------------------
 
     def inject_stale_data(self, after_s: float | None) -> None:
-        """From bench time ``after_s`` on every channel reads NaN, as a dead sensor link would
-        (``None`` heals it). For tests of the stale-data supervision."""
+        """From bench time ``after_s`` on every measured channel reads NaN, as a dead sensor link
+        would (``None`` heals it); the command channels go on saying what the bench commands
+        (it knows that without a sensor). For tests of the stale-data supervision."""
         self._stale_after_s = after_s
 
     # --- internals ------------------------------------------------------------------------------

@@ -1,8 +1,12 @@
-"""``drivebench serve``: the HTTP service with one worker per bench, in one process.
+"""``drivebench serve``: the HTTP service, and one worker process per configured bench.
 
-Migrates the database on start (creating a SQLite file on first start), marks runs left
-``running``/``paused`` by a previous process as ``interrupted``, then serves with uvicorn. One
-process owns its benches, so ``--reload`` and ``--workers`` > 1 are refused.
+Migrates the database on start (creating a SQLite file on first start), starts a ``drivebench
+worker`` per bench (each takes its bench's lease first and finds the runs a previous owner left
+executing), then serves with uvicorn. The API process does only HTTP: the benches are driven
+from the workers' processes, never under the API's interpreter lock. SIGTERM/SIGINT stop the
+workers first (safe stop, runs interrupted), then close the streams and HTTP; exit status 0.
+``--no-workers`` serves the API alone (the workers run on the bench hosts). ``--reload`` and
+``--workers`` > 1 are refused.
 """
 
 from __future__ import annotations
@@ -10,13 +14,14 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import signal
 import sys
+import threading
 from typing import Any
 
 EXIT_USAGE = 2
 EXIT_DATABASE = 3
 EXIT_BENCH = 4
-SWITCH_INTERVAL_S = 0.0005
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -50,6 +55,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="CAN benches talk to the built-in emulator on a virtual bus (no hardware)",
     )
+    p.add_argument(
+        "--no-workers",
+        dest="start_workers",
+        action="store_false",
+        default=None,
+        help="serve the API only; each bench's worker runs elsewhere (drivebench worker)",
+    )
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     # accepted only to be refused with a clear message: one process owns its benches
     p.add_argument("--reload", action="store_true", help=argparse.SUPPRESS)
@@ -69,6 +81,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         ("bench", "benches"),
         ("pace", "pace"),
         ("emulate", "emulate"),
+        ("start_workers", "start_workers"),
     ):
         value = getattr(args, option, None)
         if value is not None:
@@ -121,8 +134,8 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.api.app import create_app
+    from service.commands.workers import start_workers, stop_workers
     from service.composition import CompositionError
-    from service.runs.operations import mark_interrupted
     from service.store import DatabaseUnavailable, MigrationsNotFound, Repository, connect
     from service.store.db import safe_url
     from service.store.migrations import migrate
@@ -141,27 +154,23 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(exc), EXIT_BENCH)
     except DatabaseUnavailable as exc:
         return _fail(str(exc), EXIT_DATABASE)
+    services = app.state.services
+    bench_ids = list(services.benches)
 
-    bench_ids = list(app.state.services.benches)
-    interrupted = []
-    for bench_id in bench_ids:
-        interrupted += mark_interrupted(
-            repo,
-            "the service stopped while the run was executing (found at start-up); "
-            "POST /runs/{id}/resume continues at the first point without a result",
-            bench_id=bench_id,
-        )
-    for row in interrupted:
-        print(
-            f"run {row.id} on {row.bench_id} was interrupted; resume it with "
-            f"POST /runs/{row.id}/resume",
-            file=sys.stderr,
-        )
+    workers = start_workers(settings, bench_ids) if settings.start_workers else []
+    refused = [w for w in workers if not w.ready.is_set()]
+    for w in refused:
+        why = "; ".join(w.refusal) or f"exit status {w.proc.poll()}"
+        print(f"drivebench serve: bench {w.bench_id} refused: {why}", file=sys.stderr)
+    if workers and len(refused) == len(workers):
+        stop_workers(workers)
+        return _fail("no bench could be owned by this service; nothing to serve", EXIT_BENCH)
 
     url_db = safe_url(settings.database_url)
     print(f"drivebench: database {url_db} (revision {revision})", file=sys.stderr)
+    owned = [w.bench_id for w in workers if w.ready.is_set()]
     print(
-        f"drivebench: benches {', '.join(bench_ids)}"
+        f"drivebench: benches {', '.join(owned) if workers else '(workers run elsewhere)'}"
         + (f", pace {settings.pace:g} x real time" if settings.pace else ""),
         file=sys.stderr,
     )
@@ -173,9 +182,6 @@ def run(args: argparse.Namespace) -> int:
     db_opt = "" if args.database_url is None else f" --database-url '{url_db}'"
     print(f"    drivebench token create --role operator --name you{db_opt}", file=sys.stderr)
 
-    # the worker threads compute (simulator, steady-state tests) while the event loop serves:
-    # hand the GIL over every 0.5 ms instead of 5 ms so requests do not queue behind a block
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     # everything built so far lives as long as the process: keep it out of the collector's scans
     gc.collect()
     gc.freeze()
@@ -188,6 +194,60 @@ def run(args: argparse.Namespace) -> int:
         lifespan="on",
         timeout_graceful_shutdown=10,
     )
-    server = uvicorn.Server(config)
-    server.run()
+    server = _Server(config, on_exit=lambda: _shut_down(services, workers))
+    # uvicorn re-raises the signal it caught once it has shut down; with the default handler
+    # that kills the process (exit -15) after an orderly shutdown: an orderly stop is exit 0
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: None)
+    try:
+        server.run()
+    finally:
+        stop_workers(workers)
     return 0 if server.started else 1
+
+
+def _shut_down(services: Any, workers: list[Any]) -> None:
+    """The shutdown order: the benches stop first (each worker brings its bench to a safe stop,
+    its run ends interrupted), then the streams end, then HTTP closes."""
+    from service.commands.workers import stop_workers
+
+    stop_workers(workers)
+    services.shutting_down.set()
+
+
+class _Server:
+    """uvicorn's server, with the benches stopped before it starts to shut down.
+
+    uvicorn handles SIGTERM/SIGINT by closing HTTP at once; here the first signal starts the
+    ordered shutdown in a thread (the event loop keeps serving: an abort still lands), which
+    then lets uvicorn exit."""
+
+    def __init__(self, config: Any, on_exit: Any) -> None:
+        import uvicorn
+
+        outer = self
+
+        class Server(uvicorn.Server):
+            def handle_exit(self, sig: int, frame: Any) -> None:
+                if outer._stopping.is_set():
+                    super().handle_exit(sig, frame)  # a second signal: now
+                    return
+                outer._stopping.set()
+
+                def ordered() -> None:
+                    try:
+                        on_exit()
+                    finally:
+                        uvicorn.Server.handle_exit(self, sig, frame)
+
+                threading.Thread(target=ordered, name="shutdown", daemon=True).start()
+
+        self._stopping = threading.Event()
+        self._server = Server(config)
+
+    @property
+    def started(self) -> bool:
+        return bool(self._server.started)
+
+    def run(self) -> None:
+        self._server.run()

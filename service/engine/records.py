@@ -17,8 +17,16 @@ from typing import Any, Literal, Protocol
 from service.jsonsafe import json_safe
 
 #: how a run can end, as far as the engine knows (the run lifecycle, ``service.runs``, maps it to
-#: a run state: a service shutdown, for example, makes an aborted run ``interrupted``)
-Ending = Literal["completed", "failed", "aborted"]
+#: a run state: a service shutdown, for example, makes an aborted run ``interrupted``);
+#: ``interrupted``: the bench was stopped because the results could no longer be recorded
+#: (``RecordingLost``): nothing measured is lost, and the run can continue where it stopped
+Ending = Literal["completed", "failed", "aborted", "interrupted"]
+
+
+class RecordingLost(Exception):
+    """A sink could not record what the engine measured (the database is gone past its retry
+    bound): the run must stop the bench and end ``interrupted``, resumable once it is back."""
+
 
 EventKind = Literal[
     "state",  # run state changed

@@ -44,6 +44,7 @@ from service.engine.records import (
     EventRecord,
     PointRecord,
     Progress,
+    RecordingLost,
     Sink,
     TraceRecord,
 )
@@ -199,16 +200,20 @@ class Runner:
         except _Stopped:
             reason = self._control.reason or "stopped by operator"
             reason = f"{reason} after {self._points_done} of {self.points_total} points"
+            self._request_taken("stop", reason)
         except _Aborted:
             state, reason = "aborted", self._control.reason or "aborted by operator"
+            self._request_taken("abort", reason)
         except LimitAlarm as alarm:
             state, reason = "aborted", str(alarm)
-            self._event("limit_alarm", str(alarm), alarm.data())
+            self._ending_event("limit_alarm", str(alarm), alarm.data())
         except BenchFault as fault:
             state, reason = "aborted", f"bench fault {fault.limit}: {fault}"
-            self._event(
+            self._ending_event(
                 "fault", reason, {"limit": fault.limit, "value": fault.value, "t_s": fault.t_s}
             )
+        except RecordingLost as exc:
+            state, reason = "interrupted", f"results could not be recorded: {exc}"
         except StepFailed as exc:
             state, reason = "failed", str(exc)
         except BenchError as exc:
@@ -218,6 +223,8 @@ class Runner:
             state, reason = "failed", f"internal error: {exc!r}"
         finally:
             self._bench.safe_stop()
+        if reason is None:  # every ending says why, a complete run too
+            reason = f"all {self.points_total} points done"
         return RunOutcome(state, reason, self._points_done, self.points_total, self._bench.time_s)
 
     def _execute(self, step: Step) -> None:
@@ -278,6 +285,23 @@ class Runner:
             raise _Stopped
 
     # --- records ------------------------------------------------------------------------------
+
+    def _request_taken(self, request: str, reason: str) -> None:
+        """The bench time at which the run took an operator's stop or abort (the safe stop
+        starts here): the evidence of how fast it reacted."""
+        self._ending_event(
+            "info",
+            f"{request} taken at {self._bench.time_s:.3f} s: {reason}",
+            {"request": request, "reason": reason},
+        )
+
+    def _ending_event(self, kind: Any, message: str, data: dict[str, Any]) -> None:
+        """An event of the run's ending: one the store cannot take (the database is gone) is
+        logged, and the run still ends as it must (its reason carries the message)."""
+        try:
+            self._event(kind, message, data)
+        except RecordingLost:
+            log.warning("%s: %s event not recorded: %s", self._label, kind, message)
 
     def _event(self, kind: Any, message: str, data: dict[str, Any] | None = None) -> None:
         self._sink.event(EventRecord(self._bench.time_s, kind, message, data or {}))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, TypeVar
 
 from sqlalchemy.exc import IntegrityError
@@ -23,7 +24,7 @@ from sqlalchemy.orm import Session
 
 from service.engine.records import Ending
 from service.runs import transitions
-from service.runs.actions import TARGET, Action, replaces
+from service.runs.actions import TARGET, Action, default_reason, replaces
 from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
 from service.store import audit, catalog, results, run_store
 from service.store.errors import is_unique_violation
@@ -39,10 +40,12 @@ _RETRIES = 20
 
 @dataclass(frozen=True)
 class Actor:
-    """Who asks: a token's name and role, or the worker of a bench."""
+    """Who asks: a token's name and role, or the worker of a bench; ``request_id`` is the
+    request the audit row belongs to (the API's ``X-Request-ID``)."""
 
     name: str | None
     role: str | None
+    request_id: str | None = None
 
     @staticmethod
     def worker(bench_id: str) -> Actor:
@@ -138,6 +141,7 @@ def _audit(
         actor_role=actor.role,
         run_id=run_id,
         detail=detail,
+        request_id=actor.request_id,
     )
 
 
@@ -349,6 +353,7 @@ ENDING_STATE: dict[str, RunState] = {
     "completed": RunState.COMPLETED,
     "failed": RunState.FAILED,
     "aborted": RunState.ABORTED,
+    "interrupted": RunState.INTERRUPTED,
 }
 
 
@@ -359,18 +364,23 @@ def finish(
     reason: str | None,
     *,
     t_s: float | None = None,
+    attempt: datetime | None = None,
 ) -> RunRow:
     """End the run in ``state`` (an engine ending, or ``interrupted``) with its event. A run that
     ended already stays as it is; an ending the table refuses from the current state still ends
-    the run, as aborted, with what happened as the reason."""
+    the run, as aborted, with what happened as the reason. ``attempt``: the ``queued_at`` of the
+    execution being ended; a run queued again since (resumed, perhaps executing again) is left
+    as it is."""
     target = (
         ENDING_STATE[state] if isinstance(state, str) and state in ENDING_STATE else RunState(state)
     )
 
     def work(s: Session) -> RunRow:
         run = run_store.get_run(s, run_id)
-        if run.state in TERMINAL:
-            return run
+        if run.state not in (RunState.RUNNING, RunState.PAUSED):
+            return run  # ended, or already interrupted (and perhaps resumed) by the lifecycle
+        if attempt is not None and run.queued_at != attempt:
+            return run  # a later execution of the run: not ours to end
         try:
             return _transition(s, run, target, reason=reason, t_s=t_s)
         except InvalidTransition:
@@ -382,8 +392,9 @@ def finish(
 
 def mark_interrupted(repo: Repository, reason: str, *, bench_id: str | None = None) -> list[RunRow]:
     """Every ``running`` or ``paused`` run (of ``bench_id``, or all) becomes ``interrupted`` with
-    ``reason`` (and the pending request, if any, named in it). Call only for benches whose owner
-    is known to be gone. Returns the runs changed."""
+    ``reason`` (and the pending request, if any, named in it); one with an abort pending becomes
+    ``aborted`` (the operator's abort is carried out: nothing to resume). Call only for benches
+    whose owner is known to be gone (their lease is free). Returns the runs changed."""
     changed: list[RunRow] = []
     for run in repo.executing_runs(bench_id):
 
@@ -392,6 +403,10 @@ def mark_interrupted(repo: Repository, reason: str, *, bench_id: str | None = No
             if fresh.state in TERMINAL or fresh.state not in (RunState.RUNNING, RunState.PAUSED):
                 return None
             pending = fresh.requested_action
+            if pending == "abort":
+                words = fresh.request_reason or default_reason("abort", fresh.requested_by)
+                why = f"{words} ({reason.split(';')[0]})"
+                return _transition(s, fresh, RunState.ABORTED, reason=why)
             why = reason if pending is None else f"{reason} (pending operator request: {pending})"
             return _transition(s, fresh, RunState.INTERRUPTED, reason=why)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event, text
@@ -54,14 +55,78 @@ def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
-        cursor.execute("PRAGMA synchronous=NORMAL")  # durable at each commit under WAL
+        # FULL: a commit is on disk when it is reported (NORMAL under WAL can lose the last
+        # commits in a power cut: points reported as committed)
+        cursor.execute("PRAGMA synchronous=FULL")
     finally:
         cursor.close()
+
+
+#: file systems a SQLite file must not live on: their locking is unreliable or absent, so WAL
+#: and the bench leases (file locks) do not hold (SQLite's own documentation warns of NFS)
+NETWORK_FILESYSTEMS = frozenset(
+    {
+        "nfs",
+        "nfs4",
+        "cifs",
+        "smb3",
+        "smbfs",
+        "9p",
+        "afs",
+        "ceph",
+        "glusterfs",
+        "lustre",
+        "fuse.sshfs",
+        "fuse.glusterfs",
+        "davfs",
+        "fuse.rclone",
+    }
+)
+
+
+def filesystem_of(path: Path, mountinfo: str | None = None) -> str | None:
+    """The type of the file system ``path`` lives on, from ``/proc/self/mountinfo`` (None where
+    there is none: not Linux)."""
+    if mountinfo is None:
+        try:
+            mountinfo = Path("/proc/self/mountinfo").read_text()
+        except OSError:
+            return None
+    target = str(path.resolve())
+    best, kind = "", None
+    for line in mountinfo.splitlines():
+        left, _, right = line.partition(" - ")
+        fields = left.split()
+        if len(fields) < 5 or not right:
+            continue
+        mount = fields[4].replace("\\040", " ")
+        inside = target == mount or target.startswith(mount.rstrip("/") + "/") or mount == "/"
+        if inside and len(mount) >= len(best):
+            best, kind = mount, right.split()[0]
+    return kind
+
+
+def check_durable_location(url: str, mountinfo: str | None = None) -> None:
+    """Refuse a SQLite file on a network file system (``DatabaseUnavailable``, naming it)."""
+    parsed = make_url(url)
+    if parsed.get_backend_name() != "sqlite" or not parsed.database:
+        return
+    folder = Path(parsed.database).resolve().parent
+    kind = filesystem_of(folder, mountinfo)
+    if kind in NETWORK_FILESYSTEMS:
+        raise DatabaseUnavailable(
+            safe_url(url),
+            f"the SQLite file is on a network file system ({kind} at {folder}): its locks do "
+            "not hold there, so commits may be lost and two processes may both think they own "
+            "a bench; put the file on a local disk, or use PostgreSQL for a lab",
+        )
 
 
 def _unavailable(context: ExceptionContext) -> None:
     """Turn "cannot reach the database" into ``DatabaseUnavailable`` wherever it happens (the API
     answers 503); every other database error stays what it is."""
+    if context.is_pre_ping:  # the pool's liveness check: it reconnects by itself
+        return
     exc = context.sqlalchemy_exception
     if not isinstance(exc, OperationalError):
         return
@@ -112,7 +177,17 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
                 "use postgresql+psycopg://user@host:5432/dbname",
             )
         kwargs["pool_pre_ping"] = True
-        kwargs["connect_args"] = {"connect_timeout": 5}
+        kwargs["connect_args"] = {
+            "connect_timeout": 5,
+            # a network that falls silent (no reset: a cable, a switch, a host gone) is noticed
+            # in seconds, not after TCP's minutes: idle connections are probed (5 s, then 3
+            # probes 2 s apart), and a request the server never acknowledges fails after 10 s
+            "keepalives": 1,
+            "keepalives_idle": 5,
+            "keepalives_interval": 2,
+            "keepalives_count": 3,
+            "tcp_user_timeout": 10_000,
+        }
     else:
         raise DatabaseUnavailable(
             safe_url(url),
@@ -139,6 +214,7 @@ def check_connection(engine: Engine) -> None:
 
 def connect(url: str, *, echo: bool = False) -> tuple[Engine, sessionmaker[Session]]:
     """Engine and session factory for ``url``, after checking that the database answers."""
+    check_durable_location(url)
     engine = make_engine(url, echo=echo)
     check_connection(engine)
     log.info("database: %s", safe_url(url))

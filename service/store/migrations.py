@@ -20,7 +20,7 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, text
 
-from service.store.db import check_connection, make_engine, safe_url
+from service.store.db import check_connection, check_durable_location, make_engine, safe_url
 from service.store.errors import MigrationsNotFound
 
 log = logging.getLogger(__name__)
@@ -73,6 +73,7 @@ def migrate(url: str, revision: str = "head") -> str | None:
     Raises ``DatabaseUnavailable`` if the database cannot be reached and ``MigrationsNotFound``
     if the migrations cannot be located. Returns the revision the database is at afterwards.
     """
+    check_durable_location(url)
     cfg = alembic_config(url)
     engine = make_engine(url)
     try:

@@ -13,6 +13,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
+from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -46,6 +47,13 @@ class Repository:
     @property
     def sessions(self) -> sessionmaker[Session]:
         return self._sessions
+
+    @property
+    def engine(self) -> Engine:
+        bind = self._sessions.kw.get("bind")
+        if not isinstance(bind, Engine):
+            raise TypeError("the repository's sessionmaker is not bound to an Engine")
+        return bind
 
     @contextmanager
     def transaction(self) -> Iterator[Session]:

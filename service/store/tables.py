@@ -98,6 +98,34 @@ class BenchTable(Base):
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
+class BenchLeaseTable(Base):
+    """Who owns a bench now: the live holder of its lease, its heartbeat and what it sees.
+
+    The lease itself is not this row: it is a PostgreSQL session advisory lock, or an OS file
+    lock beside a SQLite file (``service.worker.lease``), which dies with its holder. This row
+    says who took it (host, pid, since), when it last beat, and what the bench is doing, for
+    ``/benches`` and for the message a refused process prints. ``token`` is unique per
+    acquisition; ``released_at`` is set by a holder that let go cleanly.
+    """
+
+    __tablename__ = "bench_leases"
+
+    bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"), primary_key=True)
+    token: Mapped[str] = mapped_column(String(32))
+    holder_host: Mapped[str] = mapped_column(String(255))
+    holder_pid: Mapped[int] = mapped_column(Integer)
+    since: Mapped[datetime] = mapped_column(default=utcnow)
+    heartbeat_at: Mapped[datetime] = mapped_column(default=utcnow)
+    released_at: Mapped[datetime | None]
+    state: Mapped[str] = mapped_column(String(16))  # idle, running, paused, stopped, faulted
+    run_id: Mapped[int | None] = mapped_column(Integer)
+    last_sample: Mapped[dict[str, Any] | None]
+    last_sample_t_s: Mapped[float | None]
+    #: the last safe stop of the bench: when, and the sample after it (the bench at rest)
+    stopped_at: Mapped[datetime | None]
+    stop_reason: Mapped[str | None] = mapped_column(Text)
+
+
 class SequenceTable(Base):
     """A sequence body, content-hashed: the same body is always the same row."""
 
@@ -198,12 +226,19 @@ class EventTable(Base):
 
 
 class AuditTable(Base):
-    """Who did (or tried to do) what. ``run_id`` has no foreign key: refusals may name no run."""
+    """Who did (or tried to do) what, to what, when, in which request: one row per attempt.
+
+    ``run_id`` has no foreign key: refusals may name no run. ``target`` names what the action
+    was on (``run 3``, ``token alice``, ``bench sim-1``); ``request_id`` is the request's
+    ``X-Request-ID`` (``cli:...`` for the command line). Append-only: on PostgreSQL a trigger
+    refuses UPDATE, DELETE and TRUNCATE (migration 0005), on SQLite UPDATE and DELETE.
+    """
 
     __tablename__ = "audit"
     __table_args__ = (
         CheckConstraint(_in("outcome", OUTCOMES), name="outcome"),
         Index(None, "run_id"),
+        Index(None, "request_id"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -211,13 +246,16 @@ class AuditTable(Base):
     actor_name: Mapped[str | None] = mapped_column(String(200))
     actor_role: Mapped[str | None] = mapped_column(String(16))
     action: Mapped[str] = mapped_column(String(64))
+    target: Mapped[str | None] = mapped_column(String(300))
     run_id: Mapped[int | None] = mapped_column(Integer)
     outcome: Mapped[str] = mapped_column(String(16))
     detail: Mapped[str | None] = mapped_column(Text)
+    request_id: Mapped[str | None] = mapped_column(String(128))
 
 
 class ApiTokenTable(Base):
-    """A bearer token: only the SHA-256 of the secret is stored, never the secret."""
+    """A bearer token: only the SHA-256 of the secret is stored, never the secret. It works
+    until it is revoked or, if it has one, until ``expires_at``."""
 
     __tablename__ = "api_tokens"
     __table_args__ = (CheckConstraint(_in("role", ROLES), name="role"),)
@@ -229,3 +267,4 @@ class ApiTokenTable(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     last_used_at: Mapped[datetime | None]
     revoked_at: Mapped[datetime | None]
+    expires_at: Mapped[datetime | None]  # None: never (the default)

@@ -31,12 +31,18 @@ class DbRunControl(RunControl):
         *,
         poll_interval_s: float = CONTROL_POLL_S,
         clock: Callable[[], float] = time.monotonic,
+        on_state: Callable[[str], None] | None = None,
     ) -> None:
         super().__init__()
+        self._on_state = on_state
         self._repo = repo
         self._run_id = run_id
         self._interval_s = poll_interval_s
         self._clock = clock
+        self._next_poll = 0.0
+
+    def refresh(self) -> None:
+        """Read the database at the next poll, whatever the interval (a wake-up came)."""
         self._next_poll = 0.0
 
     def poll(self) -> None:
@@ -66,9 +72,13 @@ class DbRunControl(RunControl):
             operations.paused(self._repo, self._run_id, reason=self.reason, t_s=t_s)
         except Exception:  # the bench is paused either way; the record follows the state
             log.exception("run %d: could not record the pause", self._run_id)
+        if self._on_state is not None:
+            self._on_state("paused")
 
     def resumed(self, t_s: float) -> None:
         try:
             operations.resumed(self._repo, self._run_id, t_s=t_s)
         except Exception:
             log.exception("run %d: could not record the resume", self._run_id)
+        if self._on_state is not None:
+            self._on_state("running")

@@ -1,16 +1,24 @@
-"""The worker: claims queued runs for its bench and executes their stored plans.
+"""The worker: owns one bench, claims its queued runs and executes their stored plans.
 
-One ``Worker`` per bench. Nothing here depends on running in the API's process: runs are claimed
-from the database (``operations.claim_next`` is atomic across processes), operator requests are
-read back from it (``DbRunControl``), every record is stored as it comes (``RunSink``), and the
-run ends through the lifecycle (``operations.finish``). In the API's process the API also hands
-requests straight to the worker (``notify``) and wakes it when it queues a run (``wake``).
+One ``Worker`` per bench, in a process of its own (``drivebench worker``; ``drivebench serve``
+starts one per configured bench). It meets the API only in the database and on the wake-up
+channel: runs are claimed from the database (``operations.claim_next`` is atomic across
+processes), operator requests are read back from it (``DbRunControl``), every record is stored as
+it comes (``RunSink``) and the run ends through the lifecycle (``operations.finish``).
+
+Ownership: with a ``Lease`` the worker commands the bench only while it holds the lease. A
+heartbeat (``heartbeat_s``) checks the lease and writes what the bench is doing to its
+``bench_leases`` row; a lost lease stops the run at once (abort: the bench is brought to a safe
+stop) and the run ends ``interrupted``. The worker then takes the lease again when it can, and
+marks the runs its bench left executing as interrupted (their owner is gone: it holds the lease).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,16 +27,18 @@ from sequences import Plan, SequenceError, plan_from_json
 from service.bench.features import RawLogging
 from service.bench.port import Bench, SampleBlock
 from service.composition import BenchSlot
-from service.engine.control import Request
 from service.engine.execute import execute
 from service.engine.records import EventRecord
 from service.jsonsafe import finite_or_none
 from service.live import Broker
+from service.ownership import Lease, LeaseError, LeaseLost
 from service.runs import operations
 from service.runs.states import RunState
 from service.store import Repository
+from service.store import leases as lease_rows
 from service.store.artifacts import next_can_log_path
 from service.store.rows import RunDocuments, RunRow
+from service.wakeup import Listener
 from service.worker.control import DbRunControl
 from service.worker.sink import RunSink
 
@@ -40,11 +50,22 @@ INTERRUPTED_BY_SHUTDOWN = (
     "the service was stopped during the run (the bench was brought to a safe stop); "
     "POST /runs/{id}/resume continues at the first point without a result"
 )
+#: how often the owner checks its lease and writes its heartbeat
+HEARTBEAT_S = 0.5
+#: how often a worker that lost its lease tries to take it again
+RETAKE_S = 1.0
+#: the longest a worker waits between two attempts to record a run's end
+FINISH_RETRY_S = 1.0
+
+
+#: the longest a wake-up listener waits before looking whether its worker is stopping
+LISTEN_S = 0.5
 
 
 @dataclass
 class LiveState:
     run_id: int | None = None
+    state: str = "idle"
     last_sample: dict[str, float | None] | None = None
     last_sample_t_s: float | None = None
 
@@ -56,43 +77,43 @@ class Worker:
         self,
         slot: BenchSlot,
         repo: Repository,
-        broker: Broker,
         *,
+        broker: Broker | None = None,
+        lease: Lease | None = None,
+        listener: Listener | None = None,
         poll_s: float = 0.5,
+        heartbeat_s: float = HEARTBEAT_S,
         data_dir: Path | None = None,
+        on_interrupt: Callable[[str], None] | None = None,
     ) -> None:
         self.slot = slot
         self._data_dir = data_dir
         self._repo = repo
         self._broker = broker
+        self._lease = lease
+        self._listener = listener
         self._poll_s = poll_s
+        self._heartbeat_s = heartbeat_s
+        self._on_interrupt = on_interrupt
         self._wake = threading.Event()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self._beat_thread: threading.Thread | None = None
+        self._listen_thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._control: DbRunControl | None = None
+        self._interrupt_reason: str | None = None
         self._live = LiveState()
 
-    # --- in-process hooks (the API) ---------------------------------------------------------
+    # --- hooks ------------------------------------------------------------------------------
 
     def wake(self) -> None:
-        """A run was queued (or resumed from interruption): look now, not at the next poll."""
+        """A run was queued, or an operator asked something: look now, not at the next poll."""
         self._wake.set()
-
-    def notify(
-        self,
-        run_id: int,
-        action: Request | None,
-        reason: str | None = None,
-        by: str | None = None,
-    ) -> bool:
-        """Hand the request in force to the run if this worker executes it now."""
         with self._lock:
-            control = self._control if self._live.run_id == run_id else None
-        if control is None:
-            return False
-        control.apply(action, reason, by)
-        return True
+            control = self._control
+        if control is not None:
+            control.refresh()
 
     @property
     def current_run_id(self) -> int | None:
@@ -101,11 +122,12 @@ class Worker:
 
     def live(self) -> LiveState:
         with self._lock:
-            return LiveState(self._live.run_id, self._live.last_sample, self._live.last_sample_t_s)
+            return LiveState(**vars(self._live))
 
     # --- the loop ---------------------------------------------------------------------------
 
     def start(self) -> None:
+        """Run the loop (and the heartbeat) in threads of their own."""
         if self._thread is not None:
             return
         self._stopping.clear()
@@ -114,30 +136,52 @@ class Worker:
         )
         self._thread.start()
 
-    def stop(self, timeout_s: float = 30.0) -> None:
-        """Abort the run in progress (it ends through safe_stop, interrupted) and end the loop."""
+    def request_stop(self) -> None:
+        """Stop the run in progress (safe stop; it ends interrupted) and end the loop after it.
+        Returns at once (a signal handler may call it)."""
         self._stopping.set()
         self._wake.set()
-        with self._lock:
-            control = self._control
-        if control is not None:
-            control.abort(SHUTDOWN_REASON)
+        self.interrupt(SHUTDOWN_REASON)
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """``request_stop`` and wait for the loop's thread (``start``) to end."""
+        self.request_stop()
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
 
+    def interrupt(self, reason: str) -> None:
+        """Stop the run in progress at once (safe stop); it ends ``interrupted`` with ``reason``
+        (resumable), not ``aborted``."""
+        with self._lock:
+            control = self._control
+            if control is not None and self._interrupt_reason is None:
+                self._interrupt_reason = reason
+        if control is not None:
+            control.abort(reason)
+
     def run_forever(self) -> None:
         log.info("worker %s: started", self.slot.id)
-        while not self._stopping.is_set():
-            self._wake.clear()  # before looking: a run queued from now on wakes the wait below
-            try:
-                ran = self.run_next()
-            except Exception:
-                log.exception("worker %s: error between runs", self.slot.id)
-                ran = False
-            if not ran:
-                self._wake.wait(self._poll_s)
-        log.info("worker %s: stopped", self.slot.id)
+        self._start_heartbeat()
+        self._start_listening()
+        try:
+            while not self._stopping.is_set():
+                self._wake.clear()  # before looking: a wake-up from now on ends the wait below
+                try:
+                    ran = self._held() and self.run_next()
+                except Exception:
+                    log.exception("worker %s: error between runs", self.slot.id)
+                    ran = False
+                if not ran:
+                    self._wait(self._poll_s)
+        finally:
+            self._stopping.set()
+            if self._beat_thread is not None:
+                self._beat_thread.join(2.0 * self._heartbeat_s + 1.0)
+            if self._listen_thread is not None:
+                self._listen_thread.join(LISTEN_S + 1.0)
+                self._listen_thread = None
+            log.info("worker %s: stopped", self.slot.id)
 
     def run_next(self) -> bool:
         """Claim and execute the next queued run; False if there was none."""
@@ -149,12 +193,14 @@ class Worker:
 
     def execute(self, run: RunRow) -> RunRow:
         """Execute a claimed (``running``) run to its end; returns the final row."""
-        self._broker.publish(run.id, "state", {"state": run.state.value})
-        control = DbRunControl(self._repo, run.id)
+        self._publish(run.id, {"state": run.state.value})
+        control = DbRunControl(self._repo, run.id, on_state=self._set_state)
         with self._lock:
             self._control = control
+            self._interrupt_reason = None
             self._live.run_id = run.id
-        sink = RunSink(self._repo, self._broker, run.id)
+        self._set_state("running")
+        sink = RunSink(self._repo, run.id, broker=self._broker)
         try:
             try:
                 plan = _plan_of(run, self._repo.get_run_documents(run.id))
@@ -162,7 +208,7 @@ class Worker:
                 bench = self.slot.open()
             except Exception as exc:
                 log.exception("run %d: could not start", run.id)
-                return self._finish(run.id, RunState.FAILED, f"could not start: {exc}")
+                return self._finish(run, RunState.FAILED, f"could not start: {exc}")
             try:
                 with bench:
                     if skip:
@@ -175,22 +221,138 @@ class Worker:
                             )
                         )
                     outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
+                    self._record_stop(bench, outcome.reason or outcome.state)
             except Exception as exc:  # whatever it was, the run ends (the bench is closed)
                 log.exception("run %d: failed outside the engine", run.id)
-                return self._finish(run.id, RunState.FAILED, f"{type(exc).__name__}: {exc}")
-            if (
-                outcome.state == "aborted"
-                and self._stopping.is_set()
-                and control.reason == SHUTDOWN_REASON
-            ):  # not the operator's abort: the run can be resumed like after a crash
-                return self._finish(
-                    run.id, RunState.INTERRUPTED, INTERRUPTED_BY_SHUTDOWN.format(id=run.id)
+                return self._finish(run, RunState.FAILED, f"{type(exc).__name__}: {exc}")
+            interrupted = self._interrupt_reason
+            if outcome.state == "aborted" and interrupted is not None:
+                # not the operator's abort: the run can be resumed like after a crash
+                why = (
+                    INTERRUPTED_BY_SHUTDOWN.format(id=run.id)
+                    if interrupted == SHUTDOWN_REASON
+                    else f"{interrupted}; the bench was brought to a safe stop, POST "
+                    f"/runs/{run.id}/resume continues at the first point without a result"
                 )
-            return self._finish(run.id, outcome.state, outcome.reason, outcome.bench_time_s)
+                return self._finish(run, RunState.INTERRUPTED, why, outcome.bench_time_s)
+            return self._finish(run, outcome.state, outcome.reason, outcome.bench_time_s)
         finally:
             with self._lock:
                 self._control = None
                 self._live.run_id = None
+            self._set_state("idle")
+
+    # --- ownership ----------------------------------------------------------------------------
+
+    def _held(self) -> bool:
+        """True if this worker may command the bench now (taking the lease again if it was
+        lost and is free)."""
+        lease = self._lease
+        if lease is None or lease.held:
+            return True
+        try:
+            lease.acquire()
+        except LeaseError as exc:
+            log.warning("worker %s: %s", self.slot.id, exc)
+            return False
+        except Exception as exc:  # the database is still away
+            log.warning("worker %s: cannot take the lease again yet: %s", self.slot.id, exc)
+            return False
+        log.warning("worker %s: lease taken again", self.slot.id)
+        recover(self._repo, self.slot.id)
+        return True
+
+    def _set_state(self, state: str) -> None:
+        """What the bench is doing changed: say so in the heartbeat row now, not in 0.5 s."""
+        with self._lock:
+            self._live.state = state
+        self._beat()
+
+    def start_heartbeat(self) -> None:
+        """Check the lease and write the heartbeat every ``heartbeat_s`` (``run_forever`` does
+        this itself)."""
+        self._start_heartbeat()
+
+    def _start_heartbeat(self) -> None:
+        if self._lease is None or self._beat_thread is not None:
+            return
+        self._beat_thread = threading.Thread(
+            target=self._heartbeat_loop, name=f"heartbeat-{self.slot.id}", daemon=True
+        )
+        self._beat_thread.start()
+
+    def _heartbeat_loop(self) -> None:
+        lease = self._lease
+        assert lease is not None
+        while not self._stopping.wait(self._heartbeat_s):
+            if not lease.held:
+                if self.current_run_id is not None:  # still bringing the bench to rest
+                    self._beat(lost=True)
+                continue
+            try:
+                lease.check()
+            except LeaseLost as exc:
+                self._lose_lease(str(exc))
+                continue
+            self._beat()
+
+    def _beat(self, *, lost: bool = False) -> None:
+        """Write the heartbeat row: the bench's state, its run, its newest sample. ``lost``: the
+        lease is gone and the run in progress is being brought to a safe stop; the row says
+        ``stopping`` (this worker is alive: nobody else reconciles its run) until it is over,
+        unless a newcomer's row has replaced ours already."""
+        lease = self._lease
+        if lease is None or not (lease.held or lost):
+            return
+        live = self.live()
+        if lost:
+            live.state = "stopping"
+        try:
+            with self._repo.transaction() as s:
+                ours = lease_rows.beat(
+                    s,
+                    self.slot.id,
+                    lease.token,
+                    state=live.state,
+                    run_id=live.run_id,
+                    last_sample=live.last_sample,
+                    last_sample_t_s=live.last_sample_t_s,
+                )
+        except Exception as exc:  # the row is a description; the lock is the lease
+            log.warning("worker %s: heartbeat not written: %s", self.slot.id, exc)
+            return
+        if not ours and not lost:
+            self._lose_lease("the lease row names another holder")
+
+    def _lose_lease(self, reason: str) -> None:
+        log.error("worker %s: lease lost (%s): stopping the bench", self.slot.id, reason)
+        self.interrupt(f"bench lease lost ({reason})")
+        if self._lease is not None:
+            self._lease.drop()
+        if self._on_interrupt is not None:
+            self._on_interrupt(reason)
+
+    def _wait(self, timeout_s: float) -> None:
+        self._wake.wait(timeout_s)
+
+    def _start_listening(self) -> None:
+        """Wake-ups are heard all the time, in a thread of their own, not only between runs: an
+        abort reaches the run in progress at its next block, not at its next poll."""
+        if self._listener is None or self._listen_thread is not None:
+            return
+        self._listen_thread = threading.Thread(
+            target=self._listen_loop, name=f"wakeup-{self.slot.id}", daemon=True
+        )
+        self._listen_thread.start()
+
+    def _listen_loop(self) -> None:
+        listener = self._listener
+        assert listener is not None
+        while not self._stopping.is_set():
+            if listener.wait(LISTEN_S):
+                self.wake()
+
+    # --- a run's pieces -----------------------------------------------------------------------
 
     def _execute_logged(
         self,
@@ -204,11 +366,8 @@ class Worker:
         """``execute``, with the bench's raw log of the run when it keeps one."""
         raw_log = self._start_raw_log(bench, run_id)
         if raw_log is not None:
-            sink.event(
-                EventRecord(
-                    bench.time_s, "info", f"raw CAN log: {raw_log.name}", {"can_log": raw_log.name}
-                )
-            )
+            message = f"raw CAN log: {raw_log.name}"
+            sink.event(EventRecord(bench.time_s, "info", message, {"can_log": raw_log.name}))
         try:
             return execute(
                 bench,
@@ -240,11 +399,49 @@ class Worker:
         path.parent.mkdir(parents=True, exist_ok=True)
         return bench.start_raw_log(path)
 
+    def _record_stop(self, bench: Bench, reason: str) -> None:
+        """The run's end brought the bench to a safe stop: say so, with a sample at rest."""
+        lease = self._lease
+        if lease is None or not lease.held:
+            return
+        try:
+            block = bench.read(0.05)  # the bench at rest, after the safe stop
+            self._observe(block)
+            live = self.live()
+            with self._repo.transaction() as s:
+                lease_rows.record_stop(
+                    s,
+                    self.slot.id,
+                    lease.token,
+                    reason=reason,
+                    last_sample=live.last_sample,
+                    last_sample_t_s=live.last_sample_t_s,
+                )
+        except Exception as exc:
+            log.warning("worker %s: safe stop not recorded: %s", self.slot.id, exc)
+
     def _finish(
-        self, run_id: int, state: Any, reason: str | None, t_s: float | None = None
+        self, run: RunRow, state: Any, reason: str | None, t_s: float | None = None
     ) -> RunRow:
-        row = operations.finish(self._repo, run_id, state, reason, t_s=t_s)
-        self._broker.publish(run_id, "state", {"state": row.state.value})
+        """End the run in the database; while the database is away, keep trying (the bench is
+        stopped already) every ``FINISH_RETRY_S`` at most: an ended run must not stay
+        ``running``, and its end is best recorded by the one who knows why. Only this execution
+        is ended (``attempt``): one the reconciler ended, and an operator resumed, is not."""
+        run_id = run.id
+        delay_s = 0.1
+        while True:
+            try:
+                row = operations.finish(
+                    self._repo, run_id, state, reason, t_s=t_s, attempt=run.queued_at
+                )
+                break
+            except Exception as exc:
+                if self._stopping.is_set() and delay_s >= FINISH_RETRY_S:
+                    raise
+                log.warning("run %d: cannot record its end yet (%s); retrying", run_id, exc)
+                time.sleep(delay_s)  # wall clock: the database's outage, not the bench's time
+                delay_s = min(2.0 * delay_s, FINISH_RETRY_S)
+        self._publish(run_id, {"state": row.state.value})
         log.info("run %d: %s%s", run_id, row.state.value, f" ({row.reason})" if row.reason else "")
         return row
 
@@ -255,6 +452,21 @@ class Worker:
         with self._lock:
             self._live.last_sample = sample
             self._live.last_sample_t_s = finite_or_none(block.t_s[-1])
+
+    def _publish(self, run_id: int, data: dict[str, Any]) -> None:
+        if self._broker is not None:
+            self._broker.publish(run_id, "state", data)
+
+
+def recover(repo: Repository, bench_id: str) -> list[RunRow]:
+    """The worker that took ``bench_id``'s lease: runs its bench left executing have lost their
+    owner (it holds the lease now): they become interrupted (an abort pending on one: aborted)."""
+    return operations.mark_interrupted(
+        repo,
+        "the process executing the run stopped (its bench's lease was free when the next owner "
+        "took it); POST /runs/{id}/resume continues at the first point without a result",
+        bench_id=bench_id,
+    )
 
 
 def _plan_of(run: RunRow, documents: RunDocuments) -> Plan:

@@ -1,9 +1,11 @@
 """Fixtures for the HTTP service: a real database (SQLite file and PostgreSQL), the app from
 ``create_app(settings)``, tokens for every role, and a client.
 
-Workers are not started by default: a test executes the next queued run in its own thread with
-``services.workers[...].run_next()``, so nothing waits on the wall clock. Tests that need a run
-executing while they talk to the API start the worker thread and follow the SSE stream.
+The app does not drive benches (their workers run in processes of their own): a test gets a
+``Worker`` per bench on the same database (``api.workers``), and executes the next queued run in
+its own thread with ``api.run_next()``, so nothing waits on the wall clock. Tests that need a run
+executing while they talk to the API run the worker in a thread and follow the SSE stream; the
+in-process worker shares the app's broker, so the stream hears of each record at once.
 """
 
 from __future__ import annotations
@@ -20,9 +22,11 @@ from sqlalchemy import Engine
 
 from service.api.app import create_app
 from service.api.services import Services
+from service.ownership import Lease, open_lease
 from service.settings import Settings
 from service.store import Repository, connect
 from service.store.testing import fresh_database
+from service.worker import Worker
 
 BACKENDS = [
     pytest.param("sqlite", id="sqlite"),
@@ -45,6 +49,7 @@ class Api:
     app: FastAPI
     repo: Repository
     tokens: dict[str, str]
+    workers: dict[str, Worker]
 
     @property
     def services(self) -> Services:
@@ -71,7 +76,7 @@ class Api:
 
     def run_next(self, bench: str = "sim-1") -> bool:
         """Execute the next queued run of ``bench`` to its end, in this thread."""
-        return self.services.workers[bench].run_next()
+        return self.workers[bench].run_next()
 
     def queued_count(self) -> int:
         return self.repo.list_runs().total
@@ -93,6 +98,8 @@ def sqlite_url(tmp_path: Path) -> Iterator[str]:
 def make_api(db_url: str) -> Iterator[Callable[..., Api]]:
     engines: list[Engine] = []
     clients: list[TestClient] = []
+    leases: list[Lease] = []
+    all_workers: list[Worker] = []
 
     def make(**settings: Any) -> Api:
         engine, sessions = connect(db_url)
@@ -102,16 +109,38 @@ def make_api(db_url: str) -> Iterator[Callable[..., Api]]:
             role: repo.create_token(role, f"{role}-{len(engines)}")[0]
             for role in ("viewer", "operator", "admin")
         }
-        settings.setdefault("start_workers", False)
-        app = create_app(Settings(database_url=db_url, **settings), repo=repo)
+        config = Settings(database_url=db_url, **settings)
+        app = create_app(config, repo=repo)
         client = TestClient(app)
         client.__enter__()
         clients.append(client)
-        return Api(client, app, repo, tokens)
+        services: Services = app.state.services
+        workers = {}
+        for bench_id, slot in services.benches.items():
+            # as a worker process does: the bench's lease first (the app's reconciler would
+            # otherwise find its runs without an owner)
+            lease = open_lease(repo, db_url, bench_id, engine=engine, takeover_s=0.5)
+            lease.acquire()
+            leases.append(lease)
+            workers[bench_id] = Worker(
+                slot,
+                repo,
+                broker=services.broker,
+                lease=lease,
+                data_dir=config.data_dir,
+                poll_s=0.05,
+            )
+            workers[bench_id].start_heartbeat()
+        all_workers.extend(workers.values())
+        return Api(client, app, repo, tokens, workers)
 
     yield make
+    for worker in all_workers:
+        worker.stop()
     for client in clients:
         client.__exit__(None, None, None)
+    for lease in leases:
+        lease.release()
     for engine in engines:
         engine.dispose()
 

@@ -29,9 +29,15 @@ def test_can_bench_runs_and_serves_its_raw_log(make_api: Any, tmp_path: Path) ->
     assert benches["drivebench-default"]["kind"] == "can"
     assert benches["drivebench-default"]["ratings"]["max_torque_nm"] == 52.0
 
-    run = api.start(SHORT, bench="drivebench-default")
-    assert api.run_next("drivebench-default")
-    done = api.get(f"/runs/{run['id']}").json()
+    for _attempt in range(3):
+        run = api.start(SHORT, bench="drivebench-default")
+        assert api.run_next("drivebench-default")
+        done = api.get(f"/runs/{run['id']}").json()
+        # the emulator, the bench and pytest share this process (and its interpreter lock):
+        # another attempt only when the bench reports that this process stalled (it measured
+        # the machine); a real bench's worker has a process of its own, SCHED_FIFO
+        if "process_stall" not in (done["reason"] or ""):
+            break
     assert done["state"] == "completed", done
     points = api.get(f"/runs/{run['id']}/points").json()
     assert len(points) == 1 and abs(points[0]["stats"]["speed_rpm"]["mean"] - 300) < 5

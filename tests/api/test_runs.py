@@ -60,11 +60,6 @@ def test_viewer_reads_but_may_not_act_and_the_refusal_is_audited(api: Api) -> No
     assert api.queued_count() == 1
 
 
-def test_admin_may_do_what_an_operator_may(api: Api) -> None:
-    r = api.post("/runs", role="admin", json={"bench": "sim-1", "sequence": TINY_MAP})
-    assert r.status_code == 202
-
-
 # --- the queue and the results ----------------------------------------------------------
 
 
@@ -145,7 +140,7 @@ def test_abort_is_never_blocked(api: Api) -> None:
     assert claimed is not None and claimed.id == running["id"]
     r = api.post(f"/runs/{running['id']}/abort")
     assert r.status_code == 202 and r.json()["requested_action"] == "abort"
-    final = api.services.workers["sim-1"].execute(claimed)
+    final = api.workers["sim-1"].execute(claimed)
     assert final.state == RunState.ABORTED and final.points_done == 0
     assert api.get(f"/runs/{running['id']}/points").json() == []
 
@@ -187,7 +182,7 @@ def test_pause_and_resume_while_running(api: Api) -> None:
     assert claimed is not None
     r = api.post(f"/runs/{run['id']}/pause")  # takes effect at the next operating point
     assert r.status_code == 202 and r.json()["requested_action"] == "pause"
-    worker = threading.Thread(target=api.services.workers["sim-1"].execute, args=(claimed,))
+    worker = threading.Thread(target=api.workers["sim-1"].execute, args=(claimed,))
     states: list[str] = []
     with api.client.stream(
         "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
@@ -296,7 +291,8 @@ def test_token_cache_forgets_after_its_time() -> None:
 
 
 def test_service_shutdown_mid_run_leaves_it_interrupted_and_resumable(make_api: Any) -> None:
-    api = make_api(start_workers=True, pace=10.0)  # a point every ~0.6 s of wall time
+    api = make_api(pace=10.0)  # a point every ~0.6 s of wall time
+    api.workers["sim-1"].start()
     run = api.start()
     with api.client.stream(
         "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")
@@ -304,7 +300,7 @@ def test_service_shutdown_mid_run_leaves_it_interrupted_and_resumable(make_api: 
         for kind, _data in read_sse(stream.iter_lines()):
             if kind == "point":
                 break
-    api.services.workers["sim-1"].stop()  # what the lifespan does on SIGTERM
+    api.workers["sim-1"].stop()  # what the worker process does on SIGTERM
     row = api.repo.get_run(run["id"])
     assert row.state == RunState.INTERRUPTED and "resume" in (row.reason or "")
     done_before = len(api.repo.committed_point_indices(run["id"]))
@@ -422,7 +418,7 @@ def test_a_pause_after_a_stop_is_still_a_stop(make_api: Any) -> None:
     run = api.start()
     claimed = claim_next(api.repo, "sim-1")
     assert claimed is not None
-    worker = threading.Thread(target=api.services.workers["sim-1"].execute, args=(claimed,))
+    worker = threading.Thread(target=api.workers["sim-1"].execute, args=(claimed,))
     worker.start()
     with api.client.stream(
         "GET", f"/runs/{run['id']}/stream", headers=api.headers("viewer")

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -79,6 +80,14 @@ class Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
+    def workers(self) -> list[int]:
+        """The pids of serve's bench workers (its child processes)."""
+        pids: list[int] = []
+        for task in Path(f"/proc/{self.proc.pid}/task").iterdir():
+            children = (task / "children").read_text().split()
+            pids += [int(c) for c in children]
+        return pids
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -140,6 +149,9 @@ def test_sigkill_mid_map_then_restart_and_resume(tmp_path: Path) -> None:
                     if kind == "point":
                         streamed.append(data["index"])
                     if len(streamed) >= 12:
+                        # the power cut: the bench's worker and serve die at once
+                        (worker,) = first.workers()
+                        os.kill(worker, signal.SIGKILL)
                         os.kill(first.proc.pid, signal.SIGKILL)
                         break
         first.proc.wait(timeout=30)
@@ -162,7 +174,7 @@ def test_sigkill_mid_map_then_restart_and_resume(tmp_path: Path) -> None:
         assert any(f"run {run_id} on sim-1 was interrupted" in line for line in second.log)
         with httpx.Client(base_url=second.url, headers=headers, timeout=60) as http:
             run = http.get(f"/runs/{run_id}").json()
-            assert run["state"] == "interrupted" and "start-up" in run["reason"]
+            assert run["state"] == "interrupted" and "lease was free" in run["reason"]
             kept = http.get(f"/runs/{run_id}/points").json()
             assert [p["index"] for p in kept] == indices_before
             assert [p["efficiency"] for p in kept] == [p.record.efficiency for p in before]
@@ -184,6 +196,45 @@ def test_sigkill_mid_map_then_restart_and_resume(tmp_path: Path) -> None:
             final = http.get(f"/runs/{run_id}").json()
             assert final["state"] == "completed"
             assert final["progress"]["points_done"] == total
+
+
+def test_when_serve_dies_its_worker_stops_the_bench_and_interrupts_the_run(
+    tmp_path: Path,
+) -> None:
+    """serve killed (-9) mid-run: its bench's worker, a process of its own, does not go on
+    driving the bench: the kernel tells it (SIGTERM), it brings the bench to a safe stop, the
+    run ends interrupted (resumable) and the worker exits. Before, the bench kept running."""
+    url = f"sqlite:///{tmp_path / 'orphan.db'}"
+    made = drivebench(
+        "token", "create", "--database-url", url, "--role", "operator", "--name", "o", cwd=tmp_path
+    )
+    headers = {"Authorization": f"Bearer {made.stdout.strip()}"}
+    server = Server(tmp_path, "--database-url", url, "--pace", "15")
+    try:
+        server.wait_ready()
+        (worker,) = server.workers()
+        with httpx.Client(base_url=server.url, headers=headers, timeout=30) as http:
+            run_id = http.post(
+                "/runs", json={"bench": "sim-1", "library": "efficiency_map"}
+            ).json()["id"]
+            with http.stream("GET", f"/runs/{run_id}/stream") as stream:
+                for kind, _data in sse(stream):
+                    if kind == "point":
+                        break
+        os.kill(server.proc.pid, signal.SIGKILL)
+        server.proc.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)  # waiting for another process to end: nothing else to wait on
+        assert not Path(f"/proc/{worker}").exists(), "the orphaned worker is still running"
+    finally:
+        server.stop()
+    engine, sessions = connect(url)
+    try:
+        run = Repository(sessions).get_run(run_id)
+        assert run.state == RunState.INTERRUPTED and "safe stop" in (run.reason or "")
+    finally:
+        engine.dispose()
 
 
 def test_database_unreachable_at_start_is_a_clear_message_and_exit_code(tmp_path: Path) -> None:
@@ -264,7 +315,8 @@ def test_unknown_bench_profile_is_a_clear_message_and_exit_code(tmp_path: Path) 
         cwd=tmp_path,
     )
     assert done.returncode == 4, done.stderr
-    assert "no-such-profile.yaml" in done.stderr and "no such profile" in done.stderr
+    assert "no-such-profile.yaml" in done.stderr and "cannot read the profile" in done.stderr
+    assert "shipped profile" in done.stderr
     assert "Traceback" not in done.stderr
 
 

@@ -5,6 +5,7 @@ executing worker through the database (``DbRunControl.poll``), not in memory."""
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 from service.runs.operations import claim_next
@@ -16,8 +17,10 @@ def test_a_run_queued_on_one_host_runs_and_aborts_on_the_other(make_api: Any) ->
     host_a = make_api(benches=["sim:rig-a"])
     host_b = make_api(benches=["sim:rig-b"])
 
-    benches = {b["id"]: b["state"] for b in host_a.get("/benches").json()}
-    assert benches == {"rig-a": "idle", "rig-b": "offline"}  # rig-b is driven elsewhere
+    listed = {b["id"]: b for b in host_a.get("/benches").json()}
+    # rig-b is driven elsewhere: host A knows from its owner's heartbeat (the database)
+    assert {k: b["state"] for k, b in listed.items()} == {"rig-a": "idle", "rig-b": "idle"}
+    assert listed["rig-b"]["owner"]["pid"] == os.getpid()  # host B's worker is in this process
 
     # validated against rig-b's registered ratings, queued, executed by host B's worker
     over = {
@@ -37,7 +40,7 @@ def test_a_run_queued_on_one_host_runs_and_aborts_on_the_other(make_api: Any) ->
     claimed = claim_next(host_b.repo, "rig-b")
     assert claimed is not None and claimed.id == second["id"]
     assert host_a.post(f"/runs/{second['id']}/abort").status_code == 202
-    final = host_b.services.workers["rig-b"].execute(claimed)
+    final = host_b.workers["rig-b"].execute(claimed)
     assert final.state == RunState.ABORTED and final.points_done == 0
     assert "abort" in (final.reason or "")
 

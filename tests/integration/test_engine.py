@@ -59,7 +59,7 @@ def reported(control: ScriptedControl) -> list[str]:
 
 def test_completes_with_every_point_once(bench: CountingBench) -> None:
     outcome, sink = run(bench)
-    assert outcome.state == "completed" and outcome.reason is None
+    assert outcome.state == "completed" and outcome.reason == "all 4 points done"
     assert [p.index for p in sink.points] == [0, 1, 2, 3]
     assert all(p.steady for p in sink.points)
     assert bench.safe_stops == 1 and not bench.commands.enabled

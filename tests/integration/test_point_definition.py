@@ -35,6 +35,7 @@ CHECK = textwrap.dedent(
     from service.settings import Settings
     from service.store import Repository, connect
     from service.store.migrations import migrate
+    from service.worker import Worker
 
     tmp = Path(sys.argv[1])
     url = f"sqlite:///{tmp / 'db.sqlite3'}"
@@ -49,7 +50,8 @@ CHECK = textwrap.dedent(
     found = {}
     with TestClient(app) as client:
         run = client.post("/runs", headers=auth, json={"bench": "sim-1", "sequence": doc}).json()
-        assert app.state.services.workers["sim-1"].run_next()
+        slot = app.state.services.benches["sim-1"]
+        assert Worker(slot, repo).run_next()
         points = client.get(f"/runs/{run['id']}/points", headers=auth).json()
         found["api"] = [p["ripple_nm"] for p in points]
         with client.stream("GET", f"/runs/{run['id']}/stream", headers=auth) as r:

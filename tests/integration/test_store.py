@@ -439,19 +439,28 @@ def test_mark_interrupted_at_start_up_and_resume(repo: Repository) -> None:
         claim(repo)  # the first three, in order
     ops.paused(repo, paused, reason=None, t_s=None)
     ops.finish(repo, done, "completed", None)
-    ops.request(repo, ALICE, paused, "abort")  # requested, but the process died first
+    ops.request(repo, ALICE, paused, "abort", "smoke")  # requested, but the process died first
+    ops.request(repo, ALICE, running, "stop")
     repo.add_point(running, point(0))
     repo.add_point(running, point(1))
     reason = "the service stopped while the run was active (found at start-up)"
     changed = ops.mark_interrupted(repo, reason)
     assert sorted(r.id for r in changed) == [running, paused]
-    assert all(r.state == RunState.INTERRUPTED and r.requested_action is None for r in changed)
-    assert [r.reason for r in changed] == [reason, f"{reason} (pending operator request: abort)"]
+    assert all(r.requested_action is None for r in changed)
+    first, second = changed
+    assert first.state == RunState.INTERRUPTED
+    assert first.reason == f"{reason} (pending operator request: stop)"
+    # the operator's abort is carried out: nothing left to resume
+    assert second.state == RunState.ABORTED and second.reason == f"smoke ({reason})"
     assert repo.get_run(done).state == RunState.COMPLETED
     assert repo.get_run(waiting).state == RunState.QUEUED
     assert ops.mark_interrupted(repo, reason) == []  # nothing left to mark
     events = repo.list_events(running, kinds=["state"])
-    assert events[-1].data == {"from": "running", "to": "interrupted", "reason": reason}
+    assert events[-1].data == {
+        "from": "running",
+        "to": "interrupted",
+        "reason": f"{reason} (pending operator request: stop)",
+    }
     resumed = ops.resume(repo, ALICE, running)
     assert resumed.state == RunState.QUEUED and resumed.reason is None
     # the resumed run went back to the end of the queue: `waiting` was queued before it

@@ -8,10 +8,18 @@ from fastapi import APIRouter, Path
 
 from service.api.deps import ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
-from service.api.schemas import BENCH_ID_PATTERN, BenchPublic, RatingsPublic, error_responses
+from service.api.schemas import (
+    BENCH_ID_PATTERN,
+    BenchPublic,
+    OwnerPublic,
+    RatingsPublic,
+    StopPublic,
+    error_responses,
+)
 from service.api.services import Services
-from service.runs.states import RunState
-from service.store import NotFound
+from service.ownership import probe_free
+from service.store import leases as lease_rows
+from service.store.leases import LeaseRow
 
 router = APIRouter(prefix="/benches", tags=["benches"], route_class=StrictJSONRoute)
 
@@ -27,52 +35,76 @@ EXAMPLE_BENCH: dict[str, Any] = {
     },
     "parameters": {"kind": "sim", "params": {"j_m": 0.042, "j_d": 0.042, "j_n": 0.013}},
     "state": "running",
+    "owner": {
+        "host": "bench-pc-1",
+        "pid": 4242,
+        "since": "2026-01-05T08:00:00Z",
+        "heartbeat_at": "2026-01-05T09:00:12.5Z",
+        "heartbeat_age_s": 0.21,
+        "released": False,
+    },
     "current_run_id": 3,
     "last_sample": {"speed_rpm": 1000.2, "torque_nm": 20.1, "winding_temp_c": 41.3},
     "last_sample_t_s": 12.5,
 }
 
 
-def bench_state(services: Services, bench_id: str) -> tuple[str, int | None]:
-    """(idle | running | paused | offline, current run id)."""
-    worker = services.workers.get(bench_id)
-    if worker is None:
-        return "offline", None
-    run_id = worker.current_run_id
-    if run_id is None:
-        return "idle", None
-    try:
-        state = services.repo.get_run(run_id).state
-    except NotFound:
-        return "idle", None
-    return ("paused" if state == RunState.PAUSED else "running"), run_id
+#: a bench whose owner has not beaten for this long is offline (heartbeats come every 0.5 s)
+OFFLINE_AFTER_S = 3.0
+
+
+def _lease(services: Services, bench_id: str) -> LeaseRow | None:
+    with services.repo.reading() as s:
+        return lease_rows.get(s, bench_id)
+
+
+def bench_state(services: Services, bench_id: str) -> tuple[str, LeaseRow | None]:
+    """(idle | running | paused | stopped | offline, the owner's lease row): what the bench's
+    owner says in its heartbeat; offline without a live owner."""
+    lease = _lease(services, bench_id)
+    if lease is None or lease.released_at is not None:
+        return "offline", lease
+    if lease.heartbeat_age_s() > OFFLINE_AFTER_S:
+        return "offline", lease
+    with services.repo.engine.connect() as conn:  # the row may outlive its holder by 3 s
+        if probe_free(services.settings.database_url, bench_id, conn):
+            return "offline", lease
+    return lease.state, lease
 
 
 def bench_public(services: Services, bench_id: str) -> BenchPublic:
     slot = services.benches.get(bench_id)
-    state, run_id = bench_state(services, bench_id)
+    state, lease = bench_state(services, bench_id)
+    ratings: Any
     if slot is not None:
-        live = services.workers[bench_id].live()
-        return BenchPublic(
-            id=slot.id,
-            kind=slot.kind,
-            ratings=RatingsPublic.model_validate(slot.ratings.model_dump()),
-            parameters=slot.snapshot,
-            state=state,  # type: ignore[arg-type]
-            current_run_id=run_id,
-            last_sample=live.last_sample,
-            last_sample_t_s=live.last_sample_t_s,
+        kind, parameters, ratings = slot.kind, slot.snapshot, slot.ratings.model_dump()
+    else:
+        row = services.repo.get_bench(bench_id)  # registered by another process; else 404
+        kind, parameters, ratings = row.kind, row.profile, row.profile.get("ratings")
+    owner = None
+    if lease is not None:
+        owner = OwnerPublic(
+            host=lease.holder_host,
+            pid=lease.holder_pid,
+            since=lease.since,
+            heartbeat_at=lease.heartbeat_at,
+            heartbeat_age_s=round(lease.heartbeat_age_s(), 3),
+            released=lease.released_at is not None,
         )
-    row = services.repo.get_bench(bench_id)  # registered by another process: NotFound -> 404
-    ratings = row.profile.get("ratings")
+    live = state != "offline"
     return BenchPublic(
-        id=row.id,
-        kind=row.kind,
+        id=bench_id,
+        kind=kind,
         ratings=RatingsPublic.model_validate(ratings) if isinstance(ratings, dict) else None,
-        parameters=row.profile,
-        state="offline",
-        last_sample=None,
-        last_sample_t_s=None,
+        parameters=parameters,
+        state=state,  # type: ignore[arg-type]
+        owner=owner,
+        current_run_id=lease.run_id if lease is not None and live else None,
+        last_sample=lease.last_sample if lease is not None else None,
+        last_sample_t_s=lease.last_sample_t_s if lease is not None else None,
+        last_stop=StopPublic(at=lease.stopped_at, reason=lease.stop_reason)
+        if lease is not None and lease.stopped_at is not None
+        else None,
     )
 
 

@@ -40,7 +40,10 @@ def health(services: ServicesDep) -> JSONResponse | HealthPublic:
         database = "ok"
     except Exception:
         database = "unavailable"
-    benches = {bench_id: bench_state(services, bench_id)[0] for bench_id in services.benches}
+    try:
+        benches = {bench_id: bench_state(services, bench_id)[0] for bench_id in services.benches}
+    except Exception:
+        benches = dict.fromkeys(services.benches, "offline")
     body = HealthPublic(
         status="ok" if database == "ok" else "degraded",
         database=database,  # type: ignore[arg-type]
