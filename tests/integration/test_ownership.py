@@ -59,6 +59,24 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
         yield url
 
 
+@pytest.fixture
+def in_process_worker() -> Iterator[None]:
+    """``run_worker`` is a process's main: it sets this thread's scheduling (SCHED_FIFO for a
+    CAN bench) and the SIGTERM/SIGINT handlers. Called in the test process, both are put back
+    afterwards, so no later test runs at real-time priority or with a worker's handlers."""
+    import os
+    import signal
+
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
 def _slot(
     bench_id: str = "sim-1", *, pace: float | None = None, opened: list[str] | None = None
 ) -> BenchSlot:
@@ -76,6 +94,7 @@ def _queue_map(repo: Repository, bench_id: str = "sim-1") -> int:
     return queued_run(repo, bench_id, document=MAP, plan=plan_to_json(plan), points_total=6)
 
 
+@pytest.mark.usefixtures("in_process_worker")
 def test_a_second_owner_is_refused_before_it_opens_the_bench(db_url: str, tmp_path: Path) -> None:
     """Two workers for one bench (two `drivebench serve` on one database): the second exits
     naming the holder, having opened no bench (so sent no frame) and changed no run."""
@@ -110,6 +129,7 @@ def test_a_second_owner_is_refused_before_it_opens_the_bench(db_url: str, tmp_pa
         engine.dispose()
 
 
+@pytest.mark.usefixtures("in_process_worker")
 def test_a_refused_can_worker_sends_not_one_frame(db_url: str, tmp_path: Path) -> None:
     """The shipped CAN profile on a bus a listener watches (python-can's virtual interface):
     a worker refused its lease sends 0 frames; the same bench, opened, sends its frames at once
