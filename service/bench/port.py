@@ -105,16 +105,25 @@ class BenchFault(BenchError):
     """The bench reports (or the adapter detected) a condition that requires a safe stop.
 
     ``limit`` names the check (for example ``stale_data``, ``bus_off``, ``drive_fault``),
-    ``value`` what was seen and ``t_s`` the bench time at which it was seen.
+    ``value`` what was seen and ``t_s`` the bench time at which it was seen; ``details`` what
+    else the adapter knows (a drive fault: its fault words and the names of the bits set), for
+    the run's events.
     """
 
     def __init__(
-        self, limit: str, message: str, *, value: float | None = None, t_s: float | None = None
+        self,
+        limit: str,
+        message: str,
+        *,
+        value: float | None = None,
+        t_s: float | None = None,
+        details: Mapping[str, object] | None = None,
     ) -> None:
         super().__init__(message)
         self.limit = limit
         self.value = value
         self.t_s = t_s
+        self.details: dict[str, object] = dict(details or {})
 
 
 class StaleData(BenchFault):

@@ -106,7 +106,8 @@ class CanBench(BenchBase):
             realtime=realtime,
         )
         self._faults = FaultLatch(self.name, self._lock)
-        self._history = History(profile.measurements)
+        # a channel the bench does not have stays empty: NaN in every block
+        self._history = History([*profile.measurements, *sorted(profile.unavailable)])
         self._liveness = Liveness(profile.rx, ctx.clock.t_open)
         self._rx = Receiver(ctx, self._history, self._liveness, self._faults)
         self._supervisor = Supervisor(ctx, self._liveness, self._faults, self._rx)
@@ -132,6 +133,11 @@ class CanBench(BenchBase):
     @property
     def time_s(self) -> float:
         return self._t_read_s
+
+    @property
+    def unavailable_channels(self) -> frozenset[str]:
+        """Measured channels this bench does not have (``features.PartialChannels``)."""
+        return self.profile.unavailable
 
     @property
     def command_period_s(self) -> float:

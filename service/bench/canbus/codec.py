@@ -20,7 +20,8 @@ from typing import cast
 import can
 from cantools.database.can import Message
 
-from service.bench.canbus.profile import ChannelSignal, EnableSignal, Profile, signal_range
+from service.bench.canbus.dbcs import quantise, signal_range
+from service.bench.canbus.profile import ChannelSignal, EnableSignal, Profile
 from service.bench.commands import Setpoint
 from service.bench.port import Ratings
 
@@ -59,6 +60,7 @@ class MessageCodec:
         counter_modulo: int = 0,
         safe: Mapping[str, float] | None = None,
         limits: Mapping[str, float] | None = None,
+        pages: tuple[int, ...] = (),
     ) -> None:
         self.message = message
         self.channels = channels
@@ -69,6 +71,10 @@ class MessageCodec:
         self.safe = dict(safe or {})
         self.limits = dict(limits or {})
         self._counter = 0
+        #: a multiplexed message: its multiplexer signal and the pages sent in turn
+        self.multiplexer = next((s.name for s in message.signals if s.is_multiplexer), None)
+        self.pages = pages
+        self._page_i = 0
         # every signal gets a value: unmapped receive-side signals default to 0 within range
         self._defaults = {}
         for s in message.signals:
@@ -86,11 +92,8 @@ class MessageCodec:
             value = min(max(value, -limit), limit)
         for cs in self.channels:
             if cs.channel == channel:
-                sig_value = cs.to_signal(value)
-                if not cs.signal.is_float:  # the resolution of the signal, as cantools rounds
-                    raw = round((sig_value - cs.signal.offset) / cs.signal.scale)
-                    sig_value = raw * cs.signal.scale + cs.signal.offset
-                return cs.to_channel(sig_value)
+                # the resolution of the signal (as cantools rounds), or a float's precision
+                return cs.to_channel(quantise(cs.signal, cs.to_signal(value)))
         return value
 
     def signal_values(
@@ -112,7 +115,22 @@ class MessageCodec:
         if self.counter_signal is not None:
             data[self.counter_signal] = self._counter
             self._counter = (self._counter + 1) % self.counter_modulo
+        if self.multiplexer is not None:
+            data = self._page(data)
         return data
+
+    def _page(self, data: dict[str, float]) -> dict[str, float]:
+        """The signals of the next page in turn, and the multiplexer set to it."""
+        page = self.pages[self._page_i % len(self.pages)] if self.pages else 0
+        self._page_i += 1
+        out = {
+            s.name: data[s.name]
+            for s in self.message.signals
+            if s.multiplexer_ids is None or page in s.multiplexer_ids
+        }
+        assert self.multiplexer is not None
+        out[self.multiplexer] = page
+        return out
 
     def encode(
         self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
@@ -145,11 +163,21 @@ class MessageCodec:
             )
         except Exception as exc:  # cantools DecodeError and friends
             raise FrameError(f"{self.message.name}: {exc}") from exc
-        channels = {cs.channel: cs.to_channel(float(sig[cs.signal.name])) for cs in self.channels}
-        enabled = None
-        if self.enables:
-            enabled = all(abs(float(sig[e.signal.name]) - e.on_value) < 1e-9 for e in self.enables)
-        counter = int(sig[self.counter_signal]) if self.counter_signal else None
+        # a multiplexed frame carries the signals of its page only
+        channels = {
+            cs.channel: cs.to_channel(float(sig[cs.signal.name]))
+            for cs in self.channels
+            if cs.signal.name in sig
+        }
+        try:
+            enabled = None
+            if self.enables:
+                enabled = all(
+                    abs(float(sig[e.signal.name]) - e.on_value) < 1e-9 for e in self.enables
+                )
+            counter = int(sig[self.counter_signal]) if self.counter_signal else None
+        except KeyError as exc:
+            raise FrameError(f"{self.message.name}: signal {exc} missing from the frame") from exc
         return DecodedFrame(channels, enabled, counter)
 
 
@@ -179,6 +207,7 @@ class ProfileCodec:
                 constants=spec.constants,
                 counter=spec.counter.name if spec.counter else None,
                 counter_modulo=spec.counter_modulo,
+                pages=spec.pages,
             )
             for name, spec in profile.rx.items()
         }

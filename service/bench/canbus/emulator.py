@@ -43,7 +43,7 @@ from typing import Any
 import can
 
 from service.bench.canbus.codec import FrameError, MessageCodec, ProfileCodec
-from service.bench.canbus.profile import Profile
+from service.bench.canbus.profile import Profile, fault_channel
 from service.bench.canbus.realtime import limit_blas_threads, promote_current_thread
 from sim import SimParams, Simulator
 
@@ -123,13 +123,17 @@ class Emulator:
         }
         self._last_fresh: dict[str, float | None] = dict.fromkeys(DEVICES)
         self._timed_out: dict[str, bool] = dict.fromkeys(DEVICES, False)
-        self._fault_code = 0.0
+        #: the fault words reported (channel -> value; ``inject_fault``)
+        self._fault_words: dict[str, float] = {}
         self._silent_ids: set[int] | None = None  # None: all talk; empty set: all silent
         self._ignored_ids: set[int] = set()
         self._drive_ids = {
             c.frame_id
             for c in self._meas.values()
-            if DRIVE_CHANNELS & {s.channel for s in c.channels}
+            if any(
+                s.channel in DRIVE_CHANNELS or s.channel.startswith("fault_code")
+                for s in c.channels
+            )
         }
         #: while the drive is frozen: the frame each of its messages repeats (None: not frozen)
         self._frozen: dict[int, can.Message] | None = None
@@ -247,10 +251,22 @@ class Emulator:
         self._bus_off = off
         return sent
 
-    def inject_fault(self, code: float) -> None:
-        """Report ``code`` in the fault signal (0 clears it); the drive stops producing torque."""
+    def inject_fault(self, code: float, word: int = 0) -> None:
+        """Report ``code`` in fault word ``word`` (0-based, in the order of the profile's
+        ``fault_code`` list; 0 clears it); while any word is non-zero the drive stops producing
+        torque."""
+        channel = fault_channel(word)
+        if channel not in self.profile.measurements:
+            raise ValueError(
+                f"fault word {word}: profile {self.profile.name} has "
+                f"{len(self.profile.fault_words)} fault word(s)"
+            )
         with self._lock:
-            self._fault_code = float(code)
+            self._fault_words[channel] = float(code)
+
+    @property
+    def _fault_code(self) -> bool:
+        return any(self._fault_words.values())
 
     @property
     def latest(self) -> dict[str, float]:
@@ -439,7 +455,7 @@ class Emulator:
             if msg is None:
                 values = dict(self._latest)
                 values["drive_state"] = float(self._state)
-                values["fault_code"] = self._fault_code
+                values.update(self._fault_words)
         if msg is None:
             msg = codec.frame(values)
             if frozen is not None:

@@ -1,11 +1,16 @@
 """Bench profiles: which DBC signal carries which bench channel, and how the bus is timed.
 
 A profile is a YAML file validated by pydantic (``extra="forbid"``, so a misspelt key is an
-error) and then *resolved* against its DBC file: every message and signal name must exist, every
-signal of a transmitted message must get a value (a command channel, a constant or the rolling
-counter), and the unit a profile states for a signal must be the unit the DBC gives it. All of
-this happens in :func:`load_profile`, before anything is sent; every error names the profile
-file, the key and the name that did not resolve (:class:`ProfileError`).
+error), merged with the file it ``include``s (``include.py``) and then *resolved* against its DBC
+files, loaded into one database (``dbcs.py``; a frame id or name in two files is an error):
+every message and signal name must exist, every signal of a transmitted message must get a value
+(a command channel, a constant or the rolling counter), the unit a profile states for a signal
+must be the unit the DBC gives it, a signal of a multiplexed message names its page (``mux``),
+every period is given or is the DBC's cycle time, and each of the measured channels a drive
+may lack is mapped or declared ``unavailable``. All of this happens in :func:`load_profile`,
+before anything is sent; every error names the profile file (or the included file), the key and
+the name that did not resolve (:class:`ProfileError`). What is allowed but worth knowing (a
+channel unavailable, keys of an included file that are not used) is in ``Profile.warnings``.
 
 Conversion convention, one for both directions (see ``docs/can.md``)::
 
@@ -20,21 +25,24 @@ from __future__ import annotations
 import difflib
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-import cantools
-import yaml
 from cantools.database.can import Database, Message, Signal
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from service.bench.canbus.dbcs import DbcError, Dbcs, load_dbcs, signal_range
+from service.bench.canbus.include import IncludeError, expand, read_yaml
 from service.bench.port import BenchError, Ratings
+
+__all__ = ["ProfileError", "load_profile", "signal_range"]
 
 #: Command channels a profile may map. ``dyno_torque_ff_nm`` is optional (P12 decoupler).
 COMMAND_CHANNELS: tuple[str, ...] = ("drive_torque_nm", "speed_rpm", "dyno_torque_ff_nm")
 REQUIRED_COMMANDS: tuple[str, ...] = ("drive_torque_nm", "speed_rpm")
-#: Measured channels (bench channel names, units in the names). The last two are optional.
+#: Measured channels (bench channel names, units in the names). ``drive_state`` and the fault
+#: words are optional; the four of ``MAY_BE_UNAVAILABLE`` are mapped or declared unavailable.
 MEASURED_CHANNELS: tuple[str, ...] = (
     "speed_rpm",
     "torque_nm",
@@ -43,11 +51,31 @@ MEASURED_CHANNELS: tuple[str, ...] = (
     "winding_temp_c",
     "housing_temp_c",
     "drive_state",
-    "fault_code",
 )
 OPTIONAL_MEASUREMENTS: frozenset[str] = frozenset({"drive_state", "fault_code"})
+#: measured channels a drive may not have (``measurements.unavailable``); speed and shaft
+#: torque it must have (the limits, the safe stop and every point need them)
+UnavailableChannel = Literal["dc_voltage_v", "dc_current_a", "winding_temp_c", "housing_temp_c"]
+MAY_BE_UNAVAILABLE: tuple[str, ...] = (
+    "dc_voltage_v",
+    "dc_current_a",
+    "winding_temp_c",
+    "housing_temp_c",
+)
+#: what a bench without the channel loses (the warning ``load_profile`` gives)
+UNAVAILABLE_EFFECT: dict[str, str] = {
+    "dc_voltage_v": "no electrical power: every point's p_elec_w and efficiency are NaN",
+    "dc_current_a": "no electrical power: every point's p_elec_w and efficiency are NaN",
+    "winding_temp_c": "the winding temperature (max_winding_temp_c) is not supervised",
+    "housing_temp_c": "the housing temperature (max_housing_temp_c) is not supervised",
+}
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+def fault_channel(i: int) -> str:
+    """The channel of the ``i``-th fault word (0-based): ``fault_code``, ``fault_code_2``..."""
+    return "fault_code" if i == 0 else f"fault_code_{i + 1}"
 
 
 class ProfileError(BenchError):
@@ -73,12 +101,29 @@ class SignalRef(_Model):
     offset: float = 0.0
     #: unit of the *signal*, as the DBC states it ("" for none); checked against the DBC
     unit: str = ""
+    #: for a signal of a multiplexed message: the multiplexer value of the page carrying it
+    mux: int | None = Field(None, ge=0)
 
     @field_validator("scale")
     @classmethod
     def _scale_nonzero(cls, v: float) -> float:
         if v == 0 or not math.isfinite(v):
             raise ValueError(f"scale must be finite and non-zero, got {v}")
+        return v
+
+
+class FaultWordRef(SignalRef):
+    """A fault word of the drive: non-zero latches ``drive_fault``; ``bits`` names its bits
+    (bit 0 = least significant) for the fault's message and the run's events."""
+
+    bits: dict[int, str] = Field(default_factory=dict)
+
+    @field_validator("bits")
+    @classmethod
+    def _bits_non_negative(cls, v: dict[int, str]) -> dict[int, str]:
+        bad = sorted(b for b in v if b < 0)
+        if bad:
+            raise ValueError(f"bit numbers start at 0, got {bad}")
         return v
 
 
@@ -106,19 +151,31 @@ class Commands(_Model):
 
 
 class Measurements(_Model):
+    #: channels this bench does not measure: read() gives NaN, the engine knows (first, so
+    #: that naming speed_rpm or torque_nm here is the error reported)
+    unavailable: list[UnavailableChannel] = Field(default_factory=list)
     speed_rpm: SignalRef
     torque_nm: SignalRef
-    dc_voltage_v: SignalRef
-    dc_current_a: SignalRef
-    winding_temp_c: SignalRef
-    housing_temp_c: SignalRef
+    #: each of these four is mapped, or listed under ``unavailable`` (never silently missing)
+    dc_voltage_v: SignalRef | None = None
+    dc_current_a: SignalRef | None = None
+    winding_temp_c: SignalRef | None = None
+    housing_temp_c: SignalRef | None = None
     drive_state: SignalRef | None = None
-    #: non-zero means the drive reports a fault: the backend latches ``drive_fault``
-    fault_code: SignalRef | None = None
+    #: the drive's fault words (one, or a list): any non-zero latches ``drive_fault``
+    fault_code: list[FaultWordRef] = Field(default_factory=list)
+
+    @field_validator("fault_code", mode="before")
+    @classmethod
+    def _one_or_many(cls, v: Any) -> Any:
+        if v is None:
+            return []
+        return [v] if isinstance(v, dict) else v
 
 
 class TransmitMessage(_Model):
-    period_s: float = Field(gt=0, le=1.0)
+    #: default: the DBC's cycle time of the message (``GenMsgCycleTime``)
+    period_s: float | None = Field(None, gt=0, le=1.0)
     #: signals sent with a fixed value (control words, mode requests)
     constants: dict[str, float] = Field(default_factory=dict)
     #: rolling counter signal, incremented per frame modulo its range
@@ -128,20 +185,15 @@ class TransmitMessage(_Model):
 
 
 class ReceiveMessage(_Model):
-    #: the device's transmit period (used by the emulator; must be below the timeout)
-    period_s: float = Field(gt=0, le=10.0)
+    #: the device's transmit period (used by the emulator; must be below the timeout);
+    #: default: the DBC's cycle time of the message (``GenMsgCycleTime``)
+    period_s: float | None = Field(None, gt=0, le=10.0)
     #: no frame for this long (also before the first one) -> stale-data fault
     timeout_s: float = Field(gt=0, le=30.0)
     #: rolling counter the device sends; gaps are counted as lost frames
     counter: str | None = None
     #: values the emulator puts in signals no channel maps
     constants: dict[str, float] = Field(default_factory=dict)
-
-    @model_validator(mode="after")
-    def _timeout_above_period(self) -> ReceiveMessage:
-        if self.timeout_s <= self.period_s:
-            raise ValueError(f"timeout_s ({self.timeout_s}) must exceed period_s ({self.period_s})")
-        return self
 
 
 class SafeStop(_Model):
@@ -173,7 +225,8 @@ class EmulatorSettings(_Model):
 class ProfileModel(_Model):
     name: str
     description: str = ""
-    dbc: str
+    #: one DBC file or a list, relative to the profile (one database; no clashes)
+    dbc: list[str] = Field(min_length=1)
     ratings: Ratings
     #: regular grid the received frames are resampled onto (sample and hold)
     sample_period_s: float = Field(0.001, gt=0, le=0.1)
@@ -184,6 +237,11 @@ class ProfileModel(_Model):
     safe_stop: SafeStop = SafeStop.model_validate({})
     supervision: Supervision = Supervision.model_validate({})
     emulator: EmulatorSettings = EmulatorSettings.model_validate({})
+
+    @field_validator("dbc", mode="before")
+    @classmethod
+    def _one_or_many_dbc(cls, v: Any) -> Any:
+        return [v] if isinstance(v, str) else v
 
 
 # --------------------------------------------------------------------------- resolved form
@@ -201,6 +259,8 @@ class ChannelSignal:
     #: signal's physical range (DBC minimum/maximum, else what its raw bits can hold)
     signal_min: float
     signal_max: float
+    #: the multiplexer value of the page that carries the signal (None: not multiplexed)
+    mux: int | None = None
 
     def to_signal(self, channel_value: float) -> float:
         """Channel value -> signal value, clamped to the signal's range."""
@@ -209,6 +269,25 @@ class ChannelSignal:
 
     def to_channel(self, signal_value: float) -> float:
         return signal_value * self.scale + self.offset
+
+
+@dataclass(frozen=True)
+class FaultWord:
+    """A fault word: its channel (``fault_code``, ``fault_code_2``, ...) and its bit names."""
+
+    channel: ChannelSignal
+    bits: dict[int, str]
+
+    @property
+    def name(self) -> str:
+        return f"{self.channel.message.name}.{self.channel.signal.name}"
+
+    def set_bits(self, value: float) -> list[str]:
+        """The names of the bits set in ``value`` (``bit N`` for a bit the profile names not)."""
+        word = round(value) & ((1 << self.channel.signal.length) - 1)
+        return [
+            self.bits.get(b, f"bit {b}") for b in range(self.channel.signal.length) if word >> b & 1
+        ]
 
 
 @dataclass(frozen=True)
@@ -230,6 +309,8 @@ class TxSpec:
     #: command channels carried by this message
     channels: tuple[ChannelSignal, ...]
     enables: tuple[EnableSignal, ...]
+    #: the period is the DBC's cycle time (the profile gives none)
+    period_from_dbc: bool = False
 
 
 @dataclass(frozen=True)
@@ -241,20 +322,30 @@ class RxSpec:
     counter_modulo: int
     constants: dict[str, float]
     channels: tuple[ChannelSignal, ...]
+    period_from_dbc: bool = False
+    #: a multiplexed message: the pages (multiplexer values) the emulator sends in turn
+    pages: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
 class Profile:
-    """A profile resolved against its DBC: what codec, backend and emulator work from."""
+    """A profile resolved against its DBC files: what codec, backend and emulator work from."""
 
     path: Path
     model: ProfileModel
     db: Database
     commands: dict[str, ChannelSignal]
     enables: tuple[EnableSignal, ...]
+    #: measured channels, the fault words' included (``fault_code``, ``fault_code_2``, ...)
     measurements: dict[str, ChannelSignal]
     tx: dict[str, TxSpec]
     rx: dict[str, RxSpec]
+    fault_words: tuple[FaultWord, ...] = ()
+    #: measured channels the bench does not have (``measurements.unavailable``): NaN
+    unavailable: frozenset[str] = frozenset()
+    dbc_paths: tuple[Path, ...] = ()
+    #: what is allowed but worth knowing (``drivebench can check`` prints them)
+    warnings: tuple[str, ...] = field(default=())
 
     @property
     def name(self) -> str:
@@ -266,31 +357,21 @@ class Profile:
 
     @property
     def dbc_path(self) -> Path:
-        return (self.path.parent / self.model.dbc).resolve()
+        """The first DBC file."""
+        return self.dbc_paths[0]
 
     def snapshot(self) -> dict[str, object]:
-        """The profile as stored with a run: its settings and the DBC it was resolved with."""
+        """The profile as stored with a run: its settings and the DBC files it was resolved
+        with."""
         return {
             "path": str(self.path),
-            "dbc_path": str(self.dbc_path),
-            "dbc_text": self.dbc_path.read_text(encoding="utf-8", errors="replace"),
+            "dbc_files": [
+                {"path": str(p), "text": p.read_text(encoding="utf-8", errors="replace")}
+                for p in self.dbc_paths
+            ],
             "profile": self.model.model_dump(mode="json"),
+            "unavailable": sorted(self.unavailable),
         }
-
-
-def signal_range(signal: Signal) -> tuple[float, float]:
-    """Physical range of a signal: its DBC minimum/maximum, else what its raw bits hold."""
-    if signal.is_signed:
-        raw_lo, raw_hi = -(2 ** (signal.length - 1)), 2 ** (signal.length - 1) - 1
-    else:
-        raw_lo, raw_hi = 0, 2**signal.length - 1
-    a, b = raw_lo * signal.scale + signal.offset, raw_hi * signal.scale + signal.offset
-    lo, hi = min(a, b), max(a, b)
-    if signal.minimum is not None:
-        lo = max(lo, float(signal.minimum))
-    if signal.maximum is not None:
-        hi = min(hi, float(signal.maximum))
-    return float(lo), float(hi)
 
 
 def counter_modulo(signal: Signal) -> int:
@@ -308,56 +389,61 @@ def builtin_profile(name: str) -> Path:
 
 
 def load_profile(path: Path | str) -> Profile:
-    """Load a profile YAML file, validate it and resolve it against its DBC file."""
+    """Load a profile YAML file (with its ``include``), validate it and resolve it against
+    its DBC files."""
     path = Path(path)
     if not path.is_file() and not path.suffix and (PROFILES_DIR / f"{path}.yaml").is_file():
         path = PROFILES_DIR / f"{path}.yaml"
     path = path.resolve()
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
+    if not path.is_file():
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))
         raise ProfileError(
             path,
             "file",
-            f"cannot read the profile ({exc}); give a profile file or the name "
+            f"cannot read the profile (no such file); give a profile file or the name "
             f"of a shipped profile: {', '.join(shipped)}",
-        ) from exc
-    except yaml.YAMLError as exc:
-        raise ProfileError(path, "file", f"not valid YAML: {exc}") from exc
-    if not isinstance(raw, dict):
-        raise ProfileError(path, "file", "a profile is a YAML mapping at the top level")
+        )
+    try:
+        raw, origin, warnings = expand(path, read_yaml(path))
+    except IncludeError as exc:
+        raise ProfileError(exc.file, exc.key, str(exc), name=exc.key) from exc
     try:
         model = ProfileModel.model_validate(raw)
     except ValidationError as exc:
         err = exc.errors()[0]
         key = ".".join(str(p) for p in err["loc"]) or "(top level)"
         more = f" (and {exc.error_count() - 1} more errors)" if exc.error_count() > 1 else ""
-        raise ProfileError(path, key, f"{err['msg']}{more}", name=key) from exc
-    return _Resolver(path, model).resolve()
+        value = f" (got {err['input']!r})" if "input" in err and _short(err["input"]) else ""
+        raise ProfileError(path, key, f"{err['msg']}{value}{more}", name=key) from exc
+    return _Resolver(path, model, origin, warnings).resolve()
+
+
+def _short(value: object) -> bool:
+    return isinstance(value, str | int | float) and len(repr(value)) <= 60
 
 
 class _Resolver:
-    def __init__(self, path: Path, model: ProfileModel) -> None:
+    def __init__(
+        self, path: Path, model: ProfileModel, origin: dict[str, Path], warnings: list[str]
+    ) -> None:
         self.path = path
         self.model = model
-        dbc_path = (path.parent / model.dbc).resolve()
+        self.origin = origin
+        self.warnings = list(warnings)
+        paths = [(path.parent / d).resolve() for d in model.dbc]
         try:
-            db = cantools.database.load_file(str(dbc_path), strict=True)
-        except FileNotFoundError as exc:
-            raise ProfileError(
-                path, "dbc", f"DBC file {dbc_path} not found", name=model.dbc
-            ) from exc
-        except Exception as exc:  # cantools raises several parse error types
-            raise ProfileError(
-                path, "dbc", f"cannot load DBC file {dbc_path}: {exc}", name=model.dbc
-            ) from exc
-        if not isinstance(db, Database):
-            raise ProfileError(path, "dbc", f"{dbc_path} is not a CAN database", name=model.dbc)
-        self.db: Database = db
-        self.dbc_path = dbc_path
+            self.dbcs: Dbcs = load_dbcs(paths)
+        except DbcError as exc:
+            raise ProfileError(path, "dbc", str(exc), name=exc.path.name) from exc
+        self.db: Database = self.dbcs.db
 
     def fail(self, key: str, message: str, name: str | None = None) -> ProfileError:
+        """The error at ``key``, naming the included file where the entry came from one."""
+        parts = key.split(".")
+        for n in range(len(parts), 0, -1):
+            inc = self.origin.get(".".join(parts[:n]))
+            if inc is not None:
+                return ProfileError(inc, key, f"{message} (included by {self.path})", name=name)
         return ProfileError(self.path, key, message, name=name)
 
     def _hint(self, name: str, choices: Iterable[str]) -> str:
@@ -371,7 +457,7 @@ class _Resolver:
             names = [m.name for m in self.db.messages]
             raise self.fail(
                 key,
-                f"message {name!r} is not in {self.dbc_path.name}{self._hint(name, names)}",
+                f"message {name!r} is not in {self.dbcs.names()}{self._hint(name, names)}",
                 name,
             ) from None
 
@@ -383,9 +469,24 @@ class _Resolver:
         raise self.fail(
             key,
             f"signal {name!r} is not in message {message.name!r} of "
-            f"{self.dbc_path.name}{self._hint(name, names)}",
+            f"{self.dbcs.file_of(message.name)}{self._hint(name, names)}",
             name,
         )
+
+    def _multiplexer(self, key: str, msg: Message) -> Signal | None:
+        """The message's multiplexer signal (None: not multiplexed); nested multiplexing is
+        refused."""
+        muxers = [s for s in msg.signals if s.is_multiplexer]
+        if not muxers:
+            return None
+        if len(muxers) > 1 or any(m.multiplexer_ids is not None for m in muxers):
+            raise self.fail(
+                key,
+                f"message {msg.name!r} of {self.dbcs.file_of(msg.name)} has nested "
+                f"multiplexers ({', '.join(m.name for m in muxers)}): not supported",
+                msg.name,
+            )
+        return muxers[0]
 
     def channel(self, key: str, channel: str, ref: SignalRef) -> ChannelSignal:
         msg = self.message(f"{key}.message", ref.message)
@@ -398,8 +499,32 @@ class _Resolver:
                 f"{dbc_unit!r} the DBC gives signal {msg.name}.{sig.name}",
                 ref.signal,
             )
+        muxer = self._multiplexer(f"{key}.message", msg)
+        if sig.is_multiplexer:
+            raise self.fail(
+                f"{key}.signal",
+                f"signal {msg.name}.{sig.name} is the message's multiplexer (the page number), "
+                "not a value: map a signal of one of its pages, with mux: PAGE",
+                ref.signal,
+            )
+        if sig.multiplexer_ids is None and ref.mux is not None:
+            raise self.fail(
+                f"{key}.mux",
+                f"mux {ref.mux}: signal {msg.name}.{sig.name} is not multiplexed; drop mux",
+                ref.signal,
+            )
+        if sig.multiplexer_ids is not None and ref.mux not in sig.multiplexer_ids:
+            pages = ", ".join(str(i) for i in sig.multiplexer_ids)
+            got = "no mux" if ref.mux is None else f"mux {ref.mux}"
+            assert muxer is not None
+            raise self.fail(
+                f"{key}.mux",
+                f"{got}: signal {msg.name}.{sig.name} is sent on the page(s) {pages} of "
+                f"multiplexer {muxer.name}; give mux: one of them",
+                ref.signal,
+            )
         lo, hi = signal_range(sig)
-        return ChannelSignal(channel, msg, sig, ref.scale, ref.offset, lo, hi)
+        return ChannelSignal(channel, msg, sig, ref.scale, ref.offset, lo, hi, ref.mux)
 
     def check_value(self, key: str, msg: Message, name: str, value: float) -> Signal:
         sig = self.signal(key, msg, name)
@@ -411,6 +536,81 @@ class _Resolver:
                 name,
             )
         return sig
+
+    def period(
+        self, key: str, msg: Message, given: float | None, upper: float
+    ) -> tuple[float, bool]:
+        """The profile's period, else the DBC's cycle time (``GenMsgCycleTime``)."""
+        if given is not None:
+            return given, False
+        cycle_ms = msg.cycle_time
+        if not cycle_ms:
+            raise self.fail(
+                f"{key}.period_s",
+                f"no period_s given, and {self.dbcs.file_of(msg.name)} gives message "
+                f"{msg.name!r} no cycle time (GenMsgCycleTime): give period_s",
+                msg.name,
+            )
+        period_s = float(cycle_ms) / 1e3
+        if period_s > upper:
+            raise self.fail(
+                f"{key}.period_s",
+                f"the DBC's cycle time of {msg.name!r}, {cycle_ms} ms, exceeds the limit "
+                f"{upper:g} s: give period_s",
+                msg.name,
+            )
+        return period_s, True
+
+    def measurements(self) -> tuple[dict[str, ChannelSignal], tuple[FaultWord, ...]]:
+        m = self.model.measurements
+        unavailable = set(m.unavailable)
+        measurements: dict[str, ChannelSignal] = {}
+        for ch in MEASURED_CHANNELS:
+            ref = getattr(m, ch)
+            if ref is not None and ch in unavailable:
+                raise self.fail(
+                    "measurements.unavailable",
+                    f"channel {ch!r} is listed as unavailable and mapped to "
+                    f"{ref.message}.{ref.signal}: do one or the other",
+                    ch,
+                )
+            if ref is None and ch in MAY_BE_UNAVAILABLE and ch not in unavailable:
+                raise self.fail(
+                    f"measurements.{ch}",
+                    f"channel {ch!r} is not mapped: give its signal, or list it under "
+                    "measurements.unavailable if this bench does not measure it",
+                    ch,
+                )
+            if ref is not None:
+                measurements[ch] = self.channel(f"measurements.{ch}", ch, ref)
+        for ch in sorted(unavailable):
+            self.warnings.append(f"{self.path}: {ch} unavailable: {UNAVAILABLE_EFFECT[ch]}")
+        words: list[FaultWord] = []
+        seen: set[tuple[str, str]] = set()
+        for i, wref in enumerate(m.fault_code):
+            key = f"measurements.fault_code.{i}"
+            cs = self.channel(key, fault_channel(i), wref)
+            if (cs.message.name, cs.signal.name) in seen:
+                raise self.fail(key, f"fault word {wref.message}.{wref.signal} is listed twice")
+            seen.add((cs.message.name, cs.signal.name))
+            if cs.signal.is_float:
+                raise self.fail(
+                    f"{key}.signal",
+                    f"fault word {cs.message.name}.{cs.signal.name} is a float signal: a fault "
+                    "word is an integer of bits",
+                    wref.signal,
+                )
+            for bit in wref.bits:
+                if bit >= cs.signal.length:
+                    raise self.fail(
+                        f"{key}.bits.{bit}",
+                        f"bit {bit} of fault word {cs.message.name}.{cs.signal.name}: the "
+                        f"signal has {cs.signal.length} bits (0-{cs.signal.length - 1})",
+                        str(bit),
+                    )
+            measurements[cs.channel] = cs
+            words.append(FaultWord(cs, dict(wref.bits)))
+        return measurements, tuple(words)
 
     def resolve(self) -> Profile:
         m = self.model
@@ -424,14 +624,10 @@ class _Resolver:
             key = f"commands.enable.{i}"
             msg = self.message(f"{key}.message", e.message)
             sig = self.signal(f"{key}.signal", msg, e.signal)
-            for field in ("on_value", "off_value"):
-                self.check_value(f"{key}.{field}", msg, e.signal, getattr(e, field))
+            for fld in ("on_value", "off_value"):
+                self.check_value(f"{key}.{fld}", msg, e.signal, getattr(e, fld))
             enables.append(EnableSignal(msg, sig, e.on_value, e.off_value))
-        measurements: dict[str, ChannelSignal] = {}
-        for ch in MEASURED_CHANNELS:
-            ref = getattr(m.measurements, ch)
-            if ref is not None:
-                measurements[ch] = self.channel(f"measurements.{ch}", ch, ref)
+        measurements, fault_words = self.measurements()
 
         tx: dict[str, TxSpec] = {}
         for name, spec in m.transmit.items():
@@ -458,8 +654,13 @@ class _Resolver:
             rx[name] = self.rx_spec(name, rspec, measurements)
         for ch, cs in measurements.items():
             if cs.message.name not in rx:
+                key = (
+                    f"measurements.fault_code.{[w.channel.channel for w in fault_words].index(ch)}"
+                    if ch.startswith("fault_code")
+                    else f"measurements.{ch}"
+                )
                 raise self.fail(
-                    f"measurements.{ch}.message",
+                    f"{key}.message",
                     f"message {cs.message.name!r} is "
                     "not listed under receive (give its period_s and timeout_s "
                     "there)",
@@ -468,7 +669,20 @@ class _Resolver:
         ids = [t.message.frame_id for t in tx.values()] + [r.message.frame_id for r in rx.values()]
         if len(set(ids)) != len(ids):
             raise self.fail("transmit", "a message is listed under both transmit and receive")
-        return Profile(self.path, m, self.db, commands, tuple(enables), measurements, tx, rx)
+        return Profile(
+            self.path,
+            m,
+            self.db,
+            commands,
+            tuple(enables),
+            measurements,
+            tx,
+            rx,
+            fault_words=fault_words,
+            unavailable=frozenset(m.measurements.unavailable),
+            dbc_paths=self.dbcs.paths,
+            warnings=tuple(self.warnings),
+        )
 
     def tx_spec(
         self,
@@ -479,6 +693,14 @@ class _Resolver:
     ) -> TxSpec:
         key = f"transmit.{name}"
         msg = self.message(key, name)
+        if self._multiplexer(key, msg) is not None:
+            raise self.fail(
+                key,
+                f"message {name!r} of {self.dbcs.file_of(name)} is multiplexed: multiplexed "
+                "messages can be received, not sent",
+                name,
+            )
+        period_s, from_dbc = self.period(key, msg, spec.period_s, 1.0)
         chans = tuple(c for c in commands.values() if c.message.name == name)
         ens = tuple(e for e in enables if e.message.name == name)
         for sig_name, value in spec.constants.items():
@@ -504,18 +726,49 @@ class _Resolver:
             self.check_value(f"{key}.safe.{sig_name}", msg, sig_name, value)
             safe[sig_name] = value
         modulo = counter_modulo(counter) if counter else 0
-        return TxSpec(msg, spec.period_s, dict(spec.constants), counter, modulo, safe, chans, ens)
+        return TxSpec(
+            msg, period_s, dict(spec.constants), counter, modulo, safe, chans, ens, from_dbc
+        )
 
     def rx_spec(
         self, name: str, spec: ReceiveMessage, measurements: dict[str, ChannelSignal]
     ) -> RxSpec:
         key = f"receive.{name}"
         msg = self.message(key, name)
+        period_s, from_dbc = self.period(key, msg, spec.period_s, 10.0)
+        if spec.timeout_s <= period_s:
+            source = "the DBC's cycle time" if from_dbc else "period_s"
+            raise self.fail(
+                key,
+                f"timeout_s ({spec.timeout_s}) must exceed the period ({period_s}, {source})",
+                name,
+            )
+        muxer = self._multiplexer(key, msg)
         for sig_name, value in spec.constants.items():
             self.check_value(f"{key}.constants.{sig_name}", msg, sig_name, value)
         counter = self.signal(f"{key}.counter", msg, spec.counter) if spec.counter else None
+        if counter is not None and (counter.multiplexer_ids is not None or counter.is_multiplexer):
+            raise self.fail(
+                f"{key}.counter",
+                f"counter {counter.name!r} of {name!r} is multiplexed: a rolling counter must "
+                "be in every frame",
+                counter.name,
+            )
         chans = tuple(c for c in measurements.values() if c.message.name == name)
+        pages: tuple[int, ...] = ()
+        if muxer is not None:
+            used = {c.mux for c in chans if c.mux is not None}
+            ids = sorted({i for s in msg.signals for i in (s.multiplexer_ids or [])})
+            pages = tuple(sorted(used)) if used else tuple(ids[:1])
         modulo = counter_modulo(counter) if counter else 0
         return RxSpec(
-            msg, spec.period_s, spec.timeout_s, counter, modulo, dict(spec.constants), chans
+            msg,
+            period_s,
+            spec.timeout_s,
+            counter,
+            modulo,
+            dict(spec.constants),
+            chans,
+            from_dbc,
+            pages,
         )

@@ -24,6 +24,7 @@ import can
 
 from service.bench.canbus.context import BenchContext
 from service.bench.canbus.history import History
+from service.bench.canbus.profile import FaultWord
 from service.bench.canbus.realtime import promote_current_thread
 from service.bench.canbus.supervision import FaultLatch, Liveness
 from service.bench.port import BenchFault
@@ -46,6 +47,8 @@ class Receiver:
         self._faults = faults
         self._names = {c.frame_id: n for n, c in ctx.codec.rx.items()}
         self._last_counter: dict[str, int] = {}
+        #: the newest value of every fault word (channel -> word)
+        self._words: dict[str, int] = {}
         #: the newest shaft speed received (the safe stop waits for the shaft to be still)
         self.last_speed_rpm = math.nan
         self._listener = _Listener(self)
@@ -136,18 +139,31 @@ class Receiver:
             gap_s = self._live.message_seen(name, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
-            fault_code = frame.channels.get("fault_code", 0.0)
+            fault = self._fault_words(frame.channels)
         if gap_s is not None and gap_s > timeout_s:
             self.on_gap(name, gap_s, now)
-        if fault_code:
-            self._faults.latch(
-                BenchFault(
-                    "drive_fault",
-                    f"bench {ctx.name}: {name} reports fault code {fault_code:g}",
-                    value=fault_code,
-                    t_s=t_b,
-                )
-            )
+        if fault:
+            self._faults.latch(drive_fault(ctx.name, name, fault, t_b))
+
+    def _fault_words(self, channels: dict[str, float]) -> dict[str, tuple[FaultWord, int]]:
+        """The fault words in force, if a word in this frame is non-zero (the newest value of
+        every word, those other messages carry included); empty otherwise."""
+        words = self._ctx.profile.fault_words
+        if not words:
+            return {}
+        fresh = False
+        for w in words:
+            value = channels.get(w.channel.channel)
+            if value is not None:
+                self._words[w.channel.channel] = round(value)
+                fresh = fresh or value != 0
+        if not fresh:
+            return {}
+        return {
+            w.name: (w, self._words[w.channel.channel])
+            for w in words
+            if self._words.get(w.channel.channel)
+        }
 
     def on_error(self, exc: Exception) -> None:
         self._ctx.stats["receive_errors"] += 1
@@ -160,6 +176,30 @@ class Receiver:
         )
         if not isinstance(exc, can.CanError):
             raise exc  # not an interface error: let the receive thread die (liveness check)
+
+
+def drive_fault(
+    bench: str, message: str, words: dict[str, tuple[FaultWord, int]], t_s: float
+) -> BenchFault:
+    """``drive_fault`` naming every non-zero fault word and the bits set in it; ``details``
+    carries them (``fault_words``: signal -> word, ``fault_bits``: signal -> bit names) for the
+    run's events."""
+    parts = []
+    for name, (w, value) in words.items():
+        width = (w.channel.signal.length + 3) // 4
+        bits = w.set_bits(value)
+        parts.append(f"{name}=0x{value:0{width}X} ({', '.join(bits)})")
+    first = next(iter(words.values()))[1]
+    return BenchFault(
+        "drive_fault",
+        f"bench {bench}: {message} reports drive fault: {'; '.join(parts)}",
+        value=float(first),
+        t_s=t_s,
+        details={
+            "fault_words": {name: value for name, (_w, value) in words.items()},
+            "fault_bits": {name: w.set_bits(value) for name, (w, value) in words.items()},
+        },
+    )
 
 
 class _Listener(can.Listener):
