@@ -57,3 +57,18 @@ class LastSample(Protocol):
 
     @property
     def last_sample(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class PartialChannels(Protocol):
+    """A bench that does not measure every channel of the port (a CAN profile's
+    ``measurements.unavailable``): those channels are NaN in every block, and the engine does
+    not supervise them; a sequence that needs one is refused before anything moves."""
+
+    @property
+    def unavailable_channels(self) -> frozenset[str]: ...
+
+
+def unavailable_channels(bench: object) -> frozenset[str]:
+    """The channels ``bench`` does not measure (none, for a bench that measures all)."""
+    return bench.unavailable_channels if isinstance(bench, PartialChannels) else frozenset()

@@ -12,15 +12,19 @@ from collections.abc import Callable, Iterable
 
 from sequences import Plan
 from sequences.envelope import ratings_of
+from sequences.steps import Step
+from service.bench.features import unavailable_channels
 from service.bench.port import Bench, SampleBlock
+from service.engine.channels import MissingChannel, fit_to_channels
 from service.engine.control import RunControl
-from service.engine.records import Sink
+from service.engine.records import EventRecord, Sink
 from service.engine.runner import Runner, RunOutcome
 from service.engine.supervisor import Limits
 
 
 class PlanMismatch(ValueError):
-    """The plan was compiled for other ratings than the bench has."""
+    """The plan was compiled for other ratings than the bench has, or needs a channel the
+    bench does not measure."""
 
 
 def check_ratings(plan: Plan, bench: Bench) -> None:
@@ -37,6 +41,15 @@ def check_ratings(plan: Plan, bench: Bench) -> None:
         )
 
 
+def check_channels(plan: Plan, bench: Bench) -> tuple[list[Step], list[str]]:
+    """The plan's steps fitted to the channels the bench measures (``engine.channels``), and
+    what was left out; :class:`PlanMismatch` where the plan cannot run without a channel."""
+    try:
+        return fit_to_channels(plan.steps, plan.limits, unavailable_channels(bench), bench.name)
+    except MissingChannel as exc:
+        raise PlanMismatch(f"the plan of {plan.name!r}: {exc}") from exc
+
+
 def execute(
     bench: Bench,
     plan: Plan,
@@ -50,9 +63,12 @@ def execute(
 ) -> RunOutcome:
     """Execute ``plan`` on ``bench`` to its end (the bench ends in ``safe_stop()``)."""
     check_ratings(plan, bench)
+    steps, notes = check_channels(plan, bench)
+    for note in notes:
+        sink.event(EventRecord(bench.time_s, "info", note, {"unavailable": note}))
     runner = Runner(
         bench,
-        plan.steps,
+        steps,
         sink,
         control=control,
         limits=Limits.from_ratings(bench.ratings, dict(plan.limits) or None),

@@ -39,10 +39,11 @@ def powers(block: SampleBlock) -> tuple[float, float, float]:
     NaN below the power floor or where the signs disagree."""
     ch = block.channels
     p_mech = float(np.nanmean(ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S))
+    p_elec = math.nan  # no DC channel, or one the bench does not measure (all NaN)
     if "dc_voltage_v" in ch and "dc_current_a" in ch:
-        p_elec = float(np.nanmean(ch["dc_voltage_v"] * ch["dc_current_a"]))
-    else:
-        p_elec = math.nan
+        p = ch["dc_voltage_v"] * ch["dc_current_a"]
+        if np.isfinite(p).any():
+            p_elec = float(np.nanmean(p))
     return p_mech, p_elec, efficiency(p_mech, p_elec)
 
 

@@ -27,7 +27,7 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from service.bench.features import HoldBlocks
+from service.bench.features import HoldBlocks, unavailable_channels
 from service.bench.port import (
     KEEP,
     Bench,
@@ -37,6 +37,7 @@ from service.bench.port import (
     SampleBlock,
     Setpoint,
 )
+from service.engine.channels import efficiency_note
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
 from service.engine.records import (
@@ -138,7 +139,11 @@ class Runner:
         self._setup, self._points = _split(steps)
         self._sink = sink
         self._control = control or RunControl()
-        self._supervisor = Supervisor(limits or Limits.from_ratings(bench.ratings))
+        self._unavailable = unavailable_channels(bench)
+        self._supervisor = Supervisor(
+            limits or Limits.from_ratings(bench.ratings), unavailable=self._unavailable
+        )
+        self._efficiency_note = efficiency_note(self._unavailable)
         self._skip = frozenset(skip_points)
         self._block_s = block_s
         self._hold_block_s = hold_block_s
@@ -210,7 +215,9 @@ class Runner:
         except BenchFault as fault:
             state, reason = "aborted", f"bench fault {fault.limit}: {fault}"
             self._ending_event(
-                "fault", reason, {"limit": fault.limit, "value": fault.value, "t_s": fault.t_s}
+                "fault",
+                reason,
+                {**fault.details, "limit": fault.limit, "value": fault.value, "t_s": fault.t_s},
             )
         except RecordingLost as exc:
             state, reason = "interrupted", f"results could not be recorded: {exc}"
@@ -444,6 +451,8 @@ class Runner:
     ) -> None:
         """One point record from the samples of its measuring window (or capture)."""
         p_mech, p_elec, eta = powers(block)
+        if self._efficiency_note is not None:  # said in every point, not only in the docs
+            evidence = {**evidence, "efficiency": self._efficiency_note}
         begin = point.begin
         self._sink.point(
             PointRecord(

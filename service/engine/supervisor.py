@@ -145,6 +145,8 @@ class Supervisor:
     active (a warning is reported when it starts, not on every block)."""
 
     limits: Limits
+    #: channels the bench does not measure (NaN): neither stale nor judged
+    unavailable: frozenset[str] = frozenset()
     _tracking_run_s: float = 0.0
     _last_good_t_s: dict[str, float] = field(default_factory=dict)
     _active_warnings: set[str] = field(default_factory=set)
@@ -197,6 +199,8 @@ class Supervisor:
         every ``stale_after_s``: a dead sensor would otherwise blind its limit for good."""
         t_end = float(block.t_s[-1])
         for name in WATCHED_CHANNELS:
+            if name in self.unavailable:
+                continue
             values = block.channels.get(name)
             if values is None:
                 raise LimitAlarm(
