@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS: tuple[str, ...] = ("sim", "run", "preview", "serve", "worker", "token", "emulate")
+COMMANDS: tuple[str, ...] = ("sim", "run", "preview", "serve", "worker", "token", "emulate", "can")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,10 @@
 """``drivebench run SEQUENCE_FILE``: run a sequence on a bench with no server and no database.
 
+The bench is the simulated one (``--bench sim``, the default) or a CAN bench from a profile
+(``--bench PROFILE``), on hardware (``--interface``/``--channel``, default the
+``DRIVEBENCH_CAN_*`` settings, as ``drivebench serve``) or with ``--emulate`` against the
+built-in emulator on a virtual bus.
+
 Shows a progress bar on a terminal (points done / total, bench time, ETA), writes one CSV row per
 measured point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
 everything the run produced: the compiled plan, the points, traces, events and the outcome.
@@ -52,6 +57,11 @@ class ProgressSink(MemorySink):
             self._stream.write(f"\n{record.kind}: {record.message}\n")
 
 
+def _fail(message: str) -> int:
+    print(f"drivebench run: {message}", file=sys.stderr)
+    return 2
+
+
 def _hms(seconds: float) -> str:
     s = int(max(seconds, 0))
     return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"
@@ -64,8 +74,34 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         description=__doc__,
     )
     p.add_argument("sequence", type=Path, help="sequence file (YAML or JSON)")
-    p.add_argument("--bench", default="sim", help="'sim' (the simulated bench; default)")
-    p.add_argument("--params", type=Path, help="simulator parameters (JSON/YAML, any subset)")
+    p.add_argument(
+        "--bench",
+        default="sim",
+        help="'sim' (the simulated bench; default), or a CAN bench profile (a file, or the name "
+        "of a shipped one), resolved as drivebench serve --bench resolves it",
+    )
+    p.add_argument(
+        "--emulate",
+        action="store_true",
+        help="a CAN bench talks to the built-in emulator on a virtual bus (no hardware)",
+    )
+    p.add_argument(
+        "--interface",
+        default=None,
+        help="python-can interface of a CAN bench without --emulate (default "
+        "DRIVEBENCH_CAN_INTERFACE, else socketcan)",
+    )
+    p.add_argument(
+        "--channel",
+        default=None,
+        help="its CAN channel (default DRIVEBENCH_CAN_CHANNEL, else can0)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        help="simulator parameters (JSON/YAML, any subset): of the simulated bench, or of the "
+        "emulated bed behind a profile",
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed of the simulated bench")
     p.add_argument("--no-noise", action="store_true", help="exact (noise-free) simulated sensors")
     p.add_argument("--csv", type=Path, required=True, help="write one row per measured point")
@@ -77,36 +113,61 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     from sequences import SequenceError, compile_sequence, load_sequence, plan_to_json
+    from service.bench.canbus import ProfileError, load_profile, open_can_bench
+    from service.bench.port import Bench, BenchError
     from service.bench.simulated import SimulatedBench
-    from service.engine.execute import execute
+    from service.engine.execute import PlanMismatch, execute
+    from service.settings import Settings
     from service.store.exports import efficiency_map_csv
     from sim import ParamError, SimParams
 
-    if args.bench != "sim":
-        print(
-            f"drivebench run: --bench {args.bench!r}: only 'sim' runs without a server "
-            "(CAN benches: drivebench serve --bench PROFILE)",
-            file=sys.stderr,
-        )
-        return 2
+    if args.bench != "sim" and (args.interface or args.channel) and args.emulate:
+        return _fail("--interface/--channel: an emulated bench talks on a virtual bus of its own")
+    if args.bench == "sim" and (args.emulate or args.interface or args.channel):
+        return _fail("--emulate/--interface/--channel: for a CAN bench (--bench PROFILE)")
     try:
         params = SimParams.load(args.params) if args.params else SimParams()
     except (ParamError, OSError) as exc:
-        print(f"drivebench run: --params {args.params}: {exc}", file=sys.stderr)
-        return 2
-    bench = SimulatedBench("sim-1", params, seed=args.seed, noise=not args.no_noise)
+        return _fail(f"--params {args.params}: {exc}")
+    if args.bench == "sim":
+        bench: Bench = SimulatedBench("sim-1", params, seed=args.seed, noise=not args.no_noise)
+        ratings = bench.ratings
+    else:
+        try:
+            profile = load_profile(args.bench)
+        except ProfileError as exc:
+            return _fail(f"--bench {args.bench}: {exc}")
+        ratings = profile.ratings
     try:
-        plan = compile_sequence(load_sequence(args.sequence), bench.ratings)
+        plan = compile_sequence(load_sequence(args.sequence), ratings)
     except SequenceError as exc:
-        print(f"drivebench run: {args.sequence}: {exc}", file=sys.stderr)
-        return 2
+        return _fail(f"{args.sequence}: {exc}")
     except OSError as exc:
-        print(f"drivebench run: cannot read {args.sequence}: {exc}", file=sys.stderr)
-        return 2
+        return _fail(f"cannot read {args.sequence}: {exc}")
+    if args.bench != "sim":
+        settings = Settings()
+        bus: dict[str, Any] = (
+            {"interface": "virtual", "emulate": True}
+            if args.emulate
+            else {
+                "interface": args.interface or settings.can_interface,
+                "channel": args.channel or settings.can_channel,
+                "emulate": False,
+            }
+        )
+        try:
+            bench = open_can_bench(
+                profile, sim_params=params, seed=args.seed, noise=not args.no_noise, **bus
+            )
+        except (BenchError, OSError, ValueError, ImportError) as exc:
+            return _fail(f"--bench {args.bench}: cannot open the bench: {exc}")
     sink = ProgressSink(sys.stderr, enabled=sys.stderr.isatty() and not args.no_progress)
     wall0 = time.monotonic()
-    with bench:
-        outcome = execute(bench, plan, sink, label=str(args.sequence))
+    try:
+        with bench:
+            outcome = execute(bench, plan, sink, label=str(args.sequence))
+    except PlanMismatch as exc:
+        return _fail(f"{args.sequence}: {exc}")
     wall_s = time.monotonic() - wall0
     args.csv.write_text(efficiency_map_csv(sink.points))
     if args.json:

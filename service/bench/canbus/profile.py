@@ -628,6 +628,16 @@ class _Resolver:
                 self.check_value(f"{key}.{fld}", msg, e.signal, getattr(e, fld))
             enables.append(EnableSignal(msg, sig, e.on_value, e.off_value))
         measurements, fault_words = self.measurements()
+        if not fault_words:
+            self.warnings.append(
+                f"{self.path}: measurements.fault_code: no fault word mapped: a fault the drive "
+                "reports is not seen (only its effects: stale data, limits)"
+            )
+        if "dyno_torque_ff_nm" not in commands:
+            self.warnings.append(
+                f"{self.path}: commands.dyno_torque_ff_nm: not mapped: decoupling 'p12' and "
+                "'full' are refused on this bench"
+            )
 
         tx: dict[str, TxSpec] = {}
         for name, spec in m.transmit.items():
