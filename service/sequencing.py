@@ -10,7 +10,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import sequences as sq
-from sequences.errors import ErrorDetail, SequenceError, SequenceSchemaError
+from sequences.channels import MissingChannel, fit_to_channels
+from sequences.errors import ErrorDetail, SequenceError, SequenceLimitError, SequenceSchemaError
 from sequences.models import Sequence
 from service.bench.port import Ratings
 
@@ -50,13 +51,28 @@ def _located(exc: SequenceError, loc: tuple[str | int, ...]) -> SequenceError:
 
 
 def compile_document(
-    document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
+    document: Mapping[str, Any],
+    ratings: Ratings,
+    *,
+    loc: tuple[str | int, ...] = (),
+    unavailable: frozenset[str] = frozenset(),
+    bench: str = "the bench",
 ) -> Compiled:
     """Parse and compile against ``ratings``, once; raises ``SequenceError`` whose details sit
-    under ``loc`` (the document's place in the request body)."""
+    under ``loc`` (the document's place in the request body). A plan that needs a channel in
+    ``unavailable`` (one the bench does not measure: a limit, a thermal hold or a cool-down on
+    it) is a ``SequenceLimitError`` naming it (``sequences.channels``)."""
     try:
         seq = parse(document)
-        return Compiled(seq, dict(document), sq.compile_sequence(seq, ratings))
+        plan = sq.compile_sequence(seq, ratings)
+        try:
+            fit_to_channels(plan.steps, plan.limits, unavailable, bench)
+        except MissingChannel as exc:
+            detail = ErrorDetail(
+                type="sequence_limit", msg=str(exc), loc=exc.loc, field=exc.channel
+            )
+            raise SequenceLimitError(f"sequence: needs {exc.channel}", [detail]) from None
+        return Compiled(seq, dict(document), plan)
     except SequenceError as exc:
         raise _located(exc, loc) from None
 

@@ -61,6 +61,20 @@ def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]
     return bench_id, Ratings.model_validate(ratings)
 
 
+def unavailable_for(services: Services, bench_id: str) -> frozenset[str]:
+    """The channels the bench does not measure (its profile's ``measurements.unavailable``),
+    from its slot in this process or the snapshot another process registered."""
+    slot = services.benches.get(bench_id)
+    if slot is not None:
+        snapshot: Any = slot.snapshot
+    else:
+        row = {b.id: b for b in services.repo.list_benches()}.get(bench_id)
+        snapshot = row.profile if row is not None else {}
+    profile = snapshot.get("profile") if isinstance(snapshot, dict) else None
+    names = profile.get("unavailable") if isinstance(profile, dict) else None
+    return frozenset(str(n) for n in names) if isinstance(names, list) else frozenset()
+
+
 def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
     """Compile the sequence for the bench (once), then queue the run with its plan; with
     ``start: "now"`` refuse a busy bench. The bench's worker is woken."""
@@ -68,7 +82,13 @@ def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
     try:
         bench_id, ratings = ratings_for(services, body.bench)
         document, sequence_id = resolve_document(services, body)
-        compiled = sequencing.compile_document(document, ratings, loc=document_loc(body))
+        compiled = sequencing.compile_document(
+            document,
+            ratings,
+            loc=document_loc(body),
+            unavailable=unavailable_for(services, bench_id),
+            bench=bench_id,
+        )
     except Exception as exc:
         operations.refuse(services.repo, who, "start", None, f"bench {body.bench}: {exc}")
         raise

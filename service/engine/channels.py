@@ -1,85 +1,10 @@
-"""A plan against a bench that does not measure every channel (``features.PartialChannels``).
-
-Checked before anything moves (``execute``), against the channels the bench declares
-unavailable (a CAN profile's ``measurements.unavailable``):
-
-* a sequence limit on a missing channel (``max_winding_temp_c``, ``max_housing_temp_c``), a
-  thermal hold or a cool-down on one: refused (:class:`MissingChannel`, naming the channel and
-  the step), because the limit or the step could never be judged;
-* a steady criterion on a missing channel (the built-in default waits on ``dc_current_a``) is
-  dropped from its ``wait_steady``, and said so in a note (an ``info`` event of the run); a
-  ``wait_steady`` left with no criterion is refused;
-* a measured channel that is missing has no statistics in the point; a point's efficiency is
-  NaN when ``dc_voltage_v`` or ``dc_current_a`` is missing (:func:`efficiency_note`).
-"""
+"""What a bench without DC channels means for a point's efficiency (see ``sequences.channels``
+for what it means for a plan)."""
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Iterable, Sequence
-
-from sequences.steps import Cooldown, Step, ThermalHold, WaitSteady
-
-#: sequence limits and the channel each one watches
-LIMIT_CHANNELS: dict[str, str] = {
-    "max_winding_temp_c": "winding_temp_c",
-    "max_housing_temp_c": "housing_temp_c",
-}
 #: the channels electrical power (and so efficiency) needs: p_elec_w = dc_voltage_v x dc_current_a
 ELECTRICAL: tuple[str, ...] = ("dc_voltage_v", "dc_current_a")
-
-
-class MissingChannel(ValueError):
-    """The plan needs a channel the bench does not measure."""
-
-
-def fit_to_channels(
-    steps: Sequence[Step], limits: Iterable[str], unavailable: frozenset[str], bench: str
-) -> tuple[list[Step], list[str]]:
-    """The steps with steady criteria on missing channels dropped, and notes saying which;
-    :class:`MissingChannel` for a limit, thermal hold or cool-down on a missing channel."""
-    if not unavailable:
-        return list(steps), []
-    for key in limits:
-        ch = LIMIT_CHANNELS.get(key)
-        if ch in unavailable:
-            raise MissingChannel(
-                f"limits.{key}: bench {bench} does not measure {ch} (its profile lists it "
-                "under measurements.unavailable), so this limit could never be judged; drop the "
-                "limit or run on a bench that measures it"
-            )
-    out: list[Step] = []
-    dropped: dict[str, int] = {}
-    for i, step in enumerate(steps):
-        if isinstance(step, ThermalHold | Cooldown):
-            ch = step.criteria.channel if isinstance(step, ThermalHold) else step.channel
-            if ch in unavailable:
-                kind = "thermal_hold" if isinstance(step, ThermalHold) else "cooldown"
-                raise MissingChannel(
-                    f"step {i} ({kind}) watches {ch}, which bench {bench} does not measure "
-                    "(measurements.unavailable of its profile)"
-                )
-        if isinstance(step, WaitSteady):
-            keep = tuple(c for c in step.criteria.channels if c.channel not in unavailable)
-            if len(keep) != len(step.criteria.channels):
-                if not keep:
-                    names = ", ".join(c.channel for c in step.criteria.channels)
-                    raise MissingChannel(
-                        f"step {i} (wait_steady) waits only on {names}, which bench {bench} "
-                        "does not measure: give it a channel the bench has"
-                    )
-                for c in step.criteria.channels:
-                    if c.channel in unavailable:
-                        dropped[c.channel] = dropped.get(c.channel, 0) + 1
-                criteria = dataclasses.replace(step.criteria, channels=keep)
-                step = dataclasses.replace(step, criteria=criteria)
-        out.append(step)
-    notes = [
-        f"steady criteria on {ch} not judged in {n} wait_steady step(s): bench {bench} does "
-        "not measure it"
-        for ch, n in sorted(dropped.items())
-    ]
-    return out, notes
 
 
 def efficiency_note(unavailable: frozenset[str]) -> str | None:

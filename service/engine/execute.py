@@ -11,11 +11,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from sequences import Plan
+from sequences.channels import MissingChannel, fit_to_channels
 from sequences.envelope import ratings_of
 from sequences.steps import Step
 from service.bench.features import unavailable_channels
 from service.bench.port import Bench, SampleBlock
-from service.engine.channels import MissingChannel, fit_to_channels
 from service.engine.control import RunControl
 from service.engine.records import EventRecord, Sink
 from service.engine.runner import Runner, RunOutcome

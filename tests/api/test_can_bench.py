@@ -52,3 +52,22 @@ def test_can_bench_runs_and_serves_its_raw_log(make_api: Any, tmp_path: Path) ->
     sim_run = api.start(TINY_MAP, bench="sim-1")
     r = api.get(f"/runs/{sim_run['id']}/can-log")
     assert r.status_code == 404 and "only CAN benches" in r.json()["detail"]
+
+
+def test_a_limit_on_a_channel_the_bench_lacks_is_refused_at_submission(
+    make_api: Any, tmp_path: Path
+) -> None:
+    from tests.can_fixtures import write_lab
+
+    api: Api = make_api(benches=[str(write_lab(tmp_path / "lab"))], emulate=True)
+    limited = {**SHORT, "limits": {"max_housing_temp_c": 80}}
+    for url in ("/runs", "/sequences/validate"):
+        r = api.post(url, json={"sequence": limited, "bench": "lab-float-mux"})
+        assert r.status_code == 422, r.text
+        (detail,) = r.json()["detail"]
+        assert detail["loc"] == ["body", "sequence", "limits", "max_housing_temp_c"]
+        assert detail["field"] == "housing_temp_c" and "does not measure" in detail["msg"]
+    assert api.queued_count() == 0
+    # without the limit the same sequence is accepted
+    r = api.post("/sequences/validate", json={"sequence": SHORT, "bench": "lab-float-mux"})
+    assert r.status_code == 200, r.text

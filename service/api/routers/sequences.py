@@ -15,7 +15,12 @@ from service import sequencing
 from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
-from service.api.operations import document_loc, ratings_for, resolve_document
+from service.api.operations import (
+    document_loc,
+    ratings_for,
+    resolve_document,
+    unavailable_for,
+)
 from service.api.schemas import (
     EXAMPLE_DOCUMENT,
     MAX_ID,
@@ -137,7 +142,13 @@ def validate_sequence(
 ) -> ValidationReport:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    compiled = sequencing.compile_document(document, ratings, loc=document_loc(check))
+    compiled = sequencing.compile_document(
+        document,
+        ratings,
+        loc=document_loc(check),
+        unavailable=unavailable_for(services, bench_id),
+        bench=bench_id,
+    )
     return ValidationReport(
         name=compiled.sequence.name,
         bench=bench_id,
