@@ -46,10 +46,21 @@ def _can(profile: str) -> BenchFactory:
     return factory
 
 
+def _can_float_mux() -> Bench:
+    """The bench of ``tests/can_fixtures.py``: two DBC files (one profile included), IEEE float
+    commands, a multiplexed status message, periods from the DBCs, no housing temperature."""
+    from service.bench.canbus import open_can_bench
+    from tests.can_fixtures import write_lab
+
+    path = write_lab(_profile_dir() / "float-mux")
+    return open_can_bench(path, interface="virtual", emulate=True, seed=1)
+
+
 ADAPTERS: dict[str, BenchFactory] = {
     "sim": _sim,
     "can-default": _can("drivebench-default"),
     "can-labx": _can("labx-inverter-b"),
+    "can-float-mux": _can_float_mux,
 }
 
 
