@@ -276,3 +276,12 @@ def test_one_fault_signal_is_still_accepted() -> None:
     assert not p.unavailable and not p.warnings
     text = (Path(p.path)).read_text()
     assert isinstance(yaml.safe_load(text)["measurements"]["fault_code"], dict)
+
+
+def test_include_errors_name_the_included_file(tmp_path: Path) -> None:
+    err = _error(tmp_path, dyno={**DYNO_PART, "commands": ["speed_rpm"]})
+    assert err.file == str(tmp_path / "dyno.yaml") and err.key == "commands"
+    lab = _edit(LAB, "include", "missing.yaml")
+    err = _error(tmp_path, lab=lab)
+    assert err.file == str(tmp_path / "lab.yaml") and err.key == "include"
+    assert "missing.yaml" in str(err) and "No such file" in str(err)

@@ -56,6 +56,13 @@ def _dbc_list(raw: dict[str, Any], base: Path) -> list[str]:
     return [str(base / i) if isinstance(i, str) else i for i in items]
 
 
+def _names(value: Any) -> list[str]:
+    """A list of channel names as written (one name alone counts as a list of one)."""
+    if isinstance(value, str):
+        return [value]
+    return [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
+
+
 def expand(
     path: Path, raw: dict[str, Any], _chain: tuple[Path, ...] = ()
 ) -> tuple[dict[str, Any], dict[str, Path], list[str]]:
@@ -71,7 +78,11 @@ def expand(
     if inc_path in (*_chain, path):
         chain = " -> ".join(p.name for p in (*_chain, path, inc_path))
         raise IncludeError(path, "include", f"include cycle: {chain}")
-    inc_raw, origin, warnings = expand(inc_path, read_yaml(inc_path, "include"), (*_chain, path))
+    try:
+        inc_data = read_yaml(inc_path, "include")
+    except IncludeError as exc:  # the including file's key is what is wrong
+        raise IncludeError(path, "include", f"include {target}: {exc}") from exc
+    inc_raw, origin, warnings = expand(inc_path, inc_data, (*_chain, path))
     unused = sorted(set(inc_raw) - set(MERGED_KEYS) - QUIET_KEYS)
     if unused:
         warnings.append(
@@ -88,11 +99,16 @@ def expand(
     if own_dbc or extra:
         raw["dbc"] = own_dbc + extra
 
+    for section in ("commands", "measurements", "transmit", "receive"):
+        if not isinstance(inc_raw.get(section) or {}, dict):
+            raise IncludeError(inc_path, section, f"{section} must be a mapping (included)")
+        if not isinstance(raw.get(section) or {}, dict):
+            return raw, merged_origin, warnings  # not a mapping: validation says so
     for section in ("commands", "measurements"):
         own = dict(raw.get(section) or {})
         inc = dict(inc_raw.get(section) or {})
-        own_unavail = set(own.get("unavailable") or [])
-        inc_unavail = set(inc.get("unavailable") or [])
+        own_unavail = set(_names(own.get("unavailable")))
+        inc_unavail = set(_names(inc.get("unavailable")))
         decided = (set(own) - {"enable", "unavailable"}) | own_unavail
         for ch, ref in inc.items():
             if ch in ("enable", "unavailable") or ch in decided:

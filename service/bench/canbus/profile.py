@@ -172,6 +172,11 @@ class Measurements(_Model):
             return []
         return [v] if isinstance(v, dict) else v
 
+    @field_validator("unavailable", mode="before")
+    @classmethod
+    def _one_name_or_many(cls, v: Any) -> Any:
+        return [v] if isinstance(v, str) else v
+
 
 class TransmitMessage(_Model):
     #: default: the DBC's cycle time of the message (``GenMsgCycleTime``)
