@@ -54,6 +54,18 @@ def test_an_unsigned_declared_float_signal_holds_negative_values(tmp_path: Path)
     assert lo == pytest.approx(-3.4028234663852886e38) and hi == pytest.approx(-lo)
 
 
+def test_a_double_holds_its_own_range_and_the_dbc_bounds_narrow_it() -> None:
+    from cantools.database.can import Signal
+    from cantools.database.conversion import BaseConversion
+
+    as_float = BaseConversion.factory(scale=1, offset=0, is_float=True)
+    double = Signal("X", 0, 64, conversion=as_float)
+    assert double.is_float
+    assert signal_range(double) == (-1.7976931348623157e308, 1.7976931348623157e308)
+    bounded = Signal("Y", 0, 32, conversion=as_float, minimum=-100.0, maximum=50.0)
+    assert signal_range(bounded) == (-100.0, 50.0)
+
+
 def test_float_and_signed_commands_go_on_the_bus_with_their_sign(tmp_path: Path) -> None:
     codec = ProfileCodec(_lab(tmp_path))
     assert codec.clamp_command("drive_torque_nm", -10.0) == -10.0

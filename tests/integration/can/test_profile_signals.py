@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import copy
 import math
+import struct
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +21,7 @@ from service.bench.port import BenchFault, SampleBlock
 from service.engine.execute import execute
 from service.engine.records import MemorySink
 from tests.can_fixtures import LAB, write_lab
+from tests.can_helpers import Sniffer
 
 ONE_POINT: dict[str, Any] = {
     "name": "one-point",
@@ -41,7 +44,10 @@ def _open(path: Path) -> CanBench:
 
 
 def test_negative_float_and_signed_values_and_multiplexed_pages(tmp_path: Path) -> None:
-    with _open(write_lab(tmp_path)) as bench:
+    channel = f"drivebench-{uuid.uuid4().hex[:8]}"
+    sniffer = Sniffer(channel)
+    bench = open_can_bench(write_lab(tmp_path), channel=channel, emulate=True, seed=2)
+    with bench:
         bench.command(
             CommandUpdate(
                 speed_rpm=Setpoint.step(-500.0),
@@ -52,6 +58,15 @@ def test_negative_float_and_signed_values_and_multiplexed_pages(tmp_path: Path) 
         bench.read(1.0)
         block = bench.read(0.3)
         stats = dict(bench.stats)
+        sniffer.wait_frames(0x301, 4)
+    sniffer.close()
+    # on the bus: TorqueRef -10.0 as float32, SpeedRef -500.0 as float32 (before: 0.0), both
+    # pages of the multiplexed status
+    inv = [bytes(m.data) for _, m in sniffer.of(0x300)]
+    dyn = [bytes(m.data) for _, m in sniffer.of(0x400)]
+    assert struct.pack("<f", -10.0) + bytes.fromhex("0101") in {d[:6] for d in inv}
+    assert struct.pack("<f", -500.0) in {d[:4] for d in dyn}
+    assert {m.data[0] for _, m in sniffer.of(0x301)} == {1, 2}
     ch = block.channels
     # the commands went on the bus with their sign (before: as 0.0) and the emulated bed
     # followed them
