@@ -275,6 +275,7 @@ class CanBench(BenchBase):
             now = time.monotonic()
             self._liveness.restart(now)
             self._history.clear()
+            self._rx.forget_fault_words()
             self._history.add_sent(self._ctx.clock.bench_s(now), 0.0, 0.0)
             self._t_read_s = max(self._t_read_s, self._grid_at(self._ctx.clock.bench_s(now)))
             self._last_sample = {}

@@ -145,6 +145,10 @@ class Receiver:
         if fault:
             self._faults.latch(drive_fault(ctx.name, name, fault, t_b))
 
+    def forget_fault_words(self) -> None:
+        """An operator reset: the words received before it are not the drive's state after."""
+        self._words.clear()
+
     def _fault_words(self, channels: dict[str, float]) -> dict[str, tuple[FaultWord, int]]:
         """The fault words in force, if a word in this frame is non-zero (the newest value of
         every word, those other messages carry included); empty otherwise."""
