@@ -70,6 +70,8 @@ def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSl
         ) from exc
     except Exception as exc:  # ProfileError names the file, the key and the value
         raise CompositionError(f"bench {profile_path!r}: {exc}") from exc
+    for warning in profile.warnings:  # what `drivebench can check` prints
+        log.warning("bench %s: %s", profile.name, warning)
     if settings.emulate:
         bus: dict[str, Any] = {"interface": "virtual", "emulate": True}
     else:

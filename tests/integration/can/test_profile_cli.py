@@ -101,3 +101,13 @@ def test_run_refuses_a_bad_profile(tmp_path: Path, capsys: pytest.CaptureFixture
     seq.write_text(ONE_POINT)
     code = main(["run", str(seq), "--bench", str(tmp_path / "no.yaml"), "--csv", "x.csv"])
     assert code == 2 and "no such file" in capsys.readouterr().err
+
+
+def test_serve_logs_the_profile_warnings(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from service.composition import build_benches
+    from service.settings import Settings
+
+    with caplog.at_level("WARNING", logger="service.composition"):
+        (slot,) = build_benches(Settings(benches=[str(write_lab(tmp_path))], emulate=True))
+    assert slot.snapshot["profile"]["unavailable"] == ["housing_temp_c"]
+    assert any("housing_temp_c unavailable" in r.getMessage() for r in caplog.records)
