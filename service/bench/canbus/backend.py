@@ -39,7 +39,7 @@ from service.bench.base import BenchBase
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.context import STATS, BenchClock, BenchContext
 from service.bench.canbus.history import HISTORY_S, History
-from service.bench.canbus.profile import Profile
+from service.bench.canbus.profile import Profile, watched
 from service.bench.canbus.rawlog import RawLogSlot
 from service.bench.canbus.receive import Receiver
 from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
@@ -108,7 +108,7 @@ class CanBench(BenchBase):
         self._faults = FaultLatch(self.name, self._lock)
         # a channel the bench does not have stays empty: NaN in every block
         self._history = History([*profile.measurements, *sorted(profile.unavailable)])
-        self._liveness = Liveness(profile.rx, ctx.clock.t_open)
+        self._liveness = Liveness(watched(profile), ctx.clock.t_open)
         self._rx = Receiver(ctx, self._history, self._liveness, self._faults)
         self._supervisor = Supervisor(ctx, self._liveness, self._faults, self._rx)
         self._rx.on_gap = self._supervisor.frame_gap

@@ -44,6 +44,8 @@ class DecodedFrame:
     channels: dict[str, float]
     enabled: bool | None
     counter: int | None
+    #: the multiplexer value of a multiplexed frame
+    page: int | None = None
 
 
 class MessageCodec:
@@ -119,6 +121,11 @@ class MessageCodec:
             data = self._page(data)
         return data
 
+    @property
+    def frames_per_period(self) -> int:
+        """A multiplexed message sends each of its pages once per period."""
+        return max(1, len(self.pages))
+
     def _page(self, data: dict[str, float]) -> dict[str, float]:
         """The signals of the next page in turn, and the multiplexer set to it."""
         page = self.pages[self._page_i % len(self.pages)] if self.pages else 0
@@ -176,9 +183,10 @@ class MessageCodec:
                     abs(float(sig[e.signal.name]) - e.on_value) < 1e-9 for e in self.enables
                 )
             counter = int(sig[self.counter_signal]) if self.counter_signal else None
+            page = int(sig[self.multiplexer]) if self.multiplexer else None
         except KeyError as exc:
             raise FrameError(f"{self.message.name}: signal {exc} missing from the frame") from exc
-        return DecodedFrame(channels, enabled, counter)
+        return DecodedFrame(channels, enabled, counter, page)
 
 
 class ProfileCodec:

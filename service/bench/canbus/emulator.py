@@ -290,7 +290,8 @@ class Emulator:
             self._advance_to(now + self.sim.dt_s)  # lead by one sample: never send empty
             for name, codec in self._meas.items():
                 if next_due[name] <= now:
-                    self._send(codec)
+                    for _page in range(codec.frames_per_period):  # each page once a period
+                        self._send(codec)
                     nd = next_due[name] + specs[name].period_s
                     next_due[name] = nd if nd > now else now + specs[name].period_s
             wake = min(now + tick, *next_due.values())

@@ -328,8 +328,26 @@ class RxSpec:
     constants: dict[str, float]
     channels: tuple[ChannelSignal, ...]
     period_from_dbc: bool = False
-    #: a multiplexed message: the pages (multiplexer values) the emulator sends in turn
+    #: a multiplexed message: its pages (multiplexer values) that carry mapped channels, each
+    #: supervised on its own (``period_s``, ``timeout_s`` per page)
     pages: tuple[int, ...] = ()
+
+    @property
+    def live_keys(self) -> tuple[str, ...]:
+        """What the supervision watches: the message, or each of its pages."""
+        name = self.message.name
+        return tuple(page_key(name, p) for p in self.pages) if self.pages else (name,)
+
+
+def page_key(message: str, page: int | None) -> str:
+    """The name a message (``page`` None) or one page of a multiplexed one is supervised by:
+    ``INV_STAT``, ``INV_STAT[2]``."""
+    return message if page is None else f"{message}[{page}]"
+
+
+def watched(profile: Profile) -> dict[str, float]:
+    """Every supervised receive message or page, with its timeout."""
+    return {key: spec.timeout_s for spec in profile.rx.values() for key in spec.live_keys}
 
 
 @dataclass(frozen=True)

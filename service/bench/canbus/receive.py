@@ -24,7 +24,7 @@ import can
 
 from service.bench.canbus.context import BenchContext
 from service.bench.canbus.history import History
-from service.bench.canbus.profile import FaultWord
+from service.bench.canbus.profile import FaultWord, page_key, watched
 from service.bench.canbus.realtime import promote_current_thread
 from service.bench.canbus.supervision import FaultLatch, Liveness
 from service.bench.port import BenchFault
@@ -46,6 +46,8 @@ class Receiver:
         self._live = liveness
         self._faults = faults
         self._names = {c.frame_id: n for n, c in ctx.codec.rx.items()}
+        #: every supervised message or page (``profile.page_key``) and its timeout
+        self._timeouts = watched(ctx.profile)
         self._last_counter: dict[str, int] = {}
         #: the newest value of every fault word (channel -> word)
         self._words: dict[str, int] = {}
@@ -53,8 +55,8 @@ class Receiver:
         self.last_speed_rpm = math.nan
         self._listener = _Listener(self)
         self._notifier: can.Notifier | None = None
-        #: called (receive thread) with a message name, its gap since its previous frame and
-        #: the time of arrival, when the gap exceeds the message's timeout
+        #: called (receive thread) with a message name (or page, ``profile.page_key``), its gap
+        #: since its previous frame and the time of arrival, when the gap exceeds its timeout
         self.on_gap: Callable[[str, float, float], None] = lambda name, gap_s, now: None
 
     # --- the thread -----------------------------------------------------------------------
@@ -123,7 +125,8 @@ class Receiver:
             ctx.stats["malformed_frames"] += 1
             log.debug("%s: malformed frame ignored: %s", ctx.name, exc)
             return
-        timeout_s = ctx.profile.rx[name].timeout_s
+        key = page_key(name, frame.page)
+        timeout_s = self._timeouts.get(key)
         with ctx.lock:
             if frame.counter is not None:
                 last = self._last_counter.get(name)
@@ -136,12 +139,13 @@ class Receiver:
             ctx.stats["frames_received"] += 1
             t_b = ctx.clock.bench_s(now)
             self._history.add_frame(t_b, frame.channels)
-            gap_s = self._live.message_seen(name, now)
+            # a page no channel maps carries nothing to watch
+            gap_s = None if timeout_s is None else self._live.message_seen(key, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
             fault = self._fault_words(frame.channels)
-        if gap_s is not None and gap_s > timeout_s:
-            self.on_gap(name, gap_s, now)
+        if gap_s is not None and timeout_s is not None and gap_s > timeout_s:
+            self.on_gap(key, gap_s, now)
         if fault:
             self._faults.latch(drive_fault(ctx.name, name, fault, t_b))
 

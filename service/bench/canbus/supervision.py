@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 import can
 
 from service.bench.canbus.context import BenchContext
+from service.bench.canbus.profile import page_key, watched
 from service.bench.port import BenchFault, StaleData
 
 if TYPE_CHECKING:
@@ -167,9 +168,11 @@ class Supervisor:
         self.stall_s = max(TX_STALL_PERIODS * min_period, TX_STALL_MIN_S)
         #: the shortest receive timeout: a gap in this process's running longer than this is a
         #: ``process_stall`` (a device could have fallen silent unnoticed for longer than that)
-        self._shortest, shortest = min(profile.rx.items(), key=lambda kv: kv[1].timeout_s)
-        self.unsupervised_s = shortest.timeout_s
-        self._speed_message = profile.measurements["speed_rpm"].message.name
+        #: every supervised receive message, or page of a multiplexed one, and its timeout
+        self._timeouts = watched(profile)
+        self._shortest, self.unsupervised_s = min(self._timeouts.items(), key=lambda kv: kv[1])
+        speed = profile.measurements["speed_rpm"]
+        self._speed_message = page_key(speed.message.name, speed.mux)
 
     # --- the transmit loop -------------------------------------------------------------------
 
@@ -220,10 +223,10 @@ class Supervisor:
         ctx = self._ctx
         if self._faults.fault is not None:
             return
-        for name, spec in ctx.profile.rx.items():
+        for name, timeout_s in self._timeouts.items():
             last = self._live.last_rx[name]
             age = now - (self._live.since if last is None else last)
-            if age <= spec.timeout_s:
+            if age <= timeout_s:
                 continue
             tx_age = now - self._live.tx_heartbeat
             if tx_age > self.unsupervised_s:
@@ -235,7 +238,7 @@ class Supervisor:
             self._faults.latch(
                 StaleData(
                     f"bench {ctx.name}: receive message {name}: {what} for "
-                    f"{age * 1e3:.0f} ms (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                    f"{age * 1e3:.0f} ms (timeout_s {timeout_s * 1e3:.0f} ms)",
                     value=age,
                     t_s=ctx.clock.bench_s(now),
                 )
@@ -248,8 +251,8 @@ class Supervisor:
         not run either meanwhile; the frame and what follows it are not data until a reset."""
         if self._faults.fault is not None:
             return
-        spec = self._ctx.profile.rx[name]
-        if gap_s <= spec.timeout_s:
+        timeout_s = self._timeouts[name]
+        if gap_s <= timeout_s:
             return
         tx_age = now - self._live.tx_heartbeat
         if tx_age >= gap_s / 2 and tx_age > self.unsupervised_s:
@@ -260,7 +263,7 @@ class Supervisor:
         self._faults.latch(
             StaleData(
                 f"bench {self._ctx.name}: receive message {name}: a gap of {gap_s * 1e3:.0f} ms "
-                f"between two frames (timeout_s {spec.timeout_s * 1e3:.0f} ms)",
+                f"between two frames (timeout_s {timeout_s * 1e3:.0f} ms)",
                 value=gap_s,
                 t_s=self._ctx.clock.bench_s(now),
             )
@@ -315,7 +318,7 @@ class Supervisor:
         """The last shaft speed received, ``None`` while its message is overdue."""
         name = self._speed_message
         last = self._live.last_rx[name]
-        timeout_s = self._ctx.profile.rx[name].timeout_s
+        timeout_s = self._timeouts[name]
         if last is None or now - last > timeout_s:
             return None
         return self._receiver.last_speed_rpm

@@ -11,13 +11,15 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 
 from sequences import compile_sequence, parse_sequence
 from service.bench.canbus import CanBench, open_can_bench
+from service.bench.canbus.faultbus import FaultInjectingBus
 from service.bench.commands import CommandUpdate, Setpoint
-from service.bench.port import BenchFault, SampleBlock
+from service.bench.port import BenchFault, SampleBlock, StaleData
 from service.engine.execute import execute
 from service.engine.records import MemorySink
 from tests.can_fixtures import LAB, write_lab
@@ -136,3 +138,34 @@ def test_a_fault_word_set_while_the_bench_runs_latches_drive_fault(tmp_path: Pat
                 bench.read(0.05)
     assert info.value.limit == "drive_fault"
     assert info.value.details["fault_bits"] == {"INV_STAT.FaultWord1": ["bit 2"]}
+
+
+class _DropPage(FaultInjectingBus):
+    """The emulated inverter's bus, losing one page of a multiplexed message on demand."""
+
+    drop: tuple[int, int] | None = None  # (frame id, page)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.drop is not None and (msg.arbitration_id, msg.data[0]) == self.drop:
+            return
+        super().send(msg, timeout)
+
+
+def test_a_page_that_stops_while_the_others_go_on_is_stale_data(tmp_path: Path) -> None:
+    buses: list[_DropPage] = []
+
+    def wrap(bus: Any) -> _DropPage:
+        buses.append(_DropPage(bus))
+        return buses[-1]
+
+    path = write_lab(tmp_path)
+    with open_can_bench(path, emulate=True, seed=2, emulator_bus_wrapper=wrap) as bench:
+        bench.read(0.3)  # both pages arrive: no fault
+        t_drop = bench.bench_now_s()
+        buses[0].drop = (0x301, 2)  # the page with the temperature and the fault words
+        with pytest.raises(StaleData) as info:
+            for _ in range(40):
+                bench.read(0.05)
+    # page 1 went on: a timeout per message would have held the last temperature for ever
+    assert "INV_STAT[2]" in str(info.value)
+    assert info.value.t_s is not None and info.value.t_s - t_drop < 0.25 + 0.15
