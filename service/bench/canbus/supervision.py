@@ -9,10 +9,11 @@ still runs and that what it returns is fresh. Faults are *latched*: until the op
 =================  ===========================================  =================================
 limit              cause                                        commands
 =================  ===========================================  =================================
-``stale_data``     a receive message older than its timeout     ramp to zero (safe stop), safe
+``stale_data``     a receive message (or a page of a            ramp to zero (safe stop), safe
+                   multiplexed one) older than its timeout
 ``process_stall``  this process did not run for longer than     safe values at once (drives off)
                    the shortest receive timeout
-``drive_fault``    the drive's fault signal is non-zero         ramp to zero (safe stop), safe
+``drive_fault``    a fault word of the drive is non-zero        ramp to zero (safe stop), safe
 ``receive_error``  the interface raised while receiving         ramp to zero (safe stop), safe
 ``receive_thread`` the receive thread died                      ramp to zero (safe stop), safe
 ``bus_off``        bus state ERROR or a bus-off error frame     stop: nothing more is sent
