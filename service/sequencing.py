@@ -78,10 +78,16 @@ def compile_document(
 
 
 def preview(
-    document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
+    document: Mapping[str, Any],
+    ratings: Ratings,
+    *,
+    loc: tuple[str | int, ...] = (),
+    unavailable: frozenset[str] = frozenset(),
+    bench: str = "the bench",
 ) -> dict[str, Any]:
-    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time)."""
-    compiled = compile_document(document, ratings, loc=loc)
+    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time);
+    refused as :func:`compile_document` refuses it."""
+    compiled = compile_document(document, ratings, loc=loc, unavailable=unavailable, bench=bench)
     result: dict[str, Any] = sq.preview_plan(compiled.plan).model_dump(mode="json")
     return result
 

@@ -61,7 +61,7 @@ def test_a_limit_on_a_channel_the_bench_lacks_is_refused_at_submission(
 
     api: Api = make_api(benches=[str(write_lab(tmp_path / "lab"))], emulate=True)
     limited = {**SHORT, "limits": {"max_housing_temp_c": 80}}
-    for url in ("/runs", "/sequences/validate"):
+    for url in ("/runs", "/sequences/validate", "/sequences/preview"):
         r = api.post(url, json={"sequence": limited, "bench": "lab-float-mux"})
         assert r.status_code == 422, r.text
         (detail,) = r.json()["detail"]

@@ -170,7 +170,13 @@ def preview_sequence(
 ) -> PreviewPublic:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    result = sequencing.preview(document, ratings, loc=document_loc(check))
+    result = sequencing.preview(
+        document,
+        ratings,
+        loc=document_loc(check),
+        unavailable=unavailable_for(services, bench_id),
+        bench=bench_id,
+    )
     return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)
 
 
