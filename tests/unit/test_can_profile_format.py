@@ -297,3 +297,30 @@ def test_include_errors_name_the_included_file(tmp_path: Path) -> None:
     err = _error(tmp_path, lab=lab)
     assert err.file == str(tmp_path / "lab.yaml") and err.key == "include"
     assert "missing.yaml" in str(err) and "No such file" in str(err)
+
+
+def test_an_included_file_may_include_another(tmp_path: Path) -> None:
+    # the transducer in a file of its own, included by the dynamometer part
+    xdcr = {
+        "dbc": "dyno.dbc",
+        "measurements": {
+            "speed_rpm": DYNO_PART["measurements"]["speed_rpm"],
+            "torque_nm": {"message": "DYN_XDCR", "signal": "Torqe", "unit": "Nm"},
+        },
+        "receive": DYNO_PART["receive"],
+    }
+    sub = tmp_path / "xdcr"
+    sub.mkdir(parents=True)
+    (sub / "xdcr.yaml").write_text(yaml.safe_dump(xdcr))
+    (sub / "dyno.dbc").write_text(DYNO_DBC)
+    dyno = {k: v for k, v in DYNO_PART.items() if k not in ("measurements", "receive", "dbc")}
+    dyno["include"] = "xdcr/xdcr.yaml"
+    err = _error(tmp_path, dyno=dyno)  # the typo sits two files down
+    assert err.file == str(sub / "xdcr.yaml") and err.key == "measurements.torque_nm.signal"
+    xdcr["measurements"]["torque_nm"]["signal"] = "Torque"  # type: ignore[index]
+    (sub / "xdcr.yaml").write_text(yaml.safe_dump(xdcr))
+    (tmp_path / "dyno.yaml").write_text(yaml.safe_dump(dyno))
+    p = load_profile(tmp_path / "lab.yaml")
+    assert [d.name for d in p.dbc_paths] == ["inv.dbc", "dyno.dbc"]
+    assert p.dbc_paths[1] == (sub / "dyno.dbc").resolve()
+    assert p.measurements["torque_nm"].message.name == "DYN_XDCR"

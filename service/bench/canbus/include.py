@@ -121,7 +121,8 @@ def expand(
             theirs = inc["enable"]
             theirs = [theirs] if isinstance(theirs, dict) else list(theirs)
             for i in range(len(theirs)):
-                merged_origin[f"commands.enable.{len(mine) + i}"] = inc_path
+                where = origin.get(f"commands.enable.{i}", inc_path)
+                merged_origin[f"commands.enable.{len(mine) + i}"] = where
             own["enable"] = mine + theirs
         taken_unavail = sorted(inc_unavail - decided)
         if section == "measurements" and (own_unavail or taken_unavail):
