@@ -39,7 +39,7 @@ from service.bench.base import BenchBase
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.context import STATS, BenchClock, BenchContext
 from service.bench.canbus.history import HISTORY_S, History
-from service.bench.canbus.profile import Profile
+from service.bench.canbus.profile import Profile, watched
 from service.bench.canbus.rawlog import RawLogSlot
 from service.bench.canbus.receive import Receiver
 from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
@@ -106,8 +106,9 @@ class CanBench(BenchBase):
             realtime=realtime,
         )
         self._faults = FaultLatch(self.name, self._lock)
-        self._history = History(profile.measurements)
-        self._liveness = Liveness(profile.rx, ctx.clock.t_open)
+        # a channel the bench does not have stays empty: NaN in every block
+        self._history = History([*profile.measurements, *sorted(profile.unavailable)])
+        self._liveness = Liveness(watched(profile), ctx.clock.t_open)
         self._rx = Receiver(ctx, self._history, self._liveness, self._faults)
         self._supervisor = Supervisor(ctx, self._liveness, self._faults, self._rx)
         self._rx.on_gap = self._supervisor.frame_gap
@@ -132,6 +133,11 @@ class CanBench(BenchBase):
     @property
     def time_s(self) -> float:
         return self._t_read_s
+
+    @property
+    def unavailable_channels(self) -> frozenset[str]:
+        """Measured channels this bench does not have (``features.PartialChannels``)."""
+        return self.profile.unavailable
 
     @property
     def command_period_s(self) -> float:
@@ -269,6 +275,7 @@ class CanBench(BenchBase):
             now = time.monotonic()
             self._liveness.restart(now)
             self._history.clear()
+            self._rx.forget_fault_words()
             self._history.add_sent(self._ctx.clock.bench_s(now), 0.0, 0.0)
             self._t_read_s = max(self._t_read_s, self._grid_at(self._ctx.clock.bench_s(now)))
             self._last_sample = {}

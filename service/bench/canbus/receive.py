@@ -24,6 +24,7 @@ import can
 
 from service.bench.canbus.context import BenchContext
 from service.bench.canbus.history import History
+from service.bench.canbus.profile import FaultWord, page_key, watched
 from service.bench.canbus.realtime import promote_current_thread
 from service.bench.canbus.supervision import FaultLatch, Liveness
 from service.bench.port import BenchFault
@@ -45,13 +46,17 @@ class Receiver:
         self._live = liveness
         self._faults = faults
         self._names = {c.frame_id: n for n, c in ctx.codec.rx.items()}
+        #: every supervised message or page (``profile.page_key``) and its timeout
+        self._timeouts = watched(ctx.profile)
         self._last_counter: dict[str, int] = {}
+        #: the newest value of every fault word (channel -> word)
+        self._words: dict[str, int] = {}
         #: the newest shaft speed received (the safe stop waits for the shaft to be still)
         self.last_speed_rpm = math.nan
         self._listener = _Listener(self)
         self._notifier: can.Notifier | None = None
-        #: called (receive thread) with a message name, its gap since its previous frame and
-        #: the time of arrival, when the gap exceeds the message's timeout
+        #: called (receive thread) with a message name (or page, ``profile.page_key``), its gap
+        #: since its previous frame and the time of arrival, when the gap exceeds its timeout
         self.on_gap: Callable[[str, float, float], None] = lambda name, gap_s, now: None
 
     # --- the thread -----------------------------------------------------------------------
@@ -120,7 +125,8 @@ class Receiver:
             ctx.stats["malformed_frames"] += 1
             log.debug("%s: malformed frame ignored: %s", ctx.name, exc)
             return
-        timeout_s = ctx.profile.rx[name].timeout_s
+        key = page_key(name, frame.page)
+        timeout_s = self._timeouts.get(key)
         with ctx.lock:
             if frame.counter is not None:
                 last = self._last_counter.get(name)
@@ -133,21 +139,39 @@ class Receiver:
             ctx.stats["frames_received"] += 1
             t_b = ctx.clock.bench_s(now)
             self._history.add_frame(t_b, frame.channels)
-            gap_s = self._live.message_seen(name, now)
+            # a page no channel maps carries nothing to watch
+            gap_s = None if timeout_s is None else self._live.message_seen(key, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
-            fault_code = frame.channels.get("fault_code", 0.0)
-        if gap_s is not None and gap_s > timeout_s:
-            self.on_gap(name, gap_s, now)
-        if fault_code:
-            self._faults.latch(
-                BenchFault(
-                    "drive_fault",
-                    f"bench {ctx.name}: {name} reports fault code {fault_code:g}",
-                    value=fault_code,
-                    t_s=t_b,
-                )
-            )
+            fault = self._fault_words(frame.channels)
+        if gap_s is not None and timeout_s is not None and gap_s > timeout_s:
+            self.on_gap(key, gap_s, now)
+        if fault:
+            self._faults.latch(drive_fault(ctx.name, name, fault, t_b))
+
+    def forget_fault_words(self) -> None:
+        """An operator reset: the words received before it are not the drive's state after."""
+        self._words.clear()
+
+    def _fault_words(self, channels: dict[str, float]) -> dict[str, tuple[FaultWord, int]]:
+        """The fault words in force, if a word in this frame is non-zero (the newest value of
+        every word, those other messages carry included); empty otherwise."""
+        words = self._ctx.profile.fault_words
+        if not words:
+            return {}
+        fresh = False
+        for w in words:
+            value = channels.get(w.channel.channel)
+            if value is not None:
+                self._words[w.channel.channel] = round(value)
+                fresh = fresh or value != 0
+        if not fresh:
+            return {}
+        return {
+            w.name: (w, self._words[w.channel.channel])
+            for w in words
+            if self._words.get(w.channel.channel)
+        }
 
     def on_error(self, exc: Exception) -> None:
         self._ctx.stats["receive_errors"] += 1
@@ -160,6 +184,30 @@ class Receiver:
         )
         if not isinstance(exc, can.CanError):
             raise exc  # not an interface error: let the receive thread die (liveness check)
+
+
+def drive_fault(
+    bench: str, message: str, words: dict[str, tuple[FaultWord, int]], t_s: float
+) -> BenchFault:
+    """``drive_fault`` naming every non-zero fault word and the bits set in it; ``details``
+    carries them (``fault_words``: signal -> word, ``fault_bits``: signal -> bit names) for the
+    run's events."""
+    parts = []
+    for name, (w, value) in words.items():
+        width = (w.channel.signal.length + 3) // 4
+        bits = w.set_bits(value)
+        parts.append(f"{name}=0x{value:0{width}X} ({', '.join(bits)})")
+    first = next(iter(words.values()))[1]
+    return BenchFault(
+        "drive_fault",
+        f"bench {bench}: {message} reports drive fault: {'; '.join(parts)}",
+        value=float(first),
+        t_s=t_s,
+        details={
+            "fault_words": {name: value for name, (_w, value) in words.items()},
+            "fault_bits": {name: w.set_bits(value) for name, (w, value) in words.items()},
+        },
+    )
 
 
 class _Listener(can.Listener):
