@@ -40,6 +40,8 @@ from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.context import STATS, BenchClock, BenchContext
 from service.bench.canbus.history import HISTORY_S, History
 from service.bench.canbus.profile import Profile
+from service.bench.canbus.protocol import Step, run_sequence
+from service.bench.canbus.protocol_runtime import BusPort, Poller, SignalBoard
 from service.bench.canbus.rawlog import RawLogSlot
 from service.bench.canbus.receive import Receiver
 from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
@@ -123,9 +125,20 @@ class CanBench(BenchBase):
             self._faults,
         )
         self._faults.on_latch(self._tx.on_fault)
+        # the device protocol (protocol.py): raw signals for its waits, polls, its sequences
+        protocol = profile.protocol
+        self._board = SignalBoard(ctx, protocol.watched)
+        self._rx.on_payload = self._board.on_payload
+        silent = lambda: self._ramps.mode is Mode.SILENT  # noqa: E731
+        self._port = BusPort(ctx, self._faults, self._board, self._tx.send_now, silent)
+        self._poller = Poller(ctx, protocol, silent)
+        #: the start-up sequence ran (and the shut-down sequence has not since)
+        self._started = False
         self._rx.start()
         self._tx.start()
+        self._poller.start()
         self._wait_first_frames()
+        self._start_up()
 
     # --- Bench port ---------------------------------------------------------------------------
 
@@ -150,6 +163,43 @@ class CanBench(BenchBase):
     def last_sample(self) -> dict[str, float]:
         with self._lock:
             return dict(self._last_sample)
+
+    def command(self, update: CommandUpdate) -> None:
+        """As the port says; enabling the drives first runs the protocol's start-up sequence
+        if it has not run since the last safe stop, and after them its ``enable`` sequence
+        (outside the lock: the transmit and receive threads go on). A failing step latches a
+        ``protocol`` fault and raises it."""
+        enabling = update.enabled is True and not self._commands.enabled
+        if enabling and not self._started:
+            self._check_open()
+            self._start_up()
+            self._faults.raise_if_latched()
+        super().command(update)
+        if enabling and self.profile.protocol.enable:
+            self._run_protocol("enable", self.profile.protocol.enable)
+            self._faults.raise_if_latched()
+
+    def _start_up(self) -> None:
+        """The start-up sequence (the bench is stopped: drives disabled); read() goes on from
+        its end, as after a safe stop."""
+        if self._faults.fault is not None:
+            return
+        self._started = self._run_protocol("startup", self.profile.protocol.startup)
+        with self._lock:
+            self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
+
+    def _run_protocol(self, phase: str, steps: tuple[Step, ...]) -> bool:
+        """Run one of the protocol's sequences; ``False`` if a step failed (its fault is
+        latched) or a fault was latched meanwhile."""
+        self._port.begin()
+        try:
+            run_sequence(steps, self._port, bench=self.name, profile=str(self.profile.path))
+        except BenchFault as fault:
+            if fault.t_s is None:
+                fault.t_s = self.bench_now_s()
+            self._faults.latch(fault)
+            return False
+        return True
 
     def _check(self, new: Commands, update: CommandUpdate) -> None:
         if new.decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
@@ -235,9 +285,13 @@ class CanBench(BenchBase):
             )
             with self._lock:
                 ramps.mode = Mode.SILENT
+        shut_down = self._started and ramps.mode is Mode.STOPPED
+        if shut_down and self.profile.protocol.shutdown:  # a failing step is latched, not raised
+            self._run_protocol("shutdown", self.profile.protocol.shutdown)
+        self._started = self._started and not shut_down
         with self._lock:
             self._commands = AT_REST
-            if bound:  # the ramp took bench time, as on the simulator: skip past it
+            if bound or shut_down:  # the ramp took bench time, as on the simulator: skip it
                 self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
 
     def _force_off(self) -> None:
@@ -272,9 +326,13 @@ class CanBench(BenchBase):
             self._history.add_sent(self._ctx.clock.bench_s(now), 0.0, 0.0)
             self._t_read_s = max(self._t_read_s, self._grid_at(self._ctx.clock.bench_s(now)))
             self._last_sample = {}
+            self._board.clear()
+            self._ctx.overrides.clear()
         self._wait_seen(deadline=now + max(s.timeout_s for s in self.profile.rx.values()))
         with self._lock:
             self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
+        self._started = False
+        self._start_up()
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -287,6 +345,7 @@ class CanBench(BenchBase):
         }
 
     def _release(self) -> None:
+        self._poller.stop(timeout=1.0)
         self._tx.close(timeout=2.0)
         try:
             self._rx.stop(timeout=1.0)

@@ -13,6 +13,7 @@ scaling bug that is symmetric between encoder and decoder still fails.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import cast
@@ -21,6 +22,7 @@ import can
 from cantools.database.can import Message
 
 from service.bench.canbus.profile import ChannelSignal, EnableSignal, Profile, signal_range
+from service.bench.canbus.protocol import Direction
 from service.bench.commands import Setpoint
 from service.bench.port import Ratings
 
@@ -59,6 +61,7 @@ class MessageCodec:
         counter_modulo: int = 0,
         safe: Mapping[str, float] | None = None,
         limits: Mapping[str, float] | None = None,
+        directions: tuple[Direction, ...] = (),
     ) -> None:
         self.message = message
         self.channels = channels
@@ -69,6 +72,9 @@ class MessageCodec:
         self.safe = dict(safe or {})
         self.limits = dict(limits or {})
         self._counter = 0
+        #: channels whose sign is a signal of its own (``protocol.direction``): the channel's
+        #: signal carries the magnitude
+        self.directions = {d.channel: d for d in directions}
         # every signal gets a value: unmapped receive-side signals default to 0 within range
         self._defaults = {}
         for s in message.signals:
@@ -81,6 +87,11 @@ class MessageCodec:
 
     def clamp(self, channel: str, value: float) -> float:
         """The value as it will go on the bus: clamped to the rating, then the signal range."""
+        if channel in self.directions:  # the magnitude goes on the bus, the sign beside it
+            return math.copysign(self._clamp(channel, abs(value)), value)
+        return self._clamp(channel, value)
+
+    def _clamp(self, channel: str, value: float) -> float:
         limit = self.limits.get(channel)
         if limit is not None:
             value = min(max(value, -limit), limit)
@@ -94,7 +105,12 @@ class MessageCodec:
         return value
 
     def signal_values(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> dict[str, float]:
         data = dict(self._defaults)
         data.update(self.constants)
@@ -104,30 +120,46 @@ class MessageCodec:
                 limit = self.limits.get(cs.channel)
                 if limit is not None:
                     v = min(max(v, -limit), limit)
+                direction = self.directions.get(cs.channel)
+                if direction is not None:  # the sign in its own signal, the magnitude here
+                    data[direction.signal] = direction.sign_value(v)
+                    v = abs(v)
                 data[cs.signal.name] = cs.to_signal(v)
         for e in self.enables:
             data[e.signal.name] = e.on_value if enabled else e.off_value
         if safe:
             data.update(self.safe)
+        if overrides:
+            data.update(overrides)  # a protocol step's values (``protocol.py``: hold)
         if self.counter_signal is not None:
             data[self.counter_signal] = self._counter
             self._counter = (self._counter + 1) % self.counter_modulo
         return data
 
     def encode(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> bytes:
         """Frame payload; increments the rolling counter (if any) once per call."""
-        data = self.signal_values(values, enabled=enabled, safe=safe)
+        data = self.signal_values(values, enabled=enabled, safe=safe, overrides=overrides)
         return bytes(self.message.encode(data, scaling=True, strict=True))
 
     def frame(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> can.Message:
         return can.Message(
             arbitration_id=self.frame_id,
             is_extended_id=bool(self.message.is_extended_frame),
-            data=self.encode(values, enabled=enabled, safe=safe),
+            data=self.encode(values, enabled=enabled, safe=safe, overrides=overrides),
             dlc=int(self.message.length),
         )
 
@@ -146,6 +178,9 @@ class MessageCodec:
         except Exception as exc:  # cantools DecodeError and friends
             raise FrameError(f"{self.message.name}: {exc}") from exc
         channels = {cs.channel: cs.to_channel(float(sig[cs.signal.name])) for cs in self.channels}
+        for ch, direction in self.directions.items():  # the sign back from its own signal
+            if ch in channels and direction.is_negative(float(sig[direction.signal])):
+                channels[ch] = -abs(channels[ch])
         enabled = None
         if self.enables:
             enabled = all(abs(float(sig[e.signal.name]) - e.on_value) < 1e-9 for e in self.enables)
@@ -169,6 +204,7 @@ class ProfileCodec:
                 counter_modulo=spec.counter_modulo,
                 safe=spec.safe,
                 limits=limits,
+                directions=profile.protocol.directions(name, "commands"),
             )
             for name, spec in profile.tx.items()
         }
@@ -179,6 +215,7 @@ class ProfileCodec:
                 constants=spec.constants,
                 counter=spec.counter.name if spec.counter else None,
                 counter_modulo=spec.counter_modulo,
+                directions=profile.protocol.directions(name, "measurements"),
             )
             for name, spec in profile.rx.items()
         }

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -64,3 +64,6 @@ class BenchContext:
     raw_log: RawLogSlot
     #: promote the transmit and receive threads to SCHED_FIFO where permitted
     realtime: bool
+    #: signal values a protocol step holds in a transmit message's frames, by message name
+    #: (``protocol.py``: hold); guarded by ``lock``
+    overrides: dict[str, dict[str, float]] = field(default_factory=dict)

@@ -36,6 +36,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ from typing import Any
 import can
 
 from service.bench.canbus.codec import FrameError, MessageCodec, ProfileCodec
+from service.bench.canbus.emulated_devices import InverterProtocol
 from service.bench.canbus.profile import Profile
 from service.bench.canbus.realtime import limit_blas_threads, promote_current_thread
 from sim import SimParams, Simulator
@@ -97,6 +99,7 @@ class Emulator:
         noise: bool = True,
         owns_bus: bool = True,
         realtime: bool = True,
+        latency_s: float | None = None,
     ) -> None:
         self.profile = profile
         self._realtime = realtime
@@ -138,6 +141,24 @@ class Emulator:
         self._state = DISABLED
         self._t0 = 0.0
         self._done = 0  # simulator samples computed
+        # the device protocol (protocol.emulated): the inverter's state machine, the messages
+        # sent only when asked (by remote frame or request id), the transport latency
+        protocol = profile.protocol
+        self.device = InverterProtocol(protocol)
+        self._polled = {p.message.name for p in protocol.polled}
+        self._poll_ids = {
+            (
+                int(p.request.frame_id) if p.request else int(p.message.frame_id),
+                p.request is None,
+            ): p.message.name
+            for p in protocol.polled
+        }
+        emulated = protocol.emulated
+        default_latency = emulated.latency_s if emulated else 0.0
+        #: each way: commands act this long after they arrive, frames leave this long late
+        self.latency_s = default_latency if latency_s is None else float(latency_s)
+        self._inbox: deque[tuple[float, can.Message]] = deque()
+        self._outbox: deque[tuple[float, can.Message]] = deque()
         self.stats: dict[str, int] = {
             "command_frames": 0,
             "stale_counter_frames": 0,
@@ -146,6 +167,7 @@ class Emulator:
             "command_timeouts": 0,
             "frames_sent": 0,
             "send_errors": 0,
+            "polls_answered": 0,
         }
         tq = profile.commands["drive_torque_nm"]
         ff = profile.commands.get("dyno_torque_ff_nm")
@@ -273,11 +295,13 @@ class Emulator:
             self._apply_commands(now)
             self._advance_to(now + self.sim.dt_s)  # lead by one sample: never send empty
             for name, codec in self._meas.items():
-                if next_due[name] <= now:
+                if next_due[name] <= now and name not in self._polled:  # those: when asked
                     self._send(codec)
                     nd = next_due[name] + specs[name].period_s
                     next_due[name] = nd if nd > now else now + specs[name].period_s
-            wake = min(now + tick, *next_due.values())
+            self._flush(now)
+            queued = [q[0][0] for q in (self._inbox, self._outbox) if q]
+            wake = min(now + tick, *next_due.values(), *queued)
             delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
@@ -330,20 +354,36 @@ class Emulator:
                 log.warning("emulator: receive failed: %s", exc)
                 return
             if msg is None:
-                return
+                break
             t = time.monotonic()
             stamp = msg.timestamp - (time.time() - t)
             if t - STAMP_TRUSTED_S < stamp < t:
                 t = stamp
             if not self._bus_off:  # a node that is off the bus hears nothing
-                self._catch_up(t)
-                if self._on_command(msg, t):
-                    self._apply_commands(t)
+                self._inbox.append((t + self.latency_s, msg))  # it acts after the latency
+        now = time.monotonic()
+        while self._inbox and self._inbox[0][0] <= now:
+            t, msg = self._inbox.popleft()
+            self._catch_up(t)
+            if self._on_command(msg, t):
+                self._apply_commands(t)
 
     def _on_command(self, msg: can.Message, now: float) -> bool:
         """Decode a command frame read at ``now``; ``True`` if it changed the commands."""
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
             return False
+        polled = self._poll_ids.get((msg.arbitration_id, bool(msg.is_remote_frame)))
+        if polled is not None:  # a remote frame or a request: answer it
+            self.stats["polls_answered"] += 1
+            self._send(self._meas[polled])
+            return False
+        if msg.is_remote_frame:
+            return False
+        if self.device.is_fault_clear(msg):
+            log.info("emulator: fault cleared (0x%X)", msg.arbitration_id)
+            with self._lock:
+                self._fault_code = 0.0
+            return True
         codec: MessageCodec | None = self._cmd.get(msg.arbitration_id)
         if codec is None:
             return False
@@ -394,6 +434,11 @@ class Emulator:
         ff = self._values.get("dyno_torque_ff_nm", 0.0)
         if drive_out or self._fault_code:
             torque, ff = 0.0, 0.0
+        if not frozen:  # the inverter's protocol: a refused enable gives no torque
+            drive_on = self._enabled_by_msg.get(self._device_msg["drive"], enabled)
+            commanded = self._last_fresh["drive"] is not None and not drive_out
+            if not self.device.gate(drive_on, commanded, bool(self._fault_code), now) and drive_on:
+                torque, ff = 0.0, 0.0
         if dyno_out:
             ff = 0.0
         kwargs: dict[str, Any] = {}
@@ -441,9 +486,20 @@ class Emulator:
                 values["drive_state"] = float(self._state)
                 values["fault_code"] = self._fault_code
         if msg is None:
-            msg = codec.frame(values)
+            msg = codec.frame(values, overrides=self.device.overrides(codec.message.name))
             if frozen is not None:
                 frozen[codec.frame_id] = msg
+        if self.latency_s > 0:
+            self._outbox.append((time.monotonic() + self.latency_s, msg))
+            return
+        self._transmit(msg)
+
+    def _flush(self, now: float) -> None:
+        """Send the frames whose latency has passed."""
+        while self._outbox and self._outbox[0][0] <= now:
+            self._transmit(self._outbox.popleft()[1])
+
+    def _transmit(self, msg: can.Message) -> None:
         try:
             self.bus.send(msg, timeout=0.01)
             self.stats["frames_sent"] += 1

@@ -17,6 +17,7 @@ so a torque command carried as a q-axis current through a torque constant of 0.1
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 from collections.abc import Iterable
@@ -29,6 +30,12 @@ import yaml
 from cantools.database.can import Database, Message, Signal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from service.bench.canbus.protocol import (
+    DeviceProtocol,
+    ProtocolModel,
+    fed_signals,
+    resolve_protocol,
+)
 from service.bench.port import BenchError, Ratings
 
 #: Command channels a profile may map. ``dyno_torque_ff_nm`` is optional (P12 decoupler).
@@ -184,6 +191,9 @@ class ProfileModel(_Model):
     safe_stop: SafeStop = SafeStop.model_validate({})
     supervision: Supervision = Supervision.model_validate({})
     emulator: EmulatorSettings = EmulatorSettings.model_validate({})
+    #: the device protocol (start-up/shut-down steps, direction bits, polled messages), see
+    #: ``protocol.py``
+    protocol: ProtocolModel | None = None
 
 
 # --------------------------------------------------------------------------- resolved form
@@ -255,6 +265,8 @@ class Profile:
     measurements: dict[str, ChannelSignal]
     tx: dict[str, TxSpec]
     rx: dict[str, RxSpec]
+    #: ``protocol:`` resolved (empty sequences where the profile has none)
+    protocol: DeviceProtocol = dataclasses.field(default_factory=DeviceProtocol)
 
     @property
     def name(self) -> str:
@@ -433,6 +445,9 @@ class _Resolver:
             if ref is not None:
                 measurements[ch] = self.channel(f"measurements.{ch}", ch, ref)
 
+        self.protocol_fed = fed_signals(
+            m.protocol, {ch: cs.message.name for ch, cs in commands.items()}
+        )
         tx: dict[str, TxSpec] = {}
         for name, spec in m.transmit.items():
             tx[name] = self.tx_spec(name, spec, commands, enables)
@@ -468,7 +483,22 @@ class _Resolver:
         ids = [t.message.frame_id for t in tx.values()] + [r.message.frame_id for r in rx.values()]
         if len(set(ids)) != len(ids):
             raise self.fail("transmit", "a message is listed under both transmit and receive")
-        return Profile(self.path, m, self.db, commands, tuple(enables), measurements, tx, rx)
+        protocol = DeviceProtocol()
+        if m.protocol is not None:
+            protocol = resolve_protocol(
+                self,
+                m.protocol,
+                command_messages={ch: cs.message for ch, cs in commands.items()},
+                measurement_messages={ch: cs.message for ch, cs in measurements.items()},
+                command_signals=frozenset(
+                    f"{cs.message.name}.{cs.signal.name}" for cs in commands.values()
+                ),
+                tx=frozenset(tx),
+                rx=frozenset(rx),
+            )
+        return Profile(
+            self.path, m, self.db, commands, tuple(enables), measurements, tx, rx, protocol
+        )
 
     def tx_spec(
         self,
@@ -486,6 +516,7 @@ class _Resolver:
         counter = self.signal(f"{key}.counter", msg, spec.counter) if spec.counter else None
         fed = {c.signal.name for c in chans} | {e.signal.name for e in ens}
         fed |= set(spec.constants) | ({counter.name} if counter else set())
+        fed |= self.protocol_fed.get(name, set())  # direction signals
         for s in msg.signals:
             if s.name not in fed:
                 raise self.fail(

@@ -53,6 +53,9 @@ class Receiver:
         #: called (receive thread) with a message name, its gap since its previous frame and
         #: the time of arrival, when the gap exceeds the message's timeout
         self.on_gap: Callable[[str, float, float], None] = lambda name, gap_s, now: None
+        #: called (receive thread, lock held) with a message name and its payload, for every
+        #: frame stored (the protocol's wait steps look at raw signals: ``protocol_runtime.py``)
+        self.on_payload: Callable[[str, bytes], None] = lambda name, data: None
 
     # --- the thread -----------------------------------------------------------------------
 
@@ -133,6 +136,7 @@ class Receiver:
             ctx.stats["frames_received"] += 1
             t_b = ctx.clock.bench_s(now)
             self._history.add_frame(t_b, frame.channels)
+            self.on_payload(name, bytes(msg.data))
             gap_s = self._live.message_seen(name, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]

@@ -308,11 +308,14 @@ class Transmitter:
                 self._history.add_sent(ctx.clock.bench_s(now), 0.0, 0.0)
             else:
                 self._history.add_sent(ctx.clock.bench_s(now), torque, speed)
+            overrides = {n: dict(ctx.overrides[n]) for n in names if n in ctx.overrides}
         values = {"drive_torque_nm": torque, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
         out: list[can.Message | None] = []
         for name in names:
             codec: MessageCodec = ctx.codec.tx[name]
-            out.append(codec.frame(values, enabled=enabled, safe=safe))
+            out.append(
+                codec.frame(values, enabled=enabled, safe=safe, overrides=overrides.get(name))
+            )
         return out
 
     def _send(self, msg: can.Message) -> None:
