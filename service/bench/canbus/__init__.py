@@ -52,6 +52,7 @@ def open_can_bench(
     bus_wrapper: BusWrapper | None = None,
     emulator_bus_wrapper: BusWrapper | None = None,
     realtime_tuning: bool = True,
+    emulator_latency_s: float | None = None,
 ) -> CanBench:
     """Open a CAN bench from a profile (a path, or the name of a shipped profile).
 
@@ -60,9 +61,10 @@ def open_can_bench(
     hear each other). ``sim_params`` (``SimParams``, a mapping or a file) and ``seed`` configure
     the emulated bed. ``bus_wrapper``/``emulator_bus_wrapper`` wrap the buses (for instance in
     :class:`~service.bench.canbus.faultbus.FaultInjectingBus`). The bench stops the emulator on
-    ``close()``. ``realtime_tuning`` applies :func:`tune_for_realtime` to this process (once
-    per process, whatever the number of benches) and gives this bench's transmit, receive and
-    emulator threads SCHED_FIFO priority where permitted.
+    ``close()``. ``emulator_latency_s`` overrides the emulator's transport latency
+    (``protocol.emulated.latency_s``). ``realtime_tuning`` applies :func:`tune_for_realtime`
+    to this process (once per process, whatever the number of benches) and gives this bench's
+    transmit, receive and emulator threads SCHED_FIFO priority where permitted.
     """
     import can
 
@@ -83,7 +85,13 @@ def open_can_bench(
         if emulator_bus_wrapper is not None:
             ebus = emulator_bus_wrapper(ebus)
         emulator = Emulator(
-            profile, ebus, params=sim_params, seed=seed, noise=noise, realtime=realtime_tuning
+            profile,
+            ebus,
+            params=sim_params,
+            seed=seed,
+            noise=noise,
+            realtime=realtime_tuning,
+            latency_s=emulator_latency_s,
         )
         emulator.start()
     try:

@@ -134,6 +134,7 @@ class CanBench(BenchBase):
         self._poller = Poller(ctx, protocol, silent)
         #: the start-up sequence ran (and the shut-down sequence has not since)
         self._started = False
+        self._rx.starting_up = bool(protocol.startup)  # until the start-up below ran
         self._rx.start()
         self._tx.start()
         self._poller.start()
@@ -182,9 +183,12 @@ class CanBench(BenchBase):
     def _start_up(self) -> None:
         """The start-up sequence (the bench is stopped: drives disabled); read() goes on from
         its end, as after a safe stop."""
-        if self._faults.fault is not None:
-            return
-        self._started = self._run_protocol("startup", self.profile.protocol.startup)
+        try:
+            if self._faults.fault is None:
+                self._rx.starting_up = True  # a drive fault reported now is what it clears
+                self._started = self._run_protocol("startup", self.profile.protocol.startup)
+        finally:
+            self._rx.starting_up = False
         with self._lock:
             self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
 
@@ -328,10 +332,11 @@ class CanBench(BenchBase):
             self._last_sample = {}
             self._board.clear()
             self._ctx.overrides.clear()
+            self._started = False
+            self._rx.starting_up = bool(self.profile.protocol.startup)
         self._wait_seen(deadline=now + max(s.timeout_s for s in self.profile.rx.values()))
         with self._lock:
             self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
-        self._started = False
         self._start_up()
 
     def snapshot(self) -> dict[str, Any]:

@@ -56,6 +56,9 @@ class Receiver:
         #: called (receive thread, lock held) with a message name and its payload, for every
         #: frame stored (the protocol's wait steps look at raw signals: ``protocol_runtime.py``)
         self.on_payload: Callable[[str, bytes], None] = lambda name, data: None
+        #: set while the protocol's start-up sequence runs (it clears the drive's faults): a
+        #: fault code then is not latched; the first one after it is
+        self.starting_up = False
 
     # --- the thread -----------------------------------------------------------------------
 
@@ -143,7 +146,7 @@ class Receiver:
             fault_code = frame.channels.get("fault_code", 0.0)
         if gap_s is not None and gap_s > timeout_s:
             self.on_gap(name, gap_s, now)
-        if fault_code:
+        if fault_code and not self.starting_up:
             self._faults.latch(
                 BenchFault(
                     "drive_fault",
