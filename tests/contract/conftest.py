@@ -50,6 +50,10 @@ ADAPTERS: dict[str, BenchFactory] = {
     "sim": _sim,
     "can-default": _can("drivebench-default"),
     "can-labx": _can("labx-inverter-b"),
+    # issue 10: a device protocol (enable lockout, VSM state, direction bit; float signals and
+    # polled messages). co402-drive joins once channels can be declared unavailable.
+    "can-cmpm": _can("cm-pm-inverter"),
+    "can-odx": _can("odx-float-drive"),
 }
 
 

@@ -286,7 +286,8 @@ class Emulator:
             promote_current_thread()
         tick = self._settings.tick_s
         self._t0 = time.monotonic()
-        next_due = {name: self._t0 for name in self._meas}
+        # the polled messages are sent when asked, not on a schedule
+        next_due = {name: self._t0 for name in self._meas if name not in self._polled}
         specs = self.profile.rx
         while not self._stop.is_set():
             self._drain()
@@ -294,9 +295,9 @@ class Emulator:
             self._catch_up(now)
             self._apply_commands(now)
             self._advance_to(now + self.sim.dt_s)  # lead by one sample: never send empty
-            for name, codec in self._meas.items():
-                if next_due[name] <= now and name not in self._polled:  # those: when asked
-                    self._send(codec)
+            for name in next_due:
+                if next_due[name] <= now:
+                    self._send(self._meas[name])
                     nd = next_due[name] + specs[name].period_s
                     next_due[name] = nd if nd > now else now + specs[name].period_s
             self._flush(now)

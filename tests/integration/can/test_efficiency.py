@@ -38,7 +38,9 @@ def simulated() -> list[float]:
         return _efficiencies(bench)
 
 
-@pytest.mark.parametrize("profile", ["drivebench-default", "labx-inverter-b"])
+@pytest.mark.parametrize(
+    "profile", ["drivebench-default", "labx-inverter-b", "cm-pm-inverter", "odx-float-drive"]
+)
 def test_efficiency_over_can_equals_the_simulator(
     profile: str, simulated: list[float], tmp_path: Path
 ) -> None:
