@@ -9,14 +9,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import cantools
 import pytest
 import yaml
-from cantools.database.can import Message
+from cantools.database.can import Database, Message
 
-from service.bench.canbus.codec import ProfileCodec
+from service.bench.canbus.codec import MessageCodec, ProfileCodec
 from service.bench.canbus.emulated_devices import InverterProtocol
-from service.bench.canbus.profile import PROFILES_DIR, ProfileError, load_profile
-from service.bench.canbus.protocol import Hold, ProtocolFault, run_sequence
+from service.bench.canbus.profile import PROFILES_DIR, ChannelSignal, ProfileError, load_profile
+from service.bench.canbus.protocol import Direction, Hold, ProtocolFault, run_sequence
 
 CMPM = "cm-pm-inverter"
 
@@ -247,3 +248,21 @@ def test_the_inverter_refuses_to_enable_until_it_saw_enable_off_for_the_lockout_
     assert not inv.gate(True, True, True, 1.1) and inv.state == "fault" and inv.locked
     assert not inv.gate(False, False, False, 1.2) and inv.locked  # silence is not "enable off"
     assert not inv.gate(False, False, False, 2.0) and inv.locked
+
+
+def test_a_measured_magnitude_gets_its_sign_back_from_its_direction_signal() -> None:
+    db = cantools.database.load_string(
+        'VERSION ""\nNS_ :\nBS_:\nBU_: A B\nBO_ 16 M: 3 A\n'
+        ' SG_ Mag : 0|16@1+ (0.01,0) [0|600] "A" B\n'
+        ' SG_ Dir : 16|1@1+ (1,0) [0|1] "" B\n',
+        strict=True,
+    )
+    assert isinstance(db, Database)
+    msg = db.get_message_by_name("M")
+    mag = msg.get_signal_by_name("Mag")
+    cs = ChannelSignal("dc_current_a", msg, mag, 1.0, 0.0, 0.0, 600.0)
+    codec = MessageCodec(msg, (cs,), directions=(Direction("dc_current_a", "M", "Dir", 0, 1),))
+    data = codec.encode({"dc_current_a": -3.5})  # as the emulated drive sends it
+    assert data == bytes([0x5E, 0x01, 0x01])  # 350 = 0x015E, Dir = 1 (negative)
+    assert codec.decode(data).channels["dc_current_a"] == pytest.approx(-3.5)
+    assert codec.decode(bytes([0x5E, 0x01, 0x00])).channels["dc_current_a"] == pytest.approx(3.5)

@@ -258,3 +258,35 @@ def test_the_emulator_s_transport_latency_delays_the_response(
     direct = _response_s(rigs(path))
     slow = _response_s(rigs(path, emulator_latency_s=0.030))
     assert slow - direct >= 0.050, (direct, slow)
+
+
+def test_a_polled_message_answered_to_a_request_message(
+    rigs: Callable[..., Rig], tmp_path: Path
+) -> None:
+    """``mode: request``: the bench sends a request message of its own, the device answers."""
+    dbc = (PROFILES_DIR / "odx_float_drive.dbc").read_text()
+    request = (
+        "BO_ 127 ODX_REQUEST: 2 HOST\n"
+        ' SG_ ReqIndex : 0|8@1+ (1,0) [0|255] "" ODX\n'
+        ' SG_ ReqPad : 8|8@1+ (1,0) [0|255] "" ODX\n\n'
+    )
+    at = dbc.index("CM_ ")
+    (tmp_path / "odx_req.dbc").write_text(dbc[:at] + request + dbc[at:])
+
+    def by_request(d: dict[str, Any]) -> None:
+        d["dbc"] = str(tmp_path / "odx_req.dbc")
+        d["protocol"]["polled"]["ODX_GET_TEMPERATURE"] = {
+            "period_s": 0.05,
+            "mode": "request",
+            "request": {"ODX_REQUEST.ReqIndex": 21, "ODX_REQUEST.ReqPad": 0},
+        }
+
+    rig = rigs(_profile(tmp_path, "odx-float-drive", by_request))
+    t0 = time.monotonic()
+    blk = rig.bench.read(0.5)
+    requests = rig.sniffer.of(127, t0)
+    answers = rig.sniffer.of(ODX_TEMPERATURE, t0)
+    assert 7 <= len(requests) <= 13 and all(m.data == bytes([21, 0]) for _, m in requests)
+    assert not any(m.is_remote_frame for _, m in answers)
+    assert 0 <= len(requests) - len(answers) <= 2
+    assert blk["winding_temp_c"].mean() == pytest.approx(25.0, abs=2.0)
