@@ -290,3 +290,36 @@ def test_a_polled_message_answered_to_a_request_message(
     assert not any(m.is_remote_frame for _, m in answers)
     assert 0 <= len(requests) - len(answers) <= 2
     assert blk["winding_temp_c"].mean() == pytest.approx(25.0, abs=2.0)
+
+
+def test_the_cia402_protocol_runs_with_a_stand_in_for_the_missing_dc_current(
+    rigs: Callable[..., Rig], tmp_path: Path
+) -> None:
+    """co402-drive measures no DC current and loads only once channels can be declared
+    unavailable (the other half of issue 10 item 2); until then its protocol (NMT start, fault
+    reset and shutdown by controlword, enable operation) is tried with a stand-in mapping."""
+
+    def stand_in(d: dict[str, Any]) -> None:
+        d["measurements"]["dc_current_a"] = {
+            "message": "DRV_TPDO1",
+            "signal": "TorqueActual",
+            "unit": "permille",
+        }
+
+    rig = rigs(_profile(tmp_path, "co402-drive", stand_in))
+    assert rig.bench.fault is None
+    nmt = rig.sniffer.of(0x000)
+    assert len(nmt) == 1 and nmt[0][1].data == bytes([1, 5])  # start node 5
+    words = [int.from_bytes(m.data[:2], "little") for _, m in rig.sniffer.of(0x205)]
+    assert 128 in words and words[-1] == 6  # fault reset, then shutdown (ready to switch on)
+    rig.bench.command(CommandUpdate(speed_rpm=Setpoint.ramp(500.0, 5000.0), enabled=True))
+    assert rig.emulator.device.state == "running"
+    rig.bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(-20.0)))  # -500 per mille
+    rig.bench.read(0.5)
+    blk = rig.bench.read(0.3)
+    assert blk["torque_nm"].mean() == pytest.approx(-20.0, abs=0.6)
+    t0 = time.monotonic()
+    rig.bench.read(0.05)
+    last = rig.sniffer.of(0x205, t0)[-1][1].data
+    assert int.from_bytes(last[:2], "little") == 15  # enable operation
+    assert int.from_bytes(last[2:4], "little", signed=True) == -500
