@@ -529,7 +529,12 @@ def _hold(step: Hold, port: ProtocolPort, ctx: Context) -> None:
 
 
 def _send_once(step: SendOnce, port: ProtocolPort, ctx: Context) -> None:
-    port.send_once(step.message, step.values)
+    try:
+        port.send_once(step.message, step.values)
+    except ProtocolFault as exc:  # the port's says what failed, this says which step
+        raise ProtocolFault(
+            f"{ctx.profile}: {step.key}: {exc}", key=step.key, value=None, t_s=exc.t_s
+        ) from exc
 
 
 def _wait(step: WaitUntil, port: ProtocolPort, ctx: Context) -> None:
