@@ -61,6 +61,11 @@ ADAPTERS: dict[str, BenchFactory] = {
     "can-default": _can("drivebench-default"),
     "can-labx": _can("labx-inverter-b"),
     "can-float-mux": _can_float_mux,
+    # issue 10: a device protocol (enable lockout, VSM state, direction bit; float signals and
+    # polled messages; CiA 402 without DC current)
+    "can-cmpm": _can("cm-pm-inverter"),
+    "can-odx": _can("odx-float-drive"),
+    "can-co402": _can("co402-drive"),
 }
 
 

@@ -15,6 +15,7 @@ from sequences.steps import (
     SteadyCriteria,
     WaitSteady,
 )
+from service.bench.features import unavailable_channels
 from service.bench.port import (
     AT_REST,
     CHANNELS,
@@ -66,6 +67,10 @@ def test_follows_speed_and_torque_commands(bench: Bench) -> None:
     # shaft torque at steady speed: T_M - B_M * omega (eq. 1 with domega/dt = 0)
     assert blk["torque_nm"].mean() == pytest.approx(10.0, abs=0.3)
     p_mech = float(np.mean(blk["torque_nm"] * blk["speed_rpm"] * RPM_TO_RAD_S))
+    missing = unavailable_channels(bench) & {"dc_voltage_v", "dc_current_a"}
+    if missing:  # a drive without that measurement: the port says so, the block is NaN
+        assert all(np.isnan(blk[ch]).all() for ch in missing)
+        return
     p_elec = float(np.mean(blk["dc_voltage_v"] * blk["dc_current_a"]))
     assert 0.5 < p_mech / p_elec < 1.0  # a motor, with losses
 
@@ -122,7 +127,12 @@ def test_the_engine_measures_a_point(bench: Bench) -> None:
     (point,) = sink.points
     assert point.steady
     assert point.mean("speed_rpm") == pytest.approx(700.0, abs=2.0)
-    assert 0.7 < point.efficiency < 1.0 and math.isfinite(point.p_elec_w)
+    if unavailable_channels(bench) & {"dc_voltage_v", "dc_current_a"}:
+        # no electrical power on this bench: the efficiency is unknown, and says why
+        assert math.isnan(point.efficiency) and math.isnan(point.p_elec_w)
+        assert "does not measure" in str(point.evidence)
+    else:
+        assert 0.7 < point.efficiency < 1.0 and math.isfinite(point.p_elec_w)
     assert not bench.commands.enabled  # the run ended through safe_stop
 
 

@@ -13,6 +13,7 @@ scaling bug that is symmetric between encoder and decoder still fails.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import cast
@@ -22,6 +23,7 @@ from cantools.database.can import Message
 
 from service.bench.canbus.dbcs import quantise, signal_range
 from service.bench.canbus.profile import ChannelSignal, EnableSignal, Profile
+from service.bench.canbus.protocol import Direction
 from service.bench.commands import Setpoint
 from service.bench.port import Ratings
 
@@ -63,6 +65,7 @@ class MessageCodec:
         safe: Mapping[str, float] | None = None,
         limits: Mapping[str, float] | None = None,
         pages: tuple[int, ...] = (),
+        directions: tuple[Direction, ...] = (),
     ) -> None:
         self.message = message
         self.channels = channels
@@ -77,6 +80,9 @@ class MessageCodec:
         self.multiplexer = next((s.name for s in message.signals if s.is_multiplexer), None)
         self.pages = pages
         self._page_i = 0
+        #: channels whose sign is a signal of its own (``protocol.direction``): the channel's
+        #: signal carries the magnitude
+        self.directions = {d.channel: d for d in directions}
         # every signal gets a value: unmapped receive-side signals default to 0 within range
         self._defaults = {}
         for s in message.signals:
@@ -89,6 +95,11 @@ class MessageCodec:
 
     def clamp(self, channel: str, value: float) -> float:
         """The value as it will go on the bus: clamped to the rating, then the signal range."""
+        if channel in self.directions:  # the magnitude goes on the bus, the sign beside it
+            return math.copysign(self._clamp(channel, abs(value)), value)
+        return self._clamp(channel, value)
+
+    def _clamp(self, channel: str, value: float) -> float:
         limit = self.limits.get(channel)
         if limit is not None:
             value = min(max(value, -limit), limit)
@@ -99,7 +110,12 @@ class MessageCodec:
         return value
 
     def signal_values(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> dict[str, float]:
         data = dict(self._defaults)
         data.update(self.constants)
@@ -109,11 +125,17 @@ class MessageCodec:
                 limit = self.limits.get(cs.channel)
                 if limit is not None:
                     v = min(max(v, -limit), limit)
+                direction = self.directions.get(cs.channel)
+                if direction is not None:  # the sign in its own signal, the magnitude here
+                    data[direction.signal] = direction.sign_value(v)
+                    v = abs(v)
                 data[cs.signal.name] = cs.to_signal(v)
         for e in self.enables:
             data[e.signal.name] = e.on_value if enabled else e.off_value
         if safe:
             data.update(self.safe)
+        if overrides:
+            data.update(overrides)  # a protocol step's values (``protocol.py``: hold)
         if self.counter_signal is not None:
             data[self.counter_signal] = self._counter
             self._counter = (self._counter + 1) % self.counter_modulo
@@ -140,19 +162,29 @@ class MessageCodec:
         return out
 
     def encode(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> bytes:
         """Frame payload; increments the rolling counter (if any) once per call."""
-        data = self.signal_values(values, enabled=enabled, safe=safe)
+        data = self.signal_values(values, enabled=enabled, safe=safe, overrides=overrides)
         return bytes(self.message.encode(data, scaling=True, strict=True))
 
     def frame(
-        self, values: Mapping[str, float], *, enabled: bool = False, safe: bool = False
+        self,
+        values: Mapping[str, float],
+        *,
+        enabled: bool = False,
+        safe: bool = False,
+        overrides: Mapping[str, float] | None = None,
     ) -> can.Message:
         return can.Message(
             arbitration_id=self.frame_id,
             is_extended_id=bool(self.message.is_extended_frame),
-            data=self.encode(values, enabled=enabled, safe=safe),
+            data=self.encode(values, enabled=enabled, safe=safe, overrides=overrides),
             dlc=int(self.message.length),
         )
 
@@ -177,6 +209,9 @@ class MessageCodec:
             if cs.signal.name in sig
         }
         try:
+            for ch, direction in self.directions.items():  # the sign back from its own signal
+                if ch in channels and direction.is_negative(float(sig[direction.signal])):
+                    channels[ch] = -abs(channels[ch])
             enabled = None
             if self.enables:
                 enabled = all(
@@ -205,6 +240,7 @@ class ProfileCodec:
                 counter_modulo=spec.counter_modulo,
                 safe=spec.safe,
                 limits=limits,
+                directions=profile.protocol.directions(name, "commands"),
             )
             for name, spec in profile.tx.items()
         }
@@ -216,6 +252,7 @@ class ProfileCodec:
                 counter=spec.counter.name if spec.counter else None,
                 counter_modulo=spec.counter_modulo,
                 pages=spec.pages,
+                directions=profile.protocol.directions(name, "measurements"),
             )
             for name, spec in profile.rx.items()
         }

@@ -34,6 +34,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from service.bench.canbus.dbcs import DbcError, Dbcs, load_dbcs, signal_range
 from service.bench.canbus.include import IncludeError, expand, read_yaml
+from service.bench.canbus.protocol import (
+    DeviceProtocol,
+    ProtocolModel,
+    fed_signals,
+    resolve_protocol,
+)
 from service.bench.port import BenchError, Ratings
 
 __all__ = ["ProfileError", "load_profile", "signal_range"]
@@ -242,6 +248,9 @@ class ProfileModel(_Model):
     safe_stop: SafeStop = SafeStop.model_validate({})
     supervision: Supervision = Supervision.model_validate({})
     emulator: EmulatorSettings = EmulatorSettings.model_validate({})
+    #: the device protocol (start-up/shut-down steps, direction bits, polled messages), see
+    #: ``protocol.py``
+    protocol: ProtocolModel | None = None
 
     @field_validator("dbc", mode="before")
     @classmethod
@@ -369,6 +378,8 @@ class Profile:
     dbc_paths: tuple[Path, ...] = ()
     #: what is allowed but worth knowing (``drivebench can check`` prints them)
     warnings: tuple[str, ...] = field(default=())
+    #: ``protocol:`` resolved (empty sequences where the profile has none)
+    protocol: DeviceProtocol = field(default_factory=DeviceProtocol)
 
     @property
     def name(self) -> str:
@@ -662,6 +673,9 @@ class _Resolver:
                 "'full' are refused on this bench"
             )
 
+        self.protocol_fed = fed_signals(
+            m.protocol, {ch: cs.message.name for ch, cs in commands.items()}
+        )
         tx: dict[str, TxSpec] = {}
         for name, spec in m.transmit.items():
             tx[name] = self.tx_spec(name, spec, commands, enables)
@@ -702,6 +716,19 @@ class _Resolver:
         ids = [t.message.frame_id for t in tx.values()] + [r.message.frame_id for r in rx.values()]
         if len(set(ids)) != len(ids):
             raise self.fail("transmit", "a message is listed under both transmit and receive")
+        protocol = DeviceProtocol()
+        if m.protocol is not None:
+            protocol = resolve_protocol(
+                self,
+                m.protocol,
+                command_messages={ch: cs.message for ch, cs in commands.items()},
+                measurement_messages={ch: cs.message for ch, cs in measurements.items()},
+                command_signals=frozenset(
+                    f"{cs.message.name}.{cs.signal.name}" for cs in commands.values()
+                ),
+                tx=frozenset(tx),
+                rx=frozenset(rx),
+            )
         return Profile(
             self.path,
             m,
@@ -715,6 +742,7 @@ class _Resolver:
             unavailable=frozenset(m.measurements.unavailable),
             dbc_paths=self.dbcs.paths,
             warnings=tuple(self.warnings),
+            protocol=protocol,
         )
 
     def tx_spec(
@@ -741,6 +769,7 @@ class _Resolver:
         counter = self.signal(f"{key}.counter", msg, spec.counter) if spec.counter else None
         fed = {c.signal.name for c in chans} | {e.signal.name for e in ens}
         fed |= set(spec.constants) | ({counter.name} if counter else set())
+        fed |= self.protocol_fed.get(name, set())  # direction signals
         for s in msg.signals:
             if s.name not in fed:
                 raise self.fail(

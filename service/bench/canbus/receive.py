@@ -58,6 +58,12 @@ class Receiver:
         #: called (receive thread) with a message name (or page, ``profile.page_key``), its gap
         #: since its previous frame and the time of arrival, when the gap exceeds its timeout
         self.on_gap: Callable[[str, float, float], None] = lambda name, gap_s, now: None
+        #: called (receive thread, lock held) with a message name and its payload, for every
+        #: frame stored (the protocol's wait steps look at raw signals: ``protocol_runtime.py``)
+        self.on_payload: Callable[[str, bytes], None] = lambda name, data: None
+        #: set while the protocol's start-up sequence runs (it clears the drive's faults): a
+        #: fault code then is not latched; the first one after it is
+        self.starting_up = False
 
     # --- the thread -----------------------------------------------------------------------
 
@@ -139,6 +145,7 @@ class Receiver:
             ctx.stats["frames_received"] += 1
             t_b = ctx.clock.bench_s(now)
             self._history.add_frame(t_b, frame.channels)
+            self.on_payload(name, bytes(msg.data))
             # a page no channel maps carries nothing to watch
             gap_s = None if timeout_s is None else self._live.message_seen(key, now)
             if "speed_rpm" in frame.channels:
@@ -146,7 +153,7 @@ class Receiver:
             fault = self._fault_words(frame.channels)
         if gap_s is not None and timeout_s is not None and gap_s > timeout_s:
             self.on_gap(key, gap_s, now)
-        if fault:
+        if fault and not self.starting_up:
             self._faults.latch(drive_fault(ctx.name, name, fault, t_b))
 
     def forget_fault_words(self) -> None:
