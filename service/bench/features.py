@@ -8,8 +8,11 @@ A bench implements the ones it has; the engine and the worker ask::
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Protocol, runtime_checkable
+
+from service.bench.port import ChannelResolution
 
 
 @runtime_checkable
@@ -57,3 +60,12 @@ class LastSample(Protocol):
 
     @property
     def last_sample(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class Resolution(Protocol):
+    """The quantisation step and report period of each measured channel: the engine states
+    their effect in a point's evidence, and a sequence is checked against them."""
+
+    @property
+    def resolution(self) -> Mapping[str, ChannelResolution]: ...

@@ -49,6 +49,7 @@ __all__ = [
     "BenchClosed",
     "BenchError",
     "BenchFault",
+    "ChannelResolution",
     "CommandUpdate",
     "Commands",
     "DecouplingMode",
@@ -131,13 +132,41 @@ class BenchClosed(BenchError):
 
 
 @dataclass(frozen=True)
+class ChannelResolution:
+    """How finely and how often a bench reports one channel.
+
+    ``step``: the quantisation step in the channel's unit (0 where the value is not quantised:
+    a float signal, an ideal sensor). A CAN signal's is ``|DBC factor x profile scale|``.
+    ``period_s``: how often a new value arrives (a CAN message's period; the simulator's sample
+    interval, or its configured sensor report period).
+    """
+
+    step: float
+    period_s: float
+    #: what carries it: ``MESSAGE.Signal`` on CAN, ``sensor`` on the simulator
+    signal: str = ""
+
+    def to_dict(self) -> dict[str, float | str]:
+        return {"signal": self.signal, "step": self.step, "period_s": self.period_s}
+
+
+@dataclass(frozen=True)
 class SampleBlock:
-    """Samples covering one span of bench time: ``t_s`` and one float64 array per channel."""
+    """Samples covering one span of bench time: ``t_s`` and one float64 array per channel.
+
+    ``fresh`` says, per channel, which samples are new arrivals (a frame received in the grid
+    interval that ends at the sample): a bench that resamples slower reports onto its grid
+    (sample and hold) gives the channel a boolean mask; a channel without one is fresh at every
+    sample (the simulator's sensors, unless it is given a report period). Statistics are taken
+    over the fresh samples only (``fresh_values``): the held copies are not measurements.
+    """
 
     t_s: NDArray[np.float64]
     channels: Mapping[str, NDArray[np.float64]]
     #: Noise-free values where the bench knows them (the simulator); empty on hardware.
     truth: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+    #: Channel -> which samples are fresh arrivals; a channel not here is fresh at every sample.
+    fresh: Mapping[str, NDArray[np.bool_]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -149,6 +178,17 @@ class SampleBlock:
     def t_end_s(self) -> float:
         return float(self.t_s[-1]) if len(self) else math.nan
 
+    def fresh_mask(self, channel: str) -> NDArray[np.bool_]:
+        """Which samples of ``channel`` are fresh arrivals (all of them without a mask)."""
+        mask = self.fresh.get(channel)
+        return np.ones(len(self), dtype=np.bool_) if mask is None else mask
+
+    def fresh_values(self, channel: str) -> NDArray[np.float64]:
+        """The values of ``channel`` that arrived in this block (not the held copies)."""
+        values = self.channels[channel]
+        mask = self.fresh.get(channel)
+        return values if mask is None else values[mask]
+
     @staticmethod
     def concat(blocks: list[SampleBlock]) -> SampleBlock:
         """Join consecutive blocks (channels present in every block)."""
@@ -157,10 +197,12 @@ class SampleBlock:
             return SampleBlock(np.empty(0), {})
         names = set(blocks[0].channels).intersection(*(b.channels for b in blocks[1:]))
         truth_names = set(blocks[0].truth).intersection(*(b.truth for b in blocks[1:]))
+        masked = sorted(n for n in names if any(n in b.fresh for b in blocks))
         return SampleBlock(
             np.concatenate([b.t_s for b in blocks]),
             {n: np.concatenate([b.channels[n] for b in blocks]) for n in sorted(names)},
             {n: np.concatenate([b.truth[n] for b in blocks]) for n in sorted(truth_names)},
+            {n: np.concatenate([b.fresh_mask(n) for b in blocks]) for n in masked},
         )
 
 

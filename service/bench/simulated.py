@@ -13,15 +13,16 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
 from service.bench.base import BenchBase
 from service.bench.commands import AT_REST, KEEP, CommandUpdate, Setpoint
-from service.bench.port import Ratings, SampleBlock
+from service.bench.port import CHANNELS, ChannelResolution, Ratings, SampleBlock
 from sim import SimParams, Simulator
+from sim.noise import channel_noise
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,8 @@ SAFE_STOP_MAX_S = 10.0
 STOPPED_RPM = 1.0
 #: what the bench commands (not measured: a dead sensor link does not blank them)
 COMMAND_CHANNELS = frozenset({"drive_torque_cmd_nm", "speed_cmd_rpm"})
+#: the measured channels a sensor report period may be given for
+SENSOR_CHANNELS = tuple(ch for ch in CHANNELS if ch not in COMMAND_CHANNELS)
 
 
 def _ramp_arg(sp: Setpoint) -> float:
@@ -58,9 +61,22 @@ class SimulatedBench(BenchBase):
         noise: bool = True,
         dt_s: float = 1e-3,
         pace: float | None = None,
+        sensor_period_s: Mapping[str, float] | None = None,
     ) -> None:
         if pace is not None and not pace > 0:
             raise ValueError(f"pace must be > 0 (a multiple of real time) or None, not {pace}")
+        periods = dict(sensor_period_s or {})
+        for ch, period in periods.items():
+            if ch not in SENSOR_CHANNELS:
+                raise ValueError(
+                    f"sensor_period_s: {ch!r} is not a measured channel "
+                    f"(one of {', '.join(SENSOR_CHANNELS)})"
+                )
+            if not (math.isfinite(period) and period >= dt_s):
+                raise ValueError(
+                    f"sensor_period_s.{ch} = {period!r}: must be a finite number of seconds "
+                    f">= the sample interval dt_s = {dt_s:g}"
+                )
         params = params or SimParams()
         super().__init__(name, ratings or Ratings(max_torque_nm=params.t_max_nm))
         self.params = params
@@ -68,6 +84,9 @@ class SimulatedBench(BenchBase):
         self._noise = noise
         self._dt_s = dt_s
         self.pace = pace
+        #: channel -> report period: the sensor's value is taken every period and held between
+        self.sensor_period_s = periods
+        self._reports: dict[str, tuple[int, float]] = {}  # channel -> (last report, its value)
         self.sim = Simulator(self.params, seed=seed, noise=noise, dt_s=dt_s)
         # the simulator starts enabled with p12 decoupling; the bench starts at rest
         self.sim.set_inputs(decoupling=self._commands.decoupling, enabled=False)
@@ -95,6 +114,20 @@ class SimulatedBench(BenchBase):
         return 10.0 if self.pace is None else 1.0
 
     @property
+    def resolution(self) -> dict[str, ChannelResolution]:
+        """Quantisation step (``SimParams.q_*``, applied with the noise) and report period of
+        each measured channel (``features.Resolution``)."""
+        spec = channel_noise(self.params)
+        return {
+            ch: ChannelResolution(
+                step=spec[ch][1] if self._noise else 0.0,
+                period_s=self.sensor_period_s.get(ch, self._dt_s),
+                signal="sensor",
+            )
+            for ch in SENSOR_CHANNELS
+        }
+
+    @property
     def last_sample(self) -> dict[str, float]:
         """The newest sample of every channel (``features.LastSample``)."""
         with self._lock:
@@ -118,6 +151,9 @@ class SimulatedBench(BenchBase):
         n = max(1, round(duration_s / self._dt_s))
         blk = self.sim.advance(n * self._dt_s)
         channels = dict(blk.channels)
+        fresh: dict[str, np.ndarray] = {}
+        for ch, period in self.sensor_period_s.items():
+            channels[ch], fresh[ch] = self._report(ch, period, blk.t_s, channels[ch])
         if self._stale_after_s is not None:
             dead = blk.t_s > self._stale_after_s
             if dead.any():
@@ -125,7 +161,7 @@ class SimulatedBench(BenchBase):
                     k: v if k in COMMAND_CHANNELS else np.where(dead, np.nan, v)
                     for k, v in channels.items()
                 }
-        block = SampleBlock(blk.t_s, channels, dict(blk.truth))
+        block = SampleBlock(blk.t_s, channels, dict(blk.truth), fresh)
         with self._lock:
             self._last_sample = {k: float(v[-1]) for k, v in channels.items()}
         self._pace_to(block.t_end_s)
@@ -169,6 +205,7 @@ class SimulatedBench(BenchBase):
             "noise": self._noise,
             "dt_s": self._dt_s,
             "pace": self.pace,
+            "sensor_period_s": dict(self.sensor_period_s),
         }
 
     # --- test and demo hooks ------------------------------------------------------------------
@@ -180,6 +217,22 @@ class SimulatedBench(BenchBase):
         self._stale_after_s = after_s
 
     # --- internals ------------------------------------------------------------------------------
+
+    def _report(
+        self, ch: str, period_s: float, t_s: np.ndarray, values: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A sensor that reports every ``period_s``: the sample at the first grid time of each
+        report interval ``[k period_s, (k + 1) period_s)`` is fresh, and held until the next
+        (as a CAN bench holds its frames onto the grid)."""
+        last_k, last_v = self._reports.get(ch, (-1, math.nan))
+        k = np.floor(t_s / period_s + 1e-9).astype(np.int64)
+        fresh = k != np.concatenate(([last_k], k[:-1]))
+        pos = np.where(fresh, np.arange(k.size), -1)
+        np.maximum.accumulate(pos, out=pos)
+        held = np.where(pos >= 0, values[np.maximum(pos, 0)], last_v)
+        if k.size:
+            self._reports[ch] = (int(k[-1]), float(held[-1]))
+        return held, fresh
 
     def _advance_until(self, done: Callable[[SampleBlock], bool]) -> None:
         t_end = self.time_s + SAFE_STOP_MAX_S

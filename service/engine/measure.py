@@ -14,11 +14,14 @@ from service.engine.records import ChannelStats
 
 
 def channel_stats(block: SampleBlock, channels: Iterable[str]) -> dict[str, ChannelStats]:
+    """Mean, standard deviation (n - 1), min, max and n of each channel over the values that
+    arrived in the block (``SampleBlock.fresh_values``: a CAN channel's frames, not its copies
+    held onto the 1 ms grid), so ``n`` is the number of real samples."""
     out: dict[str, ChannelStats] = {}
     for name in channels:
         if name not in block.channels:
             continue
-        v = block.channels[name]
+        v = block.fresh_values(name)
         v = v[np.isfinite(v)]
         if v.size == 0:
             continue
@@ -38,12 +41,21 @@ def powers(block: SampleBlock) -> tuple[float, float, float]:
     (``sim.efficiency``, through the port): motoring p_mech / p_elec, generating p_elec / p_mech,
     NaN below the power floor or where the signs disagree."""
     ch = block.channels
-    p_mech = float(np.nanmean(ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S))
+    p_mech = _product_mean(block, "torque_nm", "speed_rpm") * RPM_TO_RAD_S
     if "dc_voltage_v" in ch and "dc_current_a" in ch:
-        p_elec = float(np.nanmean(ch["dc_voltage_v"] * ch["dc_current_a"]))
+        p_elec = _product_mean(block, "dc_voltage_v", "dc_current_a")
     else:
         p_elec = math.nan
     return p_mech, p_elec, efficiency(p_mech, p_elec)
+
+
+def _product_mean(block: SampleBlock, a: str, b: str) -> float:
+    """Mean of ``a x b`` over the samples where either arrived (the other one held): for two
+    signals of one message, over its frames; on the simulator, over every sample."""
+    mask = block.fresh_mask(a) | block.fresh_mask(b)
+    product = block.channels[a][mask] * block.channels[b][mask]
+    product = product[np.isfinite(product)]
+    return float(product.mean()) if product.size else math.nan
 
 
 def step_metrics(

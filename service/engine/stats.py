@@ -179,9 +179,11 @@ def slope_resolution_per_s(noise_std: float, window_s: float, rate_hz: float) ->
 def window_stats(
     block: SampleBlock, channels: Sequence[str], *, source: Source = "channels"
 ) -> dict[str, ChannelStats]:
-    """Mean, standard deviation (n - 1), min, max and n of each channel over the block.
+    """Mean, standard deviation (n - 1), min, max and n of each channel over the block: over
+    the samples that arrived (``SampleBlock.fresh_values``), so ``n`` counts real samples.
 
-    ``source="truth"`` uses the noise-free arrays (the simulator's), for benchmarks.
+    ``source="truth"`` uses the noise-free arrays (the simulator's, every sample), for
+    benchmarks.
     """
     arrays = block.channels if source == "channels" else block.truth
     out: dict[str, ChannelStats] = {}
@@ -191,7 +193,9 @@ def window_stats(
                 f"channel {name!r} is not in the block's {source} "
                 f"(available: {', '.join(sorted(arrays)) or 'none'})"
             )
-        y = np.asarray(arrays[name], dtype=np.float64)
+        y = np.asarray(
+            block.fresh_values(name) if source == "channels" else arrays[name], dtype=np.float64
+        )
         n = int(y.size)
         if n == 0:
             out[name] = ChannelStats(math.nan, math.nan, math.nan, math.nan, 0)

@@ -15,6 +15,7 @@ from sequences.steps import (
     SteadyCriteria,
     WaitSteady,
 )
+from service.bench.features import Resolution
 from service.bench.port import (
     AT_REST,
     CHANNELS,
@@ -23,6 +24,7 @@ from service.bench.port import (
     BenchClosed,
     CommandUpdate,
     Ratings,
+    SampleBlock,
     Setpoint,
 )
 from service.bench.simulated import SimulatedBench
@@ -52,6 +54,27 @@ def test_blocks_cover_the_span_without_gap_or_overlap(bench: Bench) -> None:
     assert b.t_s[0] - a.t_s[-1] == pytest.approx(dt, rel=0.2)  # continues, no gap, no overlap
     assert b.t_s[-1] - a.t_s[-1] == pytest.approx(0.3, abs=2 * dt)
     assert bench.time_s == pytest.approx(b.t_s[-1])
+
+
+def test_fresh_samples_arrive_at_the_reported_period_and_are_held_between(bench: Bench) -> None:
+    """Every measured channel says which samples arrived (``SampleBlock.fresh``): about one per
+    period of its resolution (a CAN message's period, the simulator's every sample), with the
+    samples between them holding the last arrival; statistics are taken over the arrivals."""
+    assert isinstance(bench, Resolution)
+    resolution = bench.resolution
+    assert set(resolution) == set(CHANNELS) - {"drive_torque_cmd_nm", "speed_cmd_rpm"}
+    bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
+    bench.read(0.1)
+    blk = SampleBlock.concat([bench.read(0.1) for _ in range(10)])
+    span_s = blk.t_s[-1] - blk.t_s[0] + float(np.median(np.diff(blk.t_s)))
+    for ch, r in resolution.items():
+        mask = blk.fresh_mask(ch)
+        expected = span_s / r.period_s
+        assert abs(int(mask.sum()) - expected) <= max(2.0, 0.25 * expected), (ch, r)
+        values = blk[ch]
+        held = ~mask[1:]
+        np.testing.assert_array_equal(values[1:][held], values[:-1][held])
+        assert r.step >= 0 and r.period_s > 0
 
 
 def test_follows_speed_and_torque_commands(bench: Bench) -> None:

@@ -42,10 +42,11 @@ from service.bench.canbus.history import HISTORY_S, History
 from service.bench.canbus.profile import Profile
 from service.bench.canbus.rawlog import RawLogSlot
 from service.bench.canbus.receive import Receiver
+from service.bench.canbus.resolution import profile_resolution
 from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
 from service.bench.canbus.transmit import Mode, Ramps, Transmitter
 from service.bench.commands import AT_REST, Commands, CommandUpdate
-from service.bench.port import CHANNELS, BenchError, BenchFault, SampleBlock
+from service.bench.port import CHANNELS, BenchError, BenchFault, ChannelResolution, SampleBlock
 
 if TYPE_CHECKING:
     from service.bench.canbus.emulator import Emulator
@@ -147,6 +148,12 @@ class CanBench(BenchBase):
         return self._ramps.mode
 
     @property
+    def resolution(self) -> dict[str, ChannelResolution]:
+        """Step and period of each measured channel (``features.Resolution``; see
+        ``canbus.resolution.profile_resolution``)."""
+        return profile_resolution(self.profile)
+
+    @property
     def last_sample(self) -> dict[str, float]:
         with self._lock:
             return dict(self._last_sample)
@@ -208,13 +215,13 @@ class CanBench(BenchBase):
                     f"{HISTORY_S:.0f} s of frames are kept (oldest {self._history.start_s:.3f} s)",
                     t_s=t0,
                 )
-            channels = self._history.hold(grid)
+            channels, fresh = self._history.hold(grid, t0)
             self._history.trim_before(t_end)
             self._t_read_s = t_end
             self._last_sample = {k: float(v[-1]) for k, v in channels.items()}
         ordered = {ch: channels[ch] for ch in CHANNELS}
         ordered.update({k: v for k, v in channels.items() if k not in ordered})
-        return SampleBlock(grid, ordered)
+        return SampleBlock(grid, ordered, fresh=fresh)
 
     def _safe_stop(self) -> None:
         """Torque ramps to zero, then speed, then the drives are disabled; the transmit thread

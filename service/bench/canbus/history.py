@@ -5,8 +5,10 @@ appended by the receive thread as frames arrive, and the command channels
 (``drive_torque_cmd_nm``, ``speed_cmd_rpm``: the values actually sent, ramped, clamped and
 zero once stopped), appended by the transmit thread per frame. ``read`` holds them onto its
 regular grid (sample and hold: the last value at or before each grid time, NaN before the
-first) and trims what it no longer needs. Whoever reads (or does not), at most ``HISTORY_S`` is
-kept; a ``read`` that resumes before what is kept is a ``read_overrun``.
+first), marks per channel which grid samples are fresh arrivals (a value came in the grid
+interval ending there; the others are held copies), and trims what it no longer needs.
+Whoever reads (or does not), at most ``HISTORY_S`` is kept; a ``read`` that resumes before what
+is kept is a ``read_overrun``.
 
 Not thread-safe by itself: the bench's lock guards it.
 """
@@ -39,16 +41,23 @@ class Series:
         self.t.append(t_s)
         self.v.append(value)
 
-    def hold(self, grid: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Sample and hold onto ``grid``: the last value at or before each grid time."""
+    def hold(
+        self, grid: NDArray[np.float64], t_prev_s: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Sample and hold onto ``grid``: the last value at or before each grid time, and which
+        grid samples are fresh (a value arrived after the previous grid time, ``t_prev_s``
+        before the first: the one that ends the previous read)."""
         if not self.t:
-            return np.full(grid.shape, np.nan)
+            return np.full(grid.shape, np.nan), np.zeros(grid.shape, dtype=np.bool_)
         t = np.asarray(self.t)
         v = np.asarray(self.v)
         idx = np.searchsorted(t, grid, side="right") - 1
-        out = v[np.maximum(idx, 0)]
+        safe = np.maximum(idx, 0)
+        out = v[safe]
         out[idx < 0] = np.nan
-        return out
+        prev = np.concatenate(([t_prev_s], grid[:-1]))
+        fresh = (idx >= 0) & (t[safe] > prev)
+        return out, fresh
 
     def trim_before(self, t_s: float) -> None:
         """Drop values no longer needed to hold at ``t_s`` and later."""
@@ -87,9 +96,16 @@ class History:
         self.sent["drive_torque_cmd_nm"].append(t_s, drive_torque_nm)
         self.sent["speed_cmd_rpm"].append(t_s, speed_rpm)
 
-    def hold(self, grid: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
-        """Every channel held onto ``grid``: the measured ones, then the sent ones."""
-        return {ch: s.hold(grid) for ch, s in (*self.measured.items(), *self.sent.items())}
+    def hold(
+        self, grid: NDArray[np.float64], t_prev_s: float
+    ) -> tuple[dict[str, NDArray[np.float64]], dict[str, NDArray[np.bool_]]]:
+        """Every channel held onto ``grid`` (the measured ones, then the sent ones), and per
+        channel which grid samples are fresh arrivals (``Series.hold``)."""
+        values: dict[str, NDArray[np.float64]] = {}
+        fresh: dict[str, NDArray[np.bool_]] = {}
+        for ch, s in (*self.measured.items(), *self.sent.items()):
+            values[ch], fresh[ch] = s.hold(grid, t_prev_s)
+        return values, fresh
 
     def trim_before(self, t_s: float) -> None:
         """Drop what a read from ``t_s`` on no longer needs."""
