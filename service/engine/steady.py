@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 from typing import Any
 
 import numpy as np
@@ -48,7 +49,7 @@ from scipy.signal import lfilter
 
 from sequences.steps import SteadyCriteria
 from service.bench.port import SampleBlock
-from service.engine.stats import BinMeans, FloatArray, Source, fit_lines
+from service.engine.stats import BinMeans, FloatArray, LineFit, Source, fit_lines
 from service.jsonsafe import finite_or_none
 
 __all__ = [
@@ -113,6 +114,10 @@ def r_statistic(
     )
     with np.errstate(divide="ignore", invalid="ignore"):
         r = (2.0 - l1) * v2_f / d2_f
+    # A channel that has not moved at all (a coarse signal at a still point): every successive
+    # difference was exactly 0, so d2 = 0 and v2 is at most the filter's rounding (1e-17), and
+    # 0/0 (or x/0) would fail every test. No difference and no deviation is no trend: R = 1.
+    r = np.where(d2_f == 0.0, 1.0, r)
     new_state = RState(
         x_f=x_f[:, -1].copy(),
         v2_f=v2_f[:, -1].copy(),
@@ -143,6 +148,8 @@ class ChannelVerdict:
     passed_band: bool
     passed_r: bool
     passed: bool  # the tests of the criteria's method, all passed (and enough data)
+    n: int = 0  # samples of the channel in the window: those that arrived
+    r_means: int = 0  # means the R-test judged (in the window: combined)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -156,6 +163,8 @@ class ChannelVerdict:
             "passed_band": self.passed_band,
             "passed_r": self.passed_r,
             "passed": self.passed,
+            "n": self.n,
+            "r_means": self.r_means,
         }
 
 
@@ -206,6 +215,27 @@ def _check_criteria(c: SteadyCriteria) -> None:
                 fail(f"channels[{i}].{field}", v, "a positive finite number")
 
 
+@dataclass
+class _Stream:
+    """What the detector keeps of one channel: its bin means, R filters and moving window.
+
+    Each channel is fed only the samples that arrived (``SampleBlock.fresh_mask``): a channel a
+    CAN bench reports every 100 ms and holds onto the 1 ms grid gives one value per 100 ms, not
+    100 copies of it (whose means would share values, shrink the successive differences and
+    inflate R; whose window would count 1,000 samples where 10 arrived).
+    """
+
+    bins: BinMeans
+    r_state: RState | None = None
+    r_buf: FloatArray = dc_field(default_factory=lambda: np.empty((1, 0)))
+    r_last: float = math.nan
+    r_n: int = 0  # means the R filters have seen (in the window: combined)
+    noise_ss: float = 0.0  # oracle: sum of squared (measured - true) bin means
+    noise_n: int = 0
+    win_t: FloatArray = dc_field(default_factory=lambda: np.empty(0))
+    win_y: FloatArray = dc_field(default_factory=lambda: np.empty(0))
+
+
 class SteadyDetector:
     """Decides when the channels of a ``wait_steady`` are steady; fed block by block.
 
@@ -213,6 +243,11 @@ class SteadyDetector:
     from the start of the wait. ``update`` returns the verdict at the end of the block. Stop
     feeding at the decision (the first steady block past the step's ``min_s``) and take
     ``evidence()``: it describes the last update.
+
+    Every test runs on the samples that arrived (``SampleBlock.fresh``): the R-test on means of
+    a channel's arrivals over ``r_sample_s`` (one arrival per mean where they come slower), the
+    window on its arrivals in the last ``window_s``. A channel that does not move at all (a
+    coarse signal at a still operating point) is steady: its R is 0/0, taken as 1.
 
     ``source="truth"`` is the benchmark oracle: the same criteria applied to the noise-free
     ``block.truth`` arrays. Slope and band are judged on the true signals alone; the R-statistic,
@@ -237,29 +272,15 @@ class SteadyDetector:
         self._lambdas = (criteria.r_lambda1, criteria.r_lambda2, criteria.r_lambda3)
         # R is judged once the slower of the variance filters has seen about one time constant.
         self._r_warmup = math.ceil(1.0 / min(criteria.r_lambda2, criteria.r_lambda3)) + 1
-        # combined: R runs over the means of the moving window only (at least the warm-up);
-        # r_test: the textbook filters, carried from block to block (unbounded memory)
-        self._r_span: int | None = (
-            max(self._r_warmup, round(criteria.window_s / criteria.r_sample_s))
-            if criteria.method == "combined"
-            else None
-        )
         self.reset()
 
     def reset(self) -> None:
         """Forget everything seen (a new wait)."""
-        k = len(self._names)
-        rows = 2 * k if self.source == "truth" else k
-        self._bins = BinMeans(self.criteria.r_sample_s, rows)
-        self._r_state: RState | None = None
-        self._r_last = np.full(k, np.nan)
-        self._r_n = 0  # means the R filters have seen (in the window: combined)
-        self._r_buf: FloatArray = np.empty((k, 0))  # combined: the window's means
-        self._noise_ss = np.zeros(k)  # oracle: sum of squared (measured - true) bin means
-        self._noise_n = 0
-        self._win_t: FloatArray = np.empty(0)
-        self._win_y: FloatArray = np.empty((k, 0))
+        rows = 2 if self.source == "truth" else 1
+        self._streams = [_Stream(BinMeans(self.criteria.r_sample_s, rows)) for _ in self._names]
         self._t_first_s = math.nan
+        self._t_last_s = math.nan
+        self._samples = 0  # grid samples seen (for the grid interval)
         self._t_first_steady_s: float | None = None
         self._status = SteadyStatus(False, False, math.nan, {})
 
@@ -272,7 +293,18 @@ class SteadyDetector:
         """Bench time of the first update that was steady (``None`` until then)."""
         return self._t_first_steady_s
 
-    def _arrays(self, block: SampleBlock) -> tuple[FloatArray, FloatArray | None]:
+    def _r_span(self, stream: _Stream) -> int | None:
+        """combined: how many means of the channel the window holds, ``window_s`` over the span
+        of one mean (``r_sample_s``, or the channel's arrival interval where it is longer), and
+        at least the warm-up count; r_test: ``None`` (the textbook filters, unbounded memory)."""
+        c = self.criteria
+        if c.method != "combined":
+            return None
+        dt = stream.bins.dt_s
+        span = max(c.r_sample_s, dt) if math.isfinite(dt) else c.r_sample_s
+        return max(self._r_warmup, round(c.window_s / span))
+
+    def _check_channels(self, block: SampleBlock) -> None:
         src = block.channels if self.source == "channels" else block.truth
         missing = [n for n in self._names if n not in src]
         if missing:
@@ -285,28 +317,51 @@ class SteadyDetector:
                 f"steady criteria name channel(s) {missing} that the block's {self.source} lack "
                 f"(available: {', '.join(sorted(src)) or 'none'}){hint}"
             )
-        y = np.vstack([np.asarray(src[n], dtype=np.float64) for n in self._names])
-        measured = None
-        if self.source == "truth" and all(n in block.channels for n in self._names):
-            measured = np.vstack(
-                [np.asarray(block.channels[n], dtype=np.float64) for n in self._names]
-            )
-        return y, measured
+
+    def _grid_dt_s(self) -> float:
+        if self._samples < 2:
+            return 0.0
+        return (self._t_last_s - self._t_first_s) / (self._samples - 1)
 
     def update(self, block: SampleBlock) -> SteadyStatus:
         """Add one block; return the verdict at its last sample."""
         if len(block) == 0:
             return self._status
+        self._check_channels(block)
         t = np.asarray(block.t_s, dtype=np.float64)
-        y, measured = self._arrays(block)
         if math.isnan(self._t_first_s):
             self._t_first_s = float(t[0])
-        self._update_r(t, y, measured)
-        mean, slope, resid_std, full = self._update_window(t, y)
+        self._t_last_s = float(t[-1])
+        self._samples += int(t.size)
+        dt = self._grid_dt_s()
+        t_end = self._t_last_s
+        w = self.criteria.window_s
+        full = dt > 0 and (t_end - self._t_first_s + dt) >= w - 0.5 * dt
+        k = len(self._names)
+        mean, slope, resid_std = np.full(k, np.nan), np.full(k, np.nan), np.full(k, np.nan)
+        r_last, r_n, n_win = np.full(k, np.nan), np.zeros(k, dtype=np.int64), [0] * k
+        for i, name in enumerate(self._names):
+            stream = self._streams[i]
+            if self.source == "channels":
+                y = np.asarray(block.channels[name], dtype=np.float64)
+                mask = block.fresh.get(name)
+                tt, yy = (t, y) if mask is None else (t[mask], y[mask])
+                self._update_r(stream, tt, yy[None, :], None)
+            else:
+                tt = t
+                yy = np.asarray(block.truth[name], dtype=np.float64)
+                measured = block.channels.get(name)
+                self._update_r(stream, tt, yy[None, :], measured)
+            fit = self._update_window(stream, tt, yy, t_end, dt)
+            mean[i], resid_std[i], n_win[i] = fit.mean[0], fit.residual_std[0], fit.n
+            # slope and scatter are judged together: below three samples (no scatter) neither is
+            slope[i] = fit.slope_per_s[0] if fit.n >= 3 else math.nan
+            r_last[i], r_n[i] = stream.r_last, stream.r_n
 
         c = self.criteria
-        r_ready = self._r_n >= self._r_warmup
-        passed_r = r_ready & (self._r_last < c.r_critical)  # NaN (no value yet) fails
+        r_ready_ch = r_n >= self._r_warmup
+        r_ready = bool(r_ready_ch.all())
+        passed_r = r_ready_ch & (r_last < c.r_critical)  # NaN (no value yet) fails
         with np.errstate(invalid="ignore"):
             passed_slope = full & (np.abs(slope) <= self._max_slope)
             passed_band = full & (resid_std <= self._band)
@@ -322,18 +377,19 @@ class SteadyDetector:
                 mean=float(mean[i]),
                 slope_per_s=float(slope[i]),
                 residual_std=float(resid_std[i]),
-                r_value=float(self._r_last[i]),
+                r_value=float(r_last[i]),
                 max_slope_per_s=float(self._max_slope[i]),
                 band=float(self._band[i]),
                 passed_slope=bool(passed_slope[i]),
                 passed_band=bool(passed_band[i]),
                 passed_r=bool(passed_r[i]),
                 passed=bool(passed[i]),
+                n=n_win[i],
+                r_means=int(r_n[i]),
             )
             for i, name in enumerate(self._names)
         }
         steady = bool(ready and passed.all())
-        t_end = float(t[-1])
         if steady and self._t_first_steady_s is None:
             self._t_first_steady_s = t_end
         self._status = SteadyStatus(
@@ -345,65 +401,64 @@ class SteadyDetector:
         )
         return self._status
 
-    def _update_r(self, t: FloatArray, y: FloatArray, measured: FloatArray | None) -> None:
-        k = len(self._names)
+    def _update_r(
+        self, s: _Stream, t: FloatArray, y: FloatArray, measured: FloatArray | None
+    ) -> None:
         truth = self.source == "truth"
-        rows = np.vstack((y, measured if measured is not None else y)) if truth else y
-        _, means = self._bins.push(t, rows)
+        if truth:
+            meas = y if measured is None else np.asarray(measured, dtype=np.float64)[None, :]
+            rows = np.vstack((y, meas))
+        else:
+            rows = y
+        _, means = s.bins.push(t, rows)
         if means.shape[1] == 0:
             return
         if truth:
-            true_means, meas_means = means[:k], means[k:]
-            self._noise_ss += np.sum((meas_means - true_means) ** 2, axis=1)
-            self._noise_n += means.shape[1]
+            true_means, meas_means = means[:1], means[1:]
+            s.noise_ss += float(np.sum((meas_means - true_means) ** 2))
+            s.noise_n += means.shape[1]
             means = true_means
-        if self._r_span is None:
+        span = self._r_span(s)
+        if span is None:
             # r_test: the textbook filters, carried from block to block, unbounded memory
-            r, self._r_state = r_statistic(means, self._lambdas, self._r_state)
+            r, s.r_state = r_statistic(means, self._lambdas, s.r_state)
         else:
             # combined: the filters start afresh at the oldest mean of the window
-            buf = np.concatenate((self._r_buf, means), axis=1)
-            self._r_buf = buf[:, -self._r_span :]
-            r, self._r_state = r_statistic(self._r_buf, self._lambdas)
-        self._r_n = self._r_state.n
-        self._r_last = self._oracle_r(self._r_state) if truth else r[:, -1]
+            s.r_buf = np.concatenate((s.r_buf, means), axis=1)[:, -span:]
+            r, s.r_state = r_statistic(s.r_buf, self._lambdas)
+        s.r_n = s.r_state.n
+        s.r_last = self._oracle_r(s) if truth else float(r[0, -1])
 
-    def _oracle_r(self, s: RState) -> FloatArray:
+    def _oracle_r(self, s: _Stream) -> float:
         l1, l2, l3 = self._lambdas
-        s2 = self._noise_ss / max(self._noise_n, 1)
-        updates = s.n - 1
+        st = s.r_state
+        assert st is not None
+        s2 = s.noise_ss / max(s.noise_n, 1)
+        updates = st.n - 1
         w2, w3 = 1.0 - (1.0 - l2) ** updates, 1.0 - (1.0 - l3) ** updates
-        num = (2.0 - l1) * s.v2_f + w2 * 2.0 * s2
-        den = s.d2_f + w3 * 2.0 * s2
+        num = float((2.0 - l1) * st.v2_f[0] + w2 * 2.0 * s2)
+        den = float(st.d2_f[0] + w3 * 2.0 * s2)
         # Without any noise a perfectly flat true signal has R = 0/0: call it 1 (steady).
         tiny = 1e-300
-        flat = (num <= tiny) & (den <= tiny)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(flat, 1.0, num / den)
-        return np.asarray(r, dtype=np.float64)
+        if num <= tiny and den <= tiny:
+            return 1.0
+        return num / den if den > 0 else math.inf
 
     def _update_window(
-        self, t: FloatArray, y: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
-        w = self.criteria.window_s
-        if self._win_t.size:
-            self._win_t = np.concatenate((self._win_t, t))
-            self._win_y = np.concatenate((self._win_y, y), axis=1)
+        self, s: _Stream, t: FloatArray, y: FloatArray, t_end: float, dt: float
+    ) -> LineFit:
+        """The line through the channel's samples of the last ``window_s`` (grid interval
+        ``dt``: the window holds the samples after ``t_end - window_s + dt / 2``)."""
+        if s.win_t.size:
+            s.win_t = np.concatenate((s.win_t, t))
+            s.win_y = np.concatenate((s.win_y, y))
         else:
-            self._win_t, self._win_y = t, y
-        dt = self._bins.dt_s
-        dt = dt if math.isfinite(dt) and dt > 0 else 0.0
-        t_end = float(self._win_t[-1])
-        # Keep the last window_s of samples: n = window_s / dt samples each covering dt.
-        i0 = int(np.searchsorted(self._win_t, t_end - w + 0.5 * dt, side="left"))
+            s.win_t, s.win_y = t, y
+        i0 = int(np.searchsorted(s.win_t, t_end - self.criteria.window_s + 0.5 * dt, side="left"))
         if i0:
-            self._win_t = self._win_t[i0:]
-            self._win_y = self._win_y[:, i0:]
-        full = dt > 0 and (t_end - self._t_first_s + dt) >= w - 0.5 * dt
-        fit = fit_lines(self._win_t, self._win_y)
-        # slope and scatter are judged together: below three samples (no scatter) neither is
-        slope = fit.slope_per_s if fit.n >= 3 else np.full_like(fit.mean, np.nan)
-        return fit.mean, slope, fit.residual_std, bool(full)
+            s.win_t = s.win_t[i0:]
+            s.win_y = s.win_y[i0:]
+        return fit_lines(s.win_t, s.win_y[None, :])
 
     def evidence(self) -> dict[str, Any]:
         """What the decision rests on, JSON-serialisable (NaN and infinities become ``None``).
@@ -425,8 +480,8 @@ class SteadyDetector:
             "r_sample_s": c.r_sample_s,
             "r_lambdas": list(self._lambdas),
             "r_critical": c.r_critical,
-            "r_memory": "unbounded" if self._r_span is None else "window",
-            "r_means": self._r_n,
+            "r_memory": "unbounded" if c.method != "combined" else "window",
+            "r_means": min((v.r_means for v in st.channels.values()), default=0),
             "t_start_s": finite_or_none(self._t_first_s),
             "t_s": finite_or_none(st.t_s),
             "t_decision_s": t_dec,
