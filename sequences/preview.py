@@ -21,7 +21,7 @@ The estimate walks the expanded steps in order, keeping the commanded speed and 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +32,7 @@ from sequences.envelope import RatingsLike
 from sequences.grid import ClippedPoint
 from sequences.models import Sequence
 from sequences.plan import Plan
+from sequences.resolution import SignalResolution, resolution_warnings
 from sequences.steps import (
     BeginPoint,
     Cooldown,
@@ -92,6 +93,8 @@ class Preview(_Out):
     worst_case_s: float
     estimate_is_lower_bound: bool
     breakdown: TimeBreakdown
+    #: where the bench's signal resolution is coarse for the sequence (``sequences.resolution``)
+    resolution_warnings: list[str] = []
 
 
 @dataclass
@@ -156,15 +159,30 @@ _ESTIMATORS: dict[type, Callable[[_Clock, Any], tuple[str, float, float]]] = {
 }
 
 
-def preview(sequence: Sequence, ratings: RatingsLike) -> Preview:
-    """The expanded points, the clipped ones (with reasons) and the estimated bench time.
+def preview(
+    sequence: Sequence,
+    ratings: RatingsLike,
+    *,
+    resolution: Mapping[str, SignalResolution] | None = None,
+    dc_voltage_v: float | None = None,
+) -> Preview:
+    """The expanded points, the clipped ones (with reasons) and the estimated bench time; with
+    a bench's ``resolution`` (channel -> step and signal), the warnings where it is coarse for
+    the sequence (``sequences.resolution``; ``dc_voltage_v`` adds the efficiency check).
 
     Raises ``SequenceLimitError`` like ``expand`` when the sequence cannot run.
     """
-    return preview_plan(compile_sequence(sequence, ratings))
+    return preview_plan(
+        compile_sequence(sequence, ratings), resolution=resolution, dc_voltage_v=dc_voltage_v
+    )
 
 
-def preview_plan(plan: Plan) -> Preview:
+def preview_plan(
+    plan: Plan,
+    *,
+    resolution: Mapping[str, SignalResolution] | None = None,
+    dc_voltage_v: float | None = None,
+) -> Preview:
     """The preview of a compiled plan (the same as ``preview`` of its sequence and ratings)."""
     clock = _Clock()
     totals: dict[str, float] = dict.fromkeys(TimeBreakdown.model_fields, 0.0)
@@ -223,6 +241,10 @@ def preview_plan(plan: Plan) -> Preview:
         worst_case_s=worst,
         estimate_is_lower_bound=clock.lower_bound,
         breakdown=TimeBreakdown(**totals),
+        resolution_warnings=[
+            w.message
+            for w in resolution_warnings(plan.steps, resolution or {}, dc_voltage_v=dc_voltage_v)
+        ],
     )
 
 
@@ -270,6 +292,9 @@ def format_preview(p: Preview) -> str:
         f"thermal holds {format_duration(b.thermal_s)}, step captures "
         f"{format_duration(b.step_s)}",
     ]
+    if p.resolution_warnings:
+        lines += ["", "signal resolution:"]
+        lines += [f"  warning: {w}" for w in p.resolution_warnings]
     return "\n".join(lines)
 
 

@@ -39,6 +39,37 @@ COMMAND_CHANNELS = frozenset({"drive_torque_cmd_nm", "speed_cmd_rpm"})
 SENSOR_CHANNELS = tuple(ch for ch in CHANNELS if ch not in COMMAND_CHANNELS)
 
 
+#: SimParams field of each measured channel's quantisation step (both temperatures share one)
+_Q_FIELDS = {
+    "speed_rpm": "q_speed_rpm",
+    "torque_nm": "q_torque_nm",
+    "dc_voltage_v": "q_voltage_v",
+    "dc_current_a": "q_current_a",
+    "winding_temp_c": "q_temp_c",
+    "housing_temp_c": "q_temp_c",
+}
+
+
+def resolution_settings(
+    resolution: Mapping[str, ChannelResolution],
+    params: SimParams | None = None,
+    dt_s: float = 1e-3,
+) -> tuple[SimParams, dict[str, float]]:
+    """The simulator's sensors with another bench's resolution (a CAN profile's): ``params``
+    with its quantisation steps (``q_*``; the coarser of the two temperatures) and the
+    ``sensor_period_s`` of the channels reported slower than ``dt_s``. So a CAN bench can be
+    compared with the simulated one at the same resolution."""
+    steps: dict[str, float] = {}
+    for ch, r in resolution.items():
+        name = _Q_FIELDS.get(ch)
+        if name is not None:
+            steps[name] = max(steps.get(name, 0.0), r.step)
+    periods = {
+        ch: r.period_s for ch, r in resolution.items() if ch in _Q_FIELDS and r.period_s > dt_s
+    }
+    return SimParams.from_mapping(steps, base=params), periods
+
+
 def _ramp_arg(sp: Setpoint) -> float:
     """The simulator's ramp argument for a set point: a step is an infinite rate (the
     simulator's own ``None`` would keep the previous ramp, which is not what a step means)."""

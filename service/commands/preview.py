@@ -2,7 +2,9 @@
 
 Validates the sequence against the bench ratings (those of the simulated bench built from
 ``--params``, or the default ratings), then prints one line per operating point, the points an
-efficiency map leaves out (and why) and the estimated bench time with its worst case. ``--json``
+efficiency map leaves out (and why) and the estimated bench time with its worst case; with
+``--bench PROFILE``, against that CAN profile's ratings, and with a warning for each signal whose
+resolution is coarse for the sequence (``sequences.resolution``). ``--json``
 prints the same as JSON. An invalid sequence exits with status 1 and the validation messages.
 ``SEQUENCE_FILE`` may also be the name of a library sequence (``drivebench preview
 efficiency_map``).
@@ -30,6 +32,18 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         type=Path,
         help="simulator parameters (JSON/YAML, any subset): validate against that bench's ratings",
     )
+    p.add_argument(
+        "--bench",
+        metavar="PROFILE",
+        help="a CAN bench profile (file or shipped name): validate against its ratings and warn "
+        "where its signal resolution is coarse for the sequence",
+    )
+    p.add_argument(
+        "--dc-voltage-v",
+        type=float,
+        help="the bench's DC voltage: with --bench, also warn where a coarse DC current or "
+        "voltage can bias a map point's efficiency by more than 1 percentage point",
+    )
     p.add_argument("--json", action="store_true", help="print the preview as JSON")
     p.set_defaults(func=main)
     return p
@@ -45,17 +59,30 @@ def main(args: argparse.Namespace) -> int:
         preview,
     )
 
+    resolution = None
     try:
         ratings = _ratings(args.params)
     except Exception as exc:  # a bad parameter file: say which and why
         print(f"drivebench preview: --params {args.params}: {exc}", file=sys.stderr)
         return 2
+    if args.bench is not None:
+        from service.bench.canbus.profile import builtin_profile, load_profile
+        from service.bench.canbus.resolution import profile_resolution
+        from service.bench.port import BenchError
+
+        try:
+            path = Path(args.bench) if Path(args.bench).exists() else builtin_profile(args.bench)
+            profile = load_profile(path)
+        except BenchError as exc:
+            print(f"drivebench preview: --bench {args.bench}: {exc}", file=sys.stderr)
+            return 2
+        ratings, resolution = profile.ratings, profile_resolution(profile)
     try:
         if not Path(args.sequence).exists() and args.sequence in library_names():
             sequence = library_sequence(args.sequence)
         else:
             sequence = load_sequence(Path(args.sequence))
-        result = preview(sequence, ratings)
+        result = preview(sequence, ratings, resolution=resolution, dc_voltage_v=args.dc_voltage_v)
     except SequenceError as exc:
         print(f"drivebench preview: {exc}", file=sys.stderr)
         if args.json:

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from sequences.resolution import resolution_warnings
 from sequences.steps import (
     BeginPoint,
     Cooldown,
@@ -27,7 +28,7 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from service.bench.features import HoldBlocks
+from service.bench.features import HoldBlocks, Resolution
 from service.bench.port import (
     KEEP,
     Bench,
@@ -48,6 +49,7 @@ from service.engine.records import (
     Sink,
     TraceRecord,
 )
+from service.engine.resolution import resolution_evidence
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
 from service.engine.thermal import ThermalEquilibrium
@@ -135,7 +137,9 @@ class Runner:
         if not (block_s > 0 and hold_block_s > 0):
             raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
         self._bench = bench
+        self._steps = list(steps)
         self._setup, self._points = _split(steps)
+        self._resolution_checked = False
         self._sink = sink
         self._control = control or RunControl()
         self._supervisor = Supervisor(limits or Limits.from_ratings(bench.ratings))
@@ -240,12 +244,29 @@ class Runner:
         if self._control.requested == "abort":
             raise _Aborted
         block = self._bench.read(duration_s)
+        if not self._resolution_checked:
+            self._check_resolution(block)
         if self._on_block is not None:
             self._on_block(block)
         for warning in self._supervisor.check(block):
             self._event("limit_warning", warning.message(), warning.data())
         self._last_block = block
         return block
+
+    def _check_resolution(self, block: SampleBlock) -> None:
+        """Once, at the first block (which gives the DC voltage): a warning event per channel
+        whose resolution is coarse for the sequence (``sequences.resolution``)."""
+        self._resolution_checked = True
+        if not isinstance(self._bench, Resolution):
+            return
+        voltage = block.fresh_values("dc_voltage_v") if "dc_voltage_v" in block.channels else None
+        dc_voltage_v = float(voltage.mean()) if voltage is not None and voltage.size else None
+        if dc_voltage_v is not None and not (math.isfinite(dc_voltage_v) and dc_voltage_v > 0):
+            dc_voltage_v = None
+        for w in resolution_warnings(
+            self._steps, self._bench.resolution, dc_voltage_v=dc_voltage_v
+        ):
+            self._event("info", f"resolution warning: {w.message}", {"resolution": w.to_dict()})
 
     def _blocks(self, total_s: float, block_s: float) -> Iterator[SampleBlock]:
         """Blocks covering ``total_s`` of bench time, each at most ``block_s`` long."""
@@ -394,7 +415,12 @@ class Runner:
 
     def _wait_steady(self, step: WaitSteady) -> None:
         point = self._require_point(step)
-        detector = SteadyDetector(step.criteria)
+        resolution = (
+            {ch: r.step for ch, r in self._bench.resolution.items()}
+            if isinstance(self._bench, Resolution)
+            else None
+        )
+        detector = SteadyDetector(step.criteria, resolution=resolution)
         t0 = self._bench.time_s
         steady = self._watch(
             lambda block: detector.update(block).steady, self._block_s, step.min_s, step.max_s
@@ -444,6 +470,13 @@ class Runner:
     ) -> None:
         """One point record from the samples of its measuring window (or capture)."""
         p_mech, p_elec, eta = powers(block)
+        if isinstance(self._bench, Resolution):
+            evidence = {
+                **evidence,
+                "resolution": resolution_evidence(
+                    self._bench.resolution, block, p_mech_w=p_mech, p_elec_w=p_elec, efficiency=eta
+                ),
+            }
         begin = point.begin
         self._sink.point(
             PointRecord(

@@ -148,6 +148,7 @@ class ChannelVerdict:
     passed_band: bool
     passed_r: bool
     passed: bool  # the tests of the criteria's method, all passed (and enough data)
+    resolution_step: float = 0.0  # the channel's quantisation step (``band`` includes q/2)
     n: int = 0  # samples of the channel in the window: those that arrived
     r_means: int = 0  # means the R-test judged (in the window: combined)
 
@@ -159,6 +160,7 @@ class ChannelVerdict:
             "r_value": finite_or_none(self.r_value),
             "max_slope_per_s": self.max_slope_per_s,
             "band": self.band,
+            "resolution_step": self.resolution_step,
             "passed_slope": self.passed_slope,
             "passed_band": self.passed_band,
             "passed_r": self.passed_r,
@@ -260,7 +262,13 @@ class SteadyDetector:
     doc); ``method="r_test"`` keeps the textbook filters, carried from block to block.
     """
 
-    def __init__(self, criteria: SteadyCriteria, *, source: Source = "channels") -> None:
+    def __init__(
+        self,
+        criteria: SteadyCriteria,
+        *,
+        source: Source = "channels",
+        resolution: Mapping[str, float] | None = None,
+    ) -> None:
         _check_criteria(criteria)
         if source not in ("channels", "truth"):
             raise ValueError(f"source = {source!r}: must be 'channels' or 'truth'")
@@ -268,7 +276,12 @@ class SteadyDetector:
         self.source: Source = source
         self._names = tuple(c.channel for c in criteria.channels)
         self._max_slope = np.array([c.max_slope_per_s for c in criteria.channels])
-        self._band = np.array([c.band for c in criteria.channels])
+        # A steady signal quantised in steps q that sits on the edge between two steps
+        # alternates between them: its scatter is up to q/2 whatever the process does, so the
+        # band is judged as hypot(band, q/2) (the truth has no steps: the declared band).
+        steps = (resolution or {}) if source == "channels" else {}
+        self._steps = np.array([float(steps.get(n, 0.0)) for n in self._names])
+        self._band = np.hypot([c.band for c in criteria.channels], self._steps / 2.0)
         self._lambdas = (criteria.r_lambda1, criteria.r_lambda2, criteria.r_lambda3)
         # R is judged once the slower of the variance filters has seen about one time constant.
         self._r_warmup = math.ceil(1.0 / min(criteria.r_lambda2, criteria.r_lambda3)) + 1
@@ -380,6 +393,7 @@ class SteadyDetector:
                 r_value=float(r_last[i]),
                 max_slope_per_s=float(self._max_slope[i]),
                 band=float(self._band[i]),
+                resolution_step=float(self._steps[i]),
                 passed_slope=bool(passed_slope[i]),
                 passed_band=bool(passed_band[i]),
                 passed_r=bool(passed_r[i]),
