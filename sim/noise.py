@@ -59,9 +59,14 @@ class SensorNoise:
         return raw.view(np.uint16)[:n]
 
     def apply(self, truth: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
-        """Noisy copies of ``truth``'s channels (channels without noise are copied unchanged)."""
+        """Noisy, quantised copies of ``truth``'s channels (a channel without noise is only
+        quantised, one without either copied unchanged)."""
         noisy = [name for name in self._noisy if name in truth]
         out = {name: values.copy() for name, values in truth.items() if name not in noisy}
+        for name in out:
+            q = self._spec.get(name, (0.0, 0.0))[1]
+            if q > 0:
+                out[name] = np.round(out[name] / q) * q
         if not noisy:
             return out
         n = truth[noisy[0]].shape[0]

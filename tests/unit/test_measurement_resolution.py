@@ -262,6 +262,16 @@ def test_simulated_sensor_report_period_holds_and_marks_arrivals() -> None:
     assert coarse.snapshot()["sensor_period_s"] == {"dc_current_a": 0.1}
 
 
+def test_a_noise_free_sensor_is_still_quantised() -> None:
+    """Quantisation without noise (to compare a CAN profile's steps with noise out of the
+    way): every reading a whole number of steps, the nearest to the truth."""
+    params = SimParams(noise_current_a=0.0, q_current_a=0.1)
+    with SimulatedBench("q", params) as bench:
+        bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
+        blk = bench.read(0.5)
+    np.testing.assert_allclose(blk["dc_current_a"], 0.1 * np.round(blk.truth["dc_current_a"] / 0.1))
+
+
 @pytest.mark.parametrize(
     ("periods", "match"),
     [
