@@ -28,11 +28,16 @@ Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per cha
     test has let it go and the true signal has settled; bounded, R forgets it as soon as it
     leaves the window. A point is steady when every channel is.
 
-Work per block is whole-array numpy/scipy: the three filters run through
-``scipy.signal.lfilter`` over all channels at once, with their state carried across blocks
-(``r_test``: the textbook statistic, whose memory of a transient decays as ``(1 - l2)^n``) or
-over the window's means afresh (``combined``: 20 means by default); the means (``BinMeans``)
-and the window's line fits (``fit_lines``, every channel at once) are in ``stats.py``.
+Every channel is judged on the samples that arrived (``SampleBlock.fresh``: a CAN channel's
+frames, not their copies held onto the 1 ms grid), with its own means, filters and window; a
+channel that does not move at all (``d2 = 0``) has ``R = 1``; with the bench's resolution, a
+band is judged as ``hypot(band, q/2)`` (``docs/steady-state.md``, "Coarse and slow signals").
+
+Work per block is whole-array numpy/scipy per channel (a loop over the few channels, never over
+samples): the three filters run through ``scipy.signal.lfilter``, with their state carried
+across blocks (``r_test``: the textbook statistic, whose memory of a transient decays as
+``(1 - l2)^n``) or over the window's means afresh (``combined``: 20 means by default); the
+means (``BinMeans``) and the window's line fits (``fit_lines``) are in ``stats.py``.
 See ``docs/steady-state.md`` for the defaults and the critical value.
 """
 
