@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from service.bench.port import Bench, Ratings
+from service.bench.port import Bench, ChannelResolution, Ratings
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -41,6 +41,8 @@ class BenchSlot:
     open: Callable[[], Bench] = field(repr=False)
     ratings: Ratings
     snapshot: dict[str, Any]
+    #: step, period and signal of each measured channel (for the resolution warnings)
+    resolution: dict[str, ChannelResolution] = field(default_factory=dict)
 
 
 def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
@@ -51,7 +53,14 @@ def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
         return SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace)
 
     with SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace) as probe:
-        return BenchSlot(bench_id, "sim", open_bench, probe.ratings, dict(probe.snapshot()))
+        return BenchSlot(
+            bench_id,
+            "sim",
+            open_bench,
+            probe.ratings,
+            dict(probe.snapshot()),
+            dict(probe.resolution),
+        )
 
 
 def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSlot:
@@ -95,7 +104,26 @@ def _can_slot(profile_path: str, settings: Settings, taken: set[str]) -> BenchSl
         "interface": bus["interface"],
         "channel": bus.get("channel") or "virtual (emulated)",
     }
-    return BenchSlot(profile.name, "can", open_bench, profile.ratings, snapshot)
+    resolution = importlib.import_module("service.bench.canbus.resolution").profile_resolution(
+        profile
+    )
+    _warn_resolution(profile.name, profile.ratings, resolution)
+    return BenchSlot(profile.name, "can", open_bench, profile.ratings, snapshot, resolution)
+
+
+def _warn_resolution(name: str, ratings: Ratings, resolution: dict[str, ChannelResolution]) -> None:
+    """At profile load: a logged warning for each shipped sequence the profile's signal
+    resolution is coarse for (``sequences.resolution``; a run warns again for its own)."""
+    from sequences import SequenceError, compile_sequence, library
+    from sequences.resolution import resolution_warnings
+
+    for seq_name, sequence in sorted(library().items()):
+        try:
+            steps = compile_sequence(sequence, ratings).steps
+        except SequenceError:
+            continue  # does not fit this bench: nothing to warn about
+        for w in resolution_warnings(steps, resolution):
+            log.warning("bench %s, shipped sequence %s: %s", name, seq_name, w.message)
 
 
 def build_benches(settings: Settings) -> list[BenchSlot]:

@@ -62,11 +62,18 @@ def compile_document(
 
 
 def preview(
-    document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
+    document: Mapping[str, Any],
+    ratings: Ratings,
+    *,
+    loc: tuple[str | int, ...] = (),
+    resolution: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time)."""
+    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time) and,
+    given the bench's ``resolution``, where its signals are coarse for it."""
     compiled = compile_document(document, ratings, loc=loc)
-    result: dict[str, Any] = sq.preview_plan(compiled.plan).model_dump(mode="json")
+    result: dict[str, Any] = sq.preview_plan(compiled.plan, resolution=resolution).model_dump(
+        mode="json"
+    )
     return result
 
 

@@ -52,3 +52,31 @@ def test_can_bench_runs_and_serves_its_raw_log(make_api: Any, tmp_path: Path) ->
     sim_run = api.start(TINY_MAP, bench="sim-1")
     r = api.get(f"/runs/{sim_run['id']}/can-log")
     assert r.status_code == 404 and "only CAN benches" in r.json()["detail"]
+
+
+COARSE_PROFILE = Path(__file__).resolve().parents[1] / "profiles" / "coarse-dc.yaml"
+
+
+def test_a_coarse_profile_is_warned_about_at_load_and_at_preview(
+    make_api: Any, tmp_path: Path, caplog: Any
+) -> None:
+    """The coarse test profile (DC current in 0.1 A steps): loading it logs, per shipped
+    sequence, where its resolution is coarse; the preview on that bench lists the warnings
+    naming the signal, the resolution and the points; on the simulated bench there are none."""
+    with caplog.at_level("WARNING", logger="service.composition"):
+        api: Api = make_api(
+            benches=["sim", str(COARSE_PROFILE)], emulate=True, data_dir=tmp_path / "data"
+        )
+    loaded = [r.getMessage() for r in caplog.records if "shipped sequence" in r.getMessage()]
+    assert any(
+        "bench coarse-dc, shipped sequence efficiency_map: dc_current_a "
+        "(DB_DRIVE_STAT.DcCurrent): resolution 0.1 A" in m
+        for m in loaded
+    )
+    body = {"library": "efficiency_map", "bench": "coarse-dc"}
+    preview = api.post("/sequences/preview", role="viewer", json=body).json()["preview"]
+    warnings = preview["resolution_warnings"]
+    assert any("DB_DRIVE_STAT.DcCurrent" in w and "#1 200 rpm 5 N m" in w for w in warnings)
+    body["bench"] = "sim-1"
+    preview = api.post("/sequences/preview", role="viewer", json=body).json()["preview"]
+    assert preview["resolution_warnings"] == []

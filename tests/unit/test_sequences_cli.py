@@ -45,3 +45,29 @@ def test_params_give_the_simulated_bench_ratings(
     err = capsys.readouterr().err
     assert "torque_to_nm = 30 N m exceeds ratings.max_torque_nm = 25 N m" in err
     assert main(["preview", "temperature_rise", "--params", str(params)]) == 0
+
+
+COARSE_PROFILE = Path(__file__).resolve().parents[1] / "profiles" / "coarse-dc.yaml"
+
+
+def test_preview_against_a_profile_warns_where_its_resolution_is_coarse(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The coarse test profile's 0.1 A current against the map: warnings naming the channel,
+    the DBC signal, the resolution and the points; the shipped profile's 2 mA gives none."""
+    assert main(["preview", "efficiency_map", "--bench", str(COARSE_PROFILE)]) == 0
+    out = capsys.readouterr().out
+    assert "signal resolution:" in out
+    assert "warning: dc_current_a (DB_DRIVE_STAT.DcCurrent): resolution 0.1 A" in out
+    assert "#1 200 rpm 5 N m" in out
+    argv = ["preview", "efficiency_map", "--bench", str(COARSE_PROFILE), "--dc-voltage-v", "400"]
+    assert main([*argv, "--json"]) == 0
+    warnings = json.loads(capsys.readouterr().out)["resolution_warnings"]
+    assert any("efficiency" in w and "42 points" in w for w in warnings)
+    assert main(["preview", "efficiency_map", "--bench", "drivebench-default"]) == 0
+    assert "signal resolution:" not in capsys.readouterr().out
+
+
+def test_preview_with_an_unknown_profile_names_it(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["preview", "efficiency_map", "--bench", "no-such-profile"]) == 2
+    assert "--bench no-such-profile" in capsys.readouterr().err

@@ -159,7 +159,13 @@ def preview_sequence(
 ) -> PreviewPublic:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
-    result = sequencing.preview(document, ratings, loc=document_loc(check))
+    slot = services.benches.get(bench_id)
+    result = sequencing.preview(
+        document,
+        ratings,
+        loc=document_loc(check),
+        resolution=slot.resolution if slot is not None else None,
+    )
     return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)
 
 
