@@ -219,7 +219,9 @@ class Bench(Protocol):
       rate from where it is, and a field the update keeps is not touched;
     * ``read(duration_s)`` returns a block whose ``t_s`` continues the previous block's without
       gap or overlap, covering ``duration_s`` of bench time (a hardware bench may return fewer
-      samples; it raises ``StaleData`` when required data is missing);
+      samples; it raises ``StaleData`` when required data is missing); a channel reported slower
+      than the grid and held onto it has a ``fresh`` mask marking the samples where a value
+      arrived, and between them the samples hold the last arrival;
     * ``safe_stop()`` is idempotent and never raises: drive torque ramps to zero, then speed ramps
       to zero, then the drives are disabled;
     * ``time_s`` is the bench time of the last sample read.
