@@ -224,23 +224,34 @@ def _check_criteria(c: SteadyCriteria) -> None:
 
 @dataclass
 class _Stream:
-    """What the detector keeps of one channel: its bin means, R filters and moving window.
+    """What the detector keeps of a group of channels: bin means, R filters, moving window.
 
-    Each channel is fed only the samples that arrived (``SampleBlock.fresh_mask``): a channel a
-    CAN bench reports every 100 ms and holds onto the 1 ms grid gives one value per 100 ms, not
-    100 copies of it (whose means would share values, shrink the successive differences and
-    inflate R; whose window would count 1,000 samples where 10 arrived).
+    The channels that are fresh at every sample (the simulator's) share one stream, all rows at
+    once; a channel that marks its arrivals (``SampleBlock.fresh``: a CAN channel) has a stream
+    of its own, fed only the samples that arrived: a channel a CAN bench reports every 100 ms
+    and holds onto the 1 ms grid gives one value per 100 ms, not 100 copies of it (whose means
+    would share values, shrink the successive differences and inflate R; whose window would
+    count 1,000 samples where 10 arrived).
     """
 
+    rows: tuple[int, ...]  # the channels' indices in the criteria
+    masked: bool  # fed its channel's arrivals only (one row)
     bins: BinMeans
     r_state: RState | None = None
-    r_buf: FloatArray = dc_field(default_factory=lambda: np.empty((1, 0)))
-    r_last: float = math.nan
+    r_buf: FloatArray = dc_field(default_factory=lambda: np.empty((0, 0)))
+    r_last: FloatArray = dc_field(default_factory=lambda: np.empty(0))
     r_n: int = 0  # means the R filters have seen (in the window: combined)
-    noise_ss: float = 0.0  # oracle: sum of squared (measured - true) bin means
+    noise_ss: FloatArray = dc_field(default_factory=lambda: np.empty(0))  # oracle
     noise_n: int = 0
     win_t: FloatArray = dc_field(default_factory=lambda: np.empty(0))
-    win_y: FloatArray = dc_field(default_factory=lambda: np.empty(0))
+    win_y: FloatArray = dc_field(default_factory=lambda: np.empty((0, 0)))
+
+    def __post_init__(self) -> None:
+        k = len(self.rows)
+        self.r_buf = np.empty((k, 0))
+        self.r_last = np.full(k, np.nan)
+        self.noise_ss = np.zeros(k)
+        self.win_y = np.empty((k, 0))
 
 
 class SteadyDetector:
@@ -294,8 +305,7 @@ class SteadyDetector:
 
     def reset(self) -> None:
         """Forget everything seen (a new wait)."""
-        rows = 2 if self.source == "truth" else 1
-        self._streams = [_Stream(BinMeans(self.criteria.r_sample_s, rows)) for _ in self._names]
+        self._streams: list[_Stream] = []  # laid out at the first block (``_layout``)
         self._t_first_s = math.nan
         self._t_last_s = math.nan
         self._samples = 0  # grid samples seen (for the grid interval)
@@ -336,6 +346,20 @@ class SteadyDetector:
                 f"(available: {', '.join(sorted(src)) or 'none'}){hint}"
             )
 
+    def _layout(self, block: SampleBlock) -> list[_Stream]:
+        """At the first block: one stream for the channels fresh at every sample, one per
+        channel that marks its arrivals (the oracle's truth has none: one stream)."""
+        rows = 2 if self.source == "truth" else 1
+        span = self.criteria.r_sample_s
+        if self.source == "truth":
+            marked: list[int] = []
+        else:
+            marked = [i for i, n in enumerate(self._names) if n in block.fresh]
+        grid = tuple(i for i in range(len(self._names)) if i not in marked)
+        streams = [_Stream(grid, False, BinMeans(span, rows * len(grid)))] if grid else []
+        streams += [_Stream((i,), True, BinMeans(span, rows)) for i in marked]
+        return streams
+
     def _grid_dt_s(self) -> float:
         if self._samples < 2:
             return 0.0
@@ -355,26 +379,40 @@ class SteadyDetector:
         t_end = self._t_last_s
         w = self.criteria.window_s
         full = dt > 0 and (t_end - self._t_first_s + dt) >= w - 0.5 * dt
+        if not self._streams:
+            self._streams = self._layout(block)
         k = len(self._names)
         mean, slope, resid_std = np.full(k, np.nan), np.full(k, np.nan), np.full(k, np.nan)
         r_last, r_n, n_win = np.full(k, np.nan), np.zeros(k, dtype=np.int64), [0] * k
-        for i, name in enumerate(self._names):
-            stream = self._streams[i]
+        for stream in self._streams:
+            names = [self._names[i] for i in stream.rows]
             if self.source == "channels":
-                y = np.asarray(block.channels[name], dtype=np.float64)
-                mask = block.fresh.get(name)
-                tt, yy = (t, y) if mask is None else (t[mask], y[mask])
-                self._update_r(stream, tt, yy[None, :], None)
+                y = np.vstack([np.asarray(block.channels[n], dtype=np.float64) for n in names])
+                tt = t
+                if stream.masked:
+                    mask = block.fresh.get(names[0])
+                    if mask is not None:
+                        tt, y = t[mask], y[:, mask]
+                else:
+                    self._check_unmarked(block, names)
+                self._update_r(stream, tt, y, None)
             else:
                 tt = t
-                yy = np.asarray(block.truth[name], dtype=np.float64)
-                measured = block.channels.get(name)
-                self._update_r(stream, tt, yy[None, :], measured)
-            fit = self._update_window(stream, tt, yy, t_end, dt)
-            mean[i], resid_std[i], n_win[i] = fit.mean[0], fit.residual_std[0], fit.n
+                y = np.vstack([np.asarray(block.truth[n], dtype=np.float64) for n in names])
+                measured = (
+                    np.vstack([np.asarray(block.channels[n], dtype=np.float64) for n in names])
+                    if all(n in block.channels for n in names)
+                    else None
+                )
+                self._update_r(stream, tt, y, measured)
+            fit = self._update_window(stream, tt, y, t_end, dt)
+            idx = list(stream.rows)
+            mean[idx], resid_std[idx] = fit.mean, fit.residual_std
             # slope and scatter are judged together: below three samples (no scatter) neither is
-            slope[i] = fit.slope_per_s[0] if fit.n >= 3 else math.nan
-            r_last[i], r_n[i] = stream.r_last, stream.r_n
+            slope[idx] = fit.slope_per_s if fit.n >= 3 else np.nan
+            r_last[idx], r_n[idx] = stream.r_last, stream.r_n
+            for i in idx:
+                n_win[i] = fit.n
 
         c = self.criteria
         r_ready_ch = r_n >= self._r_warmup
@@ -420,21 +458,29 @@ class SteadyDetector:
         )
         return self._status
 
+    def _check_unmarked(self, block: SampleBlock, names: list[str]) -> None:
+        """A channel fresh at every sample when the wait started must stay so (a bench marks
+        arrivals from its first block or never)."""
+        for n in names:
+            mask = block.fresh.get(n)
+            if mask is not None and not mask.all():
+                raise ValueError(
+                    f"channel {n!r}: the block marks arrivals (SampleBlock.fresh) but the first "
+                    "block of this wait did not; a bench marks them in every block or in none"
+                )
+
     def _update_r(
         self, s: _Stream, t: FloatArray, y: FloatArray, measured: FloatArray | None
     ) -> None:
         truth = self.source == "truth"
-        if truth:
-            meas = y if measured is None else np.asarray(measured, dtype=np.float64)[None, :]
-            rows = np.vstack((y, meas))
-        else:
-            rows = y
+        rows = np.vstack((y, y if measured is None else measured)) if truth else y
         _, means = s.bins.push(t, rows)
         if means.shape[1] == 0:
             return
         if truth:
-            true_means, meas_means = means[:1], means[1:]
-            s.noise_ss += float(np.sum((meas_means - true_means) ** 2))
+            k = len(s.rows)
+            true_means, meas_means = means[:k], means[k:]
+            s.noise_ss = s.noise_ss + np.sum((meas_means - true_means) ** 2, axis=1)
             s.noise_n += means.shape[1]
             means = true_means
         span = self._r_span(s)
@@ -446,22 +492,23 @@ class SteadyDetector:
             s.r_buf = np.concatenate((s.r_buf, means), axis=1)[:, -span:]
             r, s.r_state = r_statistic(s.r_buf, self._lambdas)
         s.r_n = s.r_state.n
-        s.r_last = self._oracle_r(s) if truth else float(r[0, -1])
+        s.r_last = self._oracle_r(s) if truth else r[:, -1]
 
-    def _oracle_r(self, s: _Stream) -> float:
+    def _oracle_r(self, s: _Stream) -> FloatArray:
         l1, l2, l3 = self._lambdas
         st = s.r_state
         assert st is not None
         s2 = s.noise_ss / max(s.noise_n, 1)
         updates = st.n - 1
         w2, w3 = 1.0 - (1.0 - l2) ** updates, 1.0 - (1.0 - l3) ** updates
-        num = float((2.0 - l1) * st.v2_f[0] + w2 * 2.0 * s2)
-        den = float(st.d2_f[0] + w3 * 2.0 * s2)
+        num = (2.0 - l1) * st.v2_f + w2 * 2.0 * s2
+        den = st.d2_f + w3 * 2.0 * s2
         # Without any noise a perfectly flat true signal has R = 0/0: call it 1 (steady).
         tiny = 1e-300
-        if num <= tiny and den <= tiny:
-            return 1.0
-        return num / den if den > 0 else math.inf
+        flat = (num <= tiny) & (den <= tiny)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(flat, 1.0, num / den)
+        return np.asarray(r, dtype=np.float64)
 
     def _update_window(
         self, s: _Stream, t: FloatArray, y: FloatArray, t_end: float, dt: float
@@ -470,14 +517,14 @@ class SteadyDetector:
         ``dt``: the window holds the samples after ``t_end - window_s + dt / 2``)."""
         if s.win_t.size:
             s.win_t = np.concatenate((s.win_t, t))
-            s.win_y = np.concatenate((s.win_y, y))
+            s.win_y = np.concatenate((s.win_y, y), axis=1)
         else:
             s.win_t, s.win_y = t, y
         i0 = int(np.searchsorted(s.win_t, t_end - self.criteria.window_s + 0.5 * dt, side="left"))
         if i0:
             s.win_t = s.win_t[i0:]
-            s.win_y = s.win_y[i0:]
-        return fit_lines(s.win_t, s.win_y[None, :])
+            s.win_y = s.win_y[:, i0:]
+        return fit_lines(s.win_t, s.win_y)
 
     def evidence(self) -> dict[str, Any]:
         """What the decision rests on, JSON-serialisable (NaN and infinities become ``None``).

@@ -392,3 +392,19 @@ def test_preview_lists_the_resolution_warnings() -> None:
     text = format_preview(p)
     assert "signal resolution:" in text and "warning: dc_current_a" in text
     assert preview(seq, Ratings()).resolution_warnings == []
+
+
+def test_a_bench_that_starts_marking_arrivals_mid_wait_is_named() -> None:
+    """The detector lays out its streams at the first block: channels fresh at every sample are
+    judged together, those that mark arrivals one by one; a mask appearing later is refused."""
+    t = grid(0.0, 0.2)
+    values = {"speed_rpm": np.full(t.size, 200.0), "dc_current_a": np.full(t.size, 0.4)}
+    det = SteadyDetector(CRITERIA)
+    det.update(SampleBlock(t[:100], {k: v[:100] for k, v in values.items()}))
+    mask = np.zeros(100, dtype=bool)
+    mask[::20] = True
+    later = SampleBlock(
+        t[100:], {k: v[100:] for k, v in values.items()}, fresh={"dc_current_a": mask}
+    )
+    with pytest.raises(ValueError, match="channel 'dc_current_a': the block marks arrivals"):
+        det.update(later)
