@@ -97,7 +97,9 @@ class PointRecord:
     speed_target_rpm: float | None = quantity("commanded speed", unit="rpm")
     torque_target_nm: float | None = quantity("commanded drive torque", unit="N m")
     stats: dict[str, ChannelStats] = quantity(
-        "channel -> window statistics {mean, std, min, max, n}", csv=None
+        "channel -> window statistics {mean, std, min, max, n} over the samples that arrived "
+        "(n: a CAN channel's frames, not its copies held onto the 1 ms grid)",
+        csv=None,
     )
     p_mech_w: float = quantity("mean shaft power torque_nm x omega", unit="W")
     p_elec_w: float = quantity("mean DC power dc_voltage_v x dc_current_a", unit="W")
@@ -113,7 +115,10 @@ class PointRecord:
     t_start_s: float = quantity("bench time at the point's start", unit="s")
     t_end_s: float = quantity("bench time at the end of the measuring window", unit="s")
     evidence: dict[str, Any] = quantity(
-        "which steady criterion passed, window statistics", csv=None, default_factory=dict
+        "which steady criterion passed, window statistics; resolution: each channel's step and "
+        "period with the bounds on the bias of the means (half a step)",
+        csv=None,
+        default_factory=dict,
     )
 
     def mean(self, channel: str) -> float:
