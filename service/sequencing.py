@@ -84,11 +84,15 @@ def preview(
     loc: tuple[str | int, ...] = (),
     unavailable: frozenset[str] = frozenset(),
     bench: str = "the bench",
+    resolution: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time);
-    refused as :func:`compile_document` refuses it."""
+    """What the sequence will do on a bench with ``ratings`` (points, estimated bench time) and,
+    given the bench's ``resolution``, where its signals are coarse for it; refused as
+    :func:`compile_document` refuses it."""
     compiled = compile_document(document, ratings, loc=loc, unavailable=unavailable, bench=bench)
-    result: dict[str, Any] = sq.preview_plan(compiled.plan).model_dump(mode="json")
+    result: dict[str, Any] = sq.preview_plan(compiled.plan, resolution=resolution).model_dump(
+        mode="json"
+    )
     return result
 
 

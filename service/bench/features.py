@@ -8,8 +8,11 @@ A bench implements the ones it has; the engine and the worker ask::
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Protocol, runtime_checkable
+
+from service.bench.port import ChannelResolution
 
 
 @runtime_checkable
@@ -72,3 +75,12 @@ class PartialChannels(Protocol):
 def unavailable_channels(bench: object) -> frozenset[str]:
     """The channels ``bench`` does not measure (none, for a bench that measures all)."""
     return bench.unavailable_channels if isinstance(bench, PartialChannels) else frozenset()
+
+
+@runtime_checkable
+class Resolution(Protocol):
+    """The quantisation step and report period of each measured channel: the engine states
+    their effect in a point's evidence, and a sequence is checked against them."""
+
+    @property
+    def resolution(self) -> Mapping[str, ChannelResolution]: ...

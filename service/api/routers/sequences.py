@@ -170,12 +170,14 @@ def preview_sequence(
 ) -> PreviewPublic:
     bench_id, ratings = ratings_for(services, check.bench)
     document, _ = resolve_document(services, check)
+    slot = services.benches.get(bench_id)
     result = sequencing.preview(
         document,
         ratings,
         loc=document_loc(check),
         unavailable=unavailable_for(services, bench_id),
         bench=bench_id,
+        resolution=slot.resolution if slot is not None else None,
     )
     return PreviewPublic(name=str(document.get("name", "")), bench=bench_id, preview=result)
 
