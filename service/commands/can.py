@@ -117,7 +117,36 @@ def print_profile(profile: Any, out: TextIO) -> None:
         if rspec.counter is not None:
             w(f"receive {name}: counter {rspec.counter.name}\n")
     w(f"unavailable: {', '.join(sorted(profile.unavailable)) or 'none'}\n")
+    _print_protocol(profile.protocol, w)
     for warning in profile.warnings:
         w(f"warning: {warning}\n")
     if not profile.warnings:
         w("no warnings\n")
+
+
+def _print_protocol(protocol: Any, w: Any) -> None:
+    """The device protocol: sign signals, polled messages and the steps of each sequence."""
+    for d in (*protocol.command_directions, *protocol.measurement_directions):
+        w(
+            f"direction: {d.channel}'s sign in {d.message}.{d.signal} "
+            f"(positive {_num(d.positive)}, negative {_num(d.negative)}); magnitude on the bus\n"
+        )
+    for poll in protocol.polled:
+        how = "remote frame" if poll.request is None else f"request {poll.request.name}"
+        w(f"polled: {poll.message.name} every {poll.period_s * 1000:g} ms by {how}\n")
+    for name in ("startup", "enable", "shutdown"):
+        for step in getattr(protocol, name):
+            w(f"{name} step: {_describe_step(step)}\n")
+
+
+def _describe_step(step: Any) -> str:
+    from service.bench.canbus.protocol import Hold, SendOnce
+
+    if isinstance(step, Hold):
+        return f"hold {step.message} {step.values} for {step.for_s:g} s"
+    if isinstance(step, SendOnce):
+        return f"send once {step.message.name} {step.values}"
+    return (
+        f"wait until {step.message}.{step.signal.name} {step.expected}, "
+        f"timeout {step.timeout_s:g} s"
+    )

@@ -50,6 +50,29 @@ def test_check_prints_the_mapping_and_every_warning(
     assert str(tmp_path / "inv.dbc") in out and str(tmp_path / "dyno.dbc") in out
 
 
+def test_check_prints_the_device_protocol(capsys: pytest.CaptureFixture[str]) -> None:
+    """The shipped PM-style inverter: the torque's sign signal, every start-up, enable and
+    shut-down step in order, and on the float drive the messages it polls."""
+    assert main(["can", "check", "cm-pm-inverter"]) == 0
+    out = capsys.readouterr().out
+    assert (
+        "direction: drive_torque_nm's sign in PMA_COMMAND.DirectionCmd (positive 1, negative 0)"
+        in out
+    )
+    steps = [
+        line for line in out.splitlines() if line.startswith(("startup step:", "enable step:"))
+    ]
+    assert steps[0] == (
+        "startup step: send once PMA_PARAM_CMD {'ParamAddress': 20.0, 'ParamWrite': 1.0, "
+        "'ParamData': 0.0}"
+    )
+    assert "startup step: hold PMA_COMMAND {'InverterEnable': 0.0} for 0.6 s" in steps
+    assert any("wait until PMA_INTERNAL_STATES.VsmState equals 5 (VSM_READY)" in s for s in steps)
+    assert "shutdown step: wait until PMA_INTERNAL_STATES.VsmState equals 5" in out
+    assert main(["can", "check", "odx-float-drive"]) == 0
+    assert "polled: " in capsys.readouterr().out
+
+
 def test_check_of_a_bad_profile_exits_non_zero_with_the_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
