@@ -28,8 +28,10 @@ Two tests, chosen per sequence by ``SteadyCriteria.method`` and combined per cha
     test has let it go and the true signal has settled; bounded, R forgets it as soon as it
     leaves the window. A point is steady when every channel is.
 
-Work per block is whole-array numpy/scipy: the three filters run through
-``scipy.signal.lfilter`` over all channels at once, with their state carried across blocks
+Work per block is whole-array numpy/scipy: the three filters are first-order recursions solved
+over all channels at once (``_first_order``: LAPACK's banded triangular solve, the same
+arithmetic as ``scipy.signal.lfilter``, without importing ``scipy.signal``, which costs a CLI
+process 0.5-1.4 s), with their state carried across blocks
 (``r_test``: the textbook statistic, whose memory of a transient decays as ``(1 - l2)^n``) or
 over the window's means afresh (``combined``: 20 means by default); the means (``BinMeans``)
 and the window's line fits (``fit_lines``, every channel at once) are in ``stats.py``.
@@ -44,7 +46,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.linalg.lapack import dtbtrs
 
 from sequences.steps import SteadyCriteria
 from service.bench.port import SampleBlock
@@ -61,6 +63,28 @@ __all__ = [
 
 
 # --- the R-statistic ---------------------------------------------------------------------------
+
+
+def _first_order(gain: float, x: FloatArray, y_prev: FloatArray, pole: float) -> FloatArray:
+    """``y[:, i] = gain x[:, i] + pole y[:, i-1]`` along each row of ``x``, ``y[:, -1] = y_prev``.
+
+    The recursion is the forward substitution of the unit lower-bidiagonal system
+    ``y[i] - pole y[i-1] = b[i]`` (``b = gain x``, ``b[0] += pole y_prev``), which LAPACK's
+    ``dtbtrs`` performs in the order ``lfilter([gain], [1, -pole], x, zi=pole y_prev)`` does:
+    the results agree to the last bit or two (``tests/unit/test_steady.py``), every row in one
+    call (the rows are its right-hand sides).
+    """
+    n = x.shape[1]
+    band = np.empty((2, n))
+    band[0] = 1.0  # the unit diagonal (not read with diag="U")
+    band[1] = -pole  # the sub-diagonal
+    rhs = gain * x.T
+    rhs[0] += pole * y_prev
+    y, info = dtbtrs(band, rhs, uplo="L", diag="U")
+    if info != 0:  # pragma: no cover - a unit diagonal is never singular
+        raise ArithmeticError(f"dtbtrs failed (info {info}) on a first-order filter")
+    out: FloatArray = np.ascontiguousarray(y.T)
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,9 +107,9 @@ def r_statistic(
 
     Without a state the first value initialises the filters (``X_f = X_0``, ``v2 = d2 = 0``) and
     its ``R`` is NaN. Splitting ``x`` into pieces and carrying the state gives the same result as
-    one call on the whole: the filters are ``lfilter`` calls whose initial conditions come from
-    the state. With ``l2 == l3`` the zero start biases ``v2`` and ``d2`` by the same factor, so
-    their ratio is unbiased from the start (only noisier).
+    one call on the whole: the filters start from the state. With ``l2 == l3`` the zero start
+    biases ``v2`` and ``d2`` by the same factor, so their ratio is unbiased from the start (only
+    noisier).
     """
     l1, l2, l3 = lambdas
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
@@ -101,16 +125,11 @@ def r_statistic(
     if x.shape[1] == 0:
         r = r_first if r_first is not None else np.empty((x.shape[0], 0))
         return r, state
-    # X_f,i = l1 X_i + (1 - l1) X_f,i-1; lfilter's state for y[n] = b0 x[n] - a1 y[n-1] is -a1 y.
-    x_f, _ = lfilter([l1], [1.0, l1 - 1.0], x, axis=1, zi=((1.0 - l1) * state.x_f)[:, None])
+    x_f = _first_order(l1, x, state.x_f, 1.0 - l1)  # X_f,i = l1 X_i + (1 - l1) X_f,i-1
     x_f_prev = np.concatenate((state.x_f[:, None], x_f[:, :-1]), axis=1)
-    v2_f, _ = lfilter(
-        [l2], [1.0, l2 - 1.0], (x - x_f_prev) ** 2, axis=1, zi=((1.0 - l2) * state.v2_f)[:, None]
-    )
+    v2_f = _first_order(l2, (x - x_f_prev) ** 2, state.v2_f, 1.0 - l2)
     x_prev = np.concatenate((state.x_last[:, None], x[:, :-1]), axis=1)
-    d2_f, _ = lfilter(
-        [l3], [1.0, l3 - 1.0], (x - x_prev) ** 2, axis=1, zi=((1.0 - l3) * state.d2_f)[:, None]
-    )
+    d2_f = _first_order(l3, (x - x_prev) ** 2, state.d2_f, 1.0 - l3)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = (2.0 - l1) * v2_f / d2_f
     new_state = RState(

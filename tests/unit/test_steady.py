@@ -19,7 +19,7 @@ from sequences.steps import ChannelCriterion, DecouplingMode, SteadyCriteria, St
 from service.bench.port import CommandUpdate, SampleBlock, Setpoint
 from service.bench.simulated import SimulatedBench
 from service.engine.stats import BinMeans, slope_resolution_per_s, window_stats
-from service.engine.steady import SteadyDetector, r_statistic
+from service.engine.steady import SteadyDetector, _first_order, r_statistic
 
 NOISE = {"speed_rpm": 0.5, "torque_nm": 0.05, "dc_current_a": 0.01, "winding_temp_c": 0.1}
 RATE_HZ = 1000.0
@@ -284,6 +284,24 @@ def test_r_filter_state_across_blocks_equals_one_shot_and_the_recursion() -> Non
     assert state is not None and state.n == state_whole.n == 600
     for row in range(3):
         np.testing.assert_allclose(whole[row], r_reference(x[row], *lambdas), rtol=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_first_order_filter_equals_scipy_lfilter_with_its_initial_conditions(seed: int) -> None:
+    """The R filters' recursion (LAPACK's banded solve) against scipy.signal.lfilter with zi."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(seed)
+    rows, n = int(rng.integers(1, 9)), int(rng.integers(1, 3000))
+    x = rng.standard_normal((rows, n)) * 10.0 ** rng.uniform(-3, 3, size=(rows, 1))
+    y_prev = rng.standard_normal(rows) * 10.0
+    for gain in (0.05, 0.2, float(rng.uniform(0.01, 0.99))):
+        pole = 1.0 - gain
+        want, _ = lfilter([gain], [1.0, -pole], x, axis=1, zi=(pole * y_prev)[:, None])
+        got = _first_order(gain, x, y_prev, pole)
+        assert got.shape == want.shape and got.flags.c_contiguous
+        scale = np.max(np.abs(want), axis=1, keepdims=True)
+        assert np.all(np.abs(got - want) <= 1e-12 * scale)
 
 
 def test_detector_gives_the_same_r_whatever_the_block_sizes() -> None:
