@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 from sim import plant
 from sim.noise import SensorNoise
@@ -119,6 +118,10 @@ def _mode_response(
     dtype: type,
 ) -> NDArray[np.generic] | complex:
     """y[0..n] of ``y+ = lam*y + q[k]`` from y0; a scalar when it stays constant within tol."""
+    # imported here, not with the module: scipy.signal costs a process 0.5-1.4 s to import, and
+    # only spans longer than _SCAN_MAX samples get here (the engine's 0.1 s blocks never do)
+    from scipy.signal import lfilter
+
     one: NDArray[Any] = np.ones(1, dtype=dtype)
     den: NDArray[Any] = np.array([1.0, -lam], dtype=dtype)
     if const:
