@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from service.settings import Settings
-from service.worker.process import PARENT_ENV, READY
+from service.worker.handshake import PARENT_ENV, READY
 
 #: how long serve waits for a worker to own its bench
 READY_TIMEOUT_S = 60.0

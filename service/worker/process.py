@@ -23,6 +23,7 @@ from service.settings import Settings
 from service.store import DatabaseUnavailable, Repository, catalog, connect
 from service.store.db import check_durable_location
 from service.wakeup import listener_for
+from service.worker.handshake import PARENT_ENV, READY
 from service.worker.loop import Worker, recover
 from service.worker.realtime import raise_priority
 
@@ -33,8 +34,6 @@ EXIT_USAGE = 2
 EXIT_DATABASE = 3
 EXIT_BENCH = 4
 EXIT_LEASE = 5
-#: the line a worker prints on its standard output once it owns its bench (serve waits for it)
-READY = "drivebench worker: ready"
 
 
 def pick_slot(settings: Settings, bench_id: str | None) -> BenchSlot:
@@ -52,10 +51,6 @@ def pick_slot(settings: Settings, bench_id: str | None) -> BenchSlot:
     raise CompositionError(
         f"no configured bench is named {bench_id!r} (configured: {', '.join(s.id for s in slots)})"
     )
-
-
-#: set by serve for its workers: the worker stops (safely) when that process is gone
-PARENT_ENV = "DRIVEBENCH_PARENT_PID"
 
 
 def stop_with_parent() -> None:

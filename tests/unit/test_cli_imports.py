@@ -102,3 +102,20 @@ def test_preview_loads_no_database_web_or_can_stack(tmp_path: Path) -> None:
     code, modules = loaded("preview", "efficiency_map", cwd=tmp_path)
     assert code == 0
     assert heavy_in(modules, ("uvicorn", "alembic")) == []
+
+
+def test_serve_api_process_loads_neither_engine_nor_simulator_nor_scipy(tmp_path: Path) -> None:
+    """What ``drivebench serve`` imports to serve HTTP and start workers (they load the rest)."""
+    probe = (
+        "import json, sys\n"
+        "import service.commands.serve, service.commands.workers, service.api.app\n"
+        "import service.composition, service.store.migrations\n"
+        "print(json.dumps(sorted(sys.modules)))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    modules = set(json.loads(proc.stdout))
+    assert "fastapi" in modules  # it is the web process
+    unwanted = ("scipy", "can", "cantools", "pandas", "sim.model", "service.engine.runner")
+    assert [name for name in unwanted if name in modules] == []
