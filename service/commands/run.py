@@ -113,7 +113,6 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     from sequences import SequenceError, compile_sequence, load_sequence, plan_to_json
-    from service.bench.canbus import ProfileError, load_profile, open_can_bench
     from service.bench.port import Bench, BenchError
     from service.bench.simulated import SimulatedBench
     from service.engine.execute import PlanMismatch, execute
@@ -132,7 +131,9 @@ def main(args: argparse.Namespace) -> int:
     if args.bench == "sim":
         bench: Bench = SimulatedBench("sim-1", params, seed=args.seed, noise=not args.no_noise)
         ratings = bench.ratings
-    else:
+    else:  # the CAN stack (python-can, cantools) only for a CAN bench
+        from service.bench.canbus import ProfileError, load_profile, open_can_bench
+
         try:
             profile = load_profile(args.bench)
         except ProfileError as exc:
