@@ -62,7 +62,8 @@ def test_fresh_samples_arrive_at_the_reported_period_and_are_held_between(bench:
     samples between them holding the last arrival; statistics are taken over the arrivals."""
     assert isinstance(bench, Resolution)
     resolution = bench.resolution
-    assert set(resolution) == set(CHANNELS) - {"drive_torque_cmd_nm", "speed_cmd_rpm"}
+    measured = set(CHANNELS) - {"drive_torque_cmd_nm", "speed_cmd_rpm"}
+    assert set(resolution) == measured - unavailable_channels(bench)  # none for what is absent
     bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
     bench.read(0.1)
     blk = SampleBlock.concat([bench.read(0.1) for _ in range(10)])
