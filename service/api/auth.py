@@ -80,12 +80,14 @@ AUDITED: dict[tuple[str, str], str] = {
     ("POST", "/runs/{run_id}/resume"): "resume",
     ("POST", "/runs/{run_id}/abort"): "abort",
     ("POST", "/runs/{run_id}/stop"): "stop",
+    ("POST", "/benches/{bench_id}/stop"): "bench_stop",
     ("POST", "/sequences"): "store_sequence",
     ("POST", "/tokens"): "create_token",
     ("POST", "/tokens/{name}/revoke"): "revoke_token",
 }
-#: the action no failed-authentication limit may refuse to an operator
-UNREFUSABLE_ACTION = "abort"
+#: the actions no failed-authentication limit may refuse to an operator: a run's abort and a
+#: bench's stop (both bring a bench to rest)
+UNREFUSABLE_ACTIONS = frozenset({"abort", "bench_stop"})
 
 REQUEST_ID_HEADER = "X-Request-ID"
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:@/+=\-]{0,127}$")
@@ -341,13 +343,13 @@ async def authenticate(
     expired; 429 if the client has had too many 401s (an operator's abort excepted)."""
     limiter = failure_limiter(request.app)
     client = client_of(request.scope)
-    unrefusable = action_of(request.scope) == UNREFUSABLE_ACTION
+    unrefusable = action_of(request.scope) in UNREFUSABLE_ACTIONS
     if not unrefusable:
         _refuse_if_locked_out(request, limiter, client)
     try:
         principal = await _principal(request, credentials)
     except HTTPException:
-        if unrefusable:  # a bad token on an abort: limited like any other once locked out
+        if unrefusable:  # a bad token on an abort or stop: limited like any other once locked out
             _refuse_if_locked_out(request, limiter, client)
         limiter.failed(client)
         raise

@@ -336,8 +336,9 @@ async def json_invalid_handler(request: Request, exc: Exception) -> Response:
 # --- body size -------------------------------------------------------------------------------
 
 
-#: requests no body can refuse: an abort with an oversized body is cut, not answered 413
-UNREFUSABLE = re.compile(r"^/runs/[^/]+/abort$")
+#: requests no body can refuse: an abort or a bench stop with an oversized body is cut, not
+#: answered 413
+UNREFUSABLE = re.compile(r"^/(?:runs/[^/]+/abort|benches/[^/]+/stop)$")
 
 
 class BodyLimitMiddleware:

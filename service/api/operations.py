@@ -19,6 +19,7 @@ from service.bench.port import Ratings
 from service.runs import operations
 from service.runs.actions import Action
 from service.runs.operations import Actor
+from service.store.errors import NotFound
 from service.store.rows import RunRow
 
 log = logging.getLogger(__name__)
@@ -115,3 +116,18 @@ def abort_run(
     if not ended:
         services.wakeup.wake(row.bench_id)
     return row, ended
+
+
+def stop_bench(
+    services: Services, caller: Principal, bench_id: str, reason: str | None
+) -> operations.BenchStop:
+    """Bring a bench to a safe stop whatever runs (``operations.stop_bench``: the request, the
+    runs' aborts and the audit row in one transaction), then wake the bench's worker, which
+    does the stop. The API never touches the bench."""
+    try:
+        stop = operations.stop_bench(services.repo, actor(caller), bench_id, reason)
+    except NotFound:
+        known = {*services.benches, *(b.id for b in services.repo.list_benches())}
+        raise UnknownBench(bench_id, sorted(known)) from None
+    services.wakeup.wake(bench_id)
+    return stop

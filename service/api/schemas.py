@@ -141,8 +141,39 @@ class OwnerPublic(BaseModel):
 
 
 class StopPublic(BaseModel):
-    at: datetime
+    """The bench's last safe stop, as its worker recorded it once the bench was at rest."""
+
+    at: datetime = Field(description="when the worker recorded the bench at rest")
+    reason: str | None = Field(description="why: the run's end, or the bench stop's words")
+    sample: dict[str, float | None] | None = Field(
+        None, description="every channel of the sample read after the stop (the bench at rest)"
+    )
+    sample_t_s: float | None = Field(None, description="bench time of that sample")
+
+
+class StopRequestPublic(BaseModel):
+    """A bench stop asked for (``POST /benches/{id}/stop``)."""
+
+    number: int = Field(description="the bench's stop requests so far, this one included")
+    at: datetime | None
+    by: str | None = Field(description="the operator's token name")
     reason: str | None
+    pending: bool = Field(
+        description="true until the bench's worker has brought the bench to a safe stop and "
+        "recorded it (last_stop)"
+    )
+
+
+class BenchStopPublic(BaseModel):
+    """The answer to ``POST /benches/{id}/stop``: what was recorded, before the bench moved."""
+
+    bench_id: str
+    request: StopRequestPublic
+    aborted_run_ids: list[int] = Field(
+        description="the runs this stop aborts: the executing one (within one sample block of "
+        "the bench) and the queued ones (at once)"
+    )
+    outcome: str = Field(description="what the stop does, in words")
 
 
 class BenchPublic(Public):
@@ -168,7 +199,10 @@ class BenchPublic(Public):
     )
     last_sample_t_s: float | None = Field(None, description="bench time of that sample")
     last_stop: StopPublic | None = Field(
-        None, description="the bench's last safe stop (the sample above is from after it)"
+        None, description="the bench's last safe stop, with the sample read after it"
+    )
+    stop_request: StopRequestPublic | None = Field(
+        None, description="the last bench stop asked for (POST /benches/{id}/stop), if any"
     )
 
 

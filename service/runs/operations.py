@@ -26,7 +26,8 @@ from service.engine.records import Ending
 from service.runs import transitions
 from service.runs.actions import TARGET, Action, default_reason, replaces
 from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
-from service.store import audit, catalog, results, run_store
+from service.store import audit, bench_stops, catalog, results, run_store
+from service.store.bench_stops import StopRequest
 from service.store.errors import is_unique_violation
 from service.store.repository import Repository
 from service.store.rows import RunRow
@@ -307,6 +308,59 @@ def resume(repo: Repository, actor: Actor, run_id: int, reason: str | None = Non
     except InvalidTransition as exc:
         refuse(repo, actor, "resume", run_id, str(exc))
         raise
+
+
+@dataclass(frozen=True)
+class BenchStop:
+    """What ``stop_bench`` did: the stop request recorded for the bench's worker, and the runs
+    it aborted (the executing one, by its abort request; queued ones at once)."""
+
+    request: StopRequest
+    aborted: tuple[RunRow, ...]
+
+
+def stop_bench(repo: Repository, actor: Actor, bench_id: str, reason: str | None) -> BenchStop:
+    """Bring a bench to a safe stop, whatever runs: one transaction records the stop request
+    for the bench's worker (which safe-stops the bench, idle or not, and records the stop with
+    the sample after it), aborts every run of the bench that has not ended (the executing one
+    through its abort request, within one sample block; the queued ones at once: a stopped bench
+    does not start the next run by itself), and the audit row. Never refused to an operator
+    (``NotFound`` only for a bench that does not exist)."""
+
+    def work(s: Session) -> BenchStop:
+        run_store.lock_bench(s, bench_id)  # serialised with starts: nothing slips in between
+        stop = bench_stops.request(s, bench_id, actor.name, reason)
+        why = stop.describe()
+        aborted: list[RunRow] = []
+        active = run_store.list_runs(s, state=ACTIVE, bench_id=bench_id, limit=1000).items
+        for run in active:
+            if run.state == RunState.QUEUED:
+                aborted.append(_transition(s, run, RunState.ABORTED, reason=why, by=actor.name))
+            elif run.state in (RunState.RUNNING, RunState.PAUSED):
+                if run.requested_action != "abort":
+                    _set_request(s, run, "abort", actor, why)
+                aborted.append(run_store.get_run(s, run.id))
+        done = ", ".join(f"run {r.id}" for r in aborted) or "no run"
+        audit.add_audit(
+            s,
+            "bench_stop",
+            "allowed",
+            actor_name=actor.name,
+            actor_role=actor.role,
+            target=f"bench {bench_id}",
+            detail=f"{why} (aborts {done})",
+            request_id=actor.request_id,
+        )
+        return BenchStop(stop, tuple(aborted))
+
+    return _retrying(repo, work)
+
+
+def pending_stop(repo: Repository, bench_id: str) -> StopRequest | None:
+    """The bench's stop request not yet carried out, if any (the worker asks)."""
+    with repo.transaction() as s:
+        stop = bench_stops.get(s, bench_id)
+    return stop if stop is not None and stop.pending else None
 
 
 # --- the worker's use cases ----------------------------------------------------------------

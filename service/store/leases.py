@@ -32,6 +32,8 @@ class LeaseRow:
     last_sample_t_s: float | None
     stopped_at: datetime | None
     stop_reason: str | None
+    stop_sample: dict[str, Any] | None = None
+    stop_sample_t_s: float | None = None
 
     def heartbeat_age_s(self, now: datetime | None = None) -> float:
         return ((now or utcnow()) - self.heartbeat_at).total_seconds()
@@ -61,6 +63,8 @@ def _row(t: BenchLeaseTable) -> LeaseRow:
         t.last_sample_t_s,
         t.stopped_at,
         t.stop_reason,
+        t.stop_sample,
+        t.stop_sample_t_s,
     )
 
 
@@ -122,15 +126,20 @@ def record_stop(
     last_sample: Mapping[str, Any] | None,
     last_sample_t_s: float | None,
 ) -> None:
-    """The bench came to a safe stop: when, why, and the sample after it (at rest)."""
+    """The bench came to a safe stop: when, why, and the sample after it (at rest), kept as the
+    stop's evidence (``stop_sample``) and as the newest sample."""
+    sample = json_safe(dict(last_sample)) if last_sample is not None else None
+    t_s = finite_or_none(last_sample_t_s)
     s.execute(
         update(BenchLeaseTable)
         .where(BenchLeaseTable.bench_id == bench_id, BenchLeaseTable.token == token)
         .values(
             stopped_at=utcnow(),
             stop_reason=reason,
-            last_sample=json_safe(dict(last_sample)) if last_sample is not None else None,
-            last_sample_t_s=finite_or_none(last_sample_t_s),
+            last_sample=sample,
+            last_sample_t_s=t_s,
+            stop_sample=sample,
+            stop_sample_t_s=t_s,
         )
         .execution_options(synchronize_session=False)
     )

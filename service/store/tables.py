@@ -96,6 +96,13 @@ class BenchTable(Base):
     profile: Mapped[dict[str, Any]]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+    #: bench stops asked for (``POST /benches/{id}/stop``) and carried out by the bench's worker:
+    #: one is pending while ``stop_requests > stops_served`` (migration 0006)
+    stop_requests: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    stops_served: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    stop_requested_at: Mapped[datetime | None]
+    stop_requested_by: Mapped[str | None] = mapped_column(String(200))
+    stop_request_reason: Mapped[str | None] = mapped_column(Text)
 
 
 class BenchLeaseTable(Base):
@@ -124,6 +131,9 @@ class BenchLeaseTable(Base):
     #: the last safe stop of the bench: when, and the sample after it (the bench at rest)
     stopped_at: Mapped[datetime | None]
     stop_reason: Mapped[str | None] = mapped_column(Text)
+    #: the sample read after that stop (``last_sample`` moves on with the heartbeat)
+    stop_sample: Mapped[dict[str, Any] | None]
+    stop_sample_t_s: Mapped[float | None]
 
 
 class SequenceTable(Base):

@@ -34,9 +34,10 @@ from service.live import Broker
 from service.ownership import Lease, LeaseError, LeaseLost
 from service.runs import operations
 from service.runs.states import RunState
-from service.store import Repository
+from service.store import Repository, bench_stops
 from service.store import leases as lease_rows
 from service.store.artifacts import next_can_log_path
+from service.store.bench_stops import StopRequest
 from service.store.rows import RunDocuments, RunRow
 from service.wakeup import Listener
 from service.worker.control import DbRunControl
@@ -168,7 +169,7 @@ class Worker:
             while not self._stopping.is_set():
                 self._wake.clear()  # before looking: a wake-up from now on ends the wait below
                 try:
-                    ran = self._held() and self.run_next()
+                    ran = self._held() and (self.serve_stop() or self.run_next())
                 except Exception:
                     log.exception("worker %s: error between runs", self.slot.id)
                     ran = False
@@ -182,6 +183,33 @@ class Worker:
                 self._listen_thread.join(LISTEN_S + 1.0)
                 self._listen_thread = None
             log.info("worker %s: stopped", self.slot.id)
+
+    def serve_stop(self) -> bool:
+        """Carry out a pending bench stop (``POST /benches/{id}/stop``) while no run executes:
+        the bench brought to a safe stop and the stop recorded with the sample after it. False
+        if none was pending. (A stop asked for during a run aborts the run; its end is the safe
+        stop, recorded by ``execute``.)"""
+        try:
+            stop = operations.pending_stop(self._repo, self.slot.id)
+        except Exception as exc:
+            log.warning("worker %s: cannot look for a bench stop: %s", self.slot.id, exc)
+            return False
+        if stop is None:
+            return False
+        log.warning(
+            "worker %s: %s: bringing the bench to a safe stop", self.slot.id, stop.describe()
+        )
+        self._set_state("stopping")
+        try:
+            bench = self.slot.open()
+            with bench:
+                bench.safe_stop()
+                self._record_stop(bench, stop.describe(), served=stop.number)
+        except Exception:
+            log.exception("worker %s: the bench stop failed", self.slot.id)
+        finally:
+            self._set_state("idle")
+        return True
 
     def run_next(self) -> bool:
         """Claim and execute the next queued run; False if there was none."""
@@ -221,7 +249,12 @@ class Worker:
                             )
                         )
                     outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
-                    self._record_stop(bench, outcome.reason or outcome.state)
+                    stop = self._stop_to_serve()
+                    self._record_stop(
+                        bench,
+                        outcome.reason or outcome.state,
+                        served=stop.number if stop is not None else None,
+                    )
             except Exception as exc:  # whatever it was, the run ends (the bench is closed)
                 log.exception("run %d: failed outside the engine", run.id)
                 return self._finish(run, RunState.FAILED, f"{type(exc).__name__}: {exc}")
@@ -399,24 +432,35 @@ class Worker:
         path.parent.mkdir(parents=True, exist_ok=True)
         return bench.start_raw_log(path)
 
-    def _record_stop(self, bench: Bench, reason: str) -> None:
-        """The run's end brought the bench to a safe stop: say so, with a sample at rest."""
+    def _stop_to_serve(self) -> StopRequest | None:
+        """A bench stop pending as a run ends: the run's end (its safe stop) carries it out."""
+        try:
+            return operations.pending_stop(self._repo, self.slot.id)
+        except Exception:  # the database is away: the loop serves it later
+            return None
+
+    def _record_stop(self, bench: Bench, reason: str, *, served: int | None = None) -> None:
+        """The bench is at a safe stop: say so, with a sample at rest (``served``: the bench
+        stop requests this stop carried out, marked in the same transaction)."""
         lease = self._lease
-        if lease is None or not lease.held:
-            return
+        if lease is not None and not lease.held:
+            return  # not ours to describe any more (the loop serves a pending stop later)
         try:
             block = bench.read(0.05)  # the bench at rest, after the safe stop
             self._observe(block)
             live = self.live()
             with self._repo.transaction() as s:
-                lease_rows.record_stop(
-                    s,
-                    self.slot.id,
-                    lease.token,
-                    reason=reason,
-                    last_sample=live.last_sample,
-                    last_sample_t_s=live.last_sample_t_s,
-                )
+                if lease is not None:  # a worker without a lease has no row to write
+                    lease_rows.record_stop(
+                        s,
+                        self.slot.id,
+                        lease.token,
+                        reason=reason,
+                        last_sample=live.last_sample,
+                        last_sample_t_s=live.last_sample_t_s,
+                    )
+                if served is not None:
+                    bench_stops.serve(s, self.slot.id, served)
         except Exception as exc:
             log.warning("worker %s: safe stop not recorded: %s", self.slot.id, exc)
 

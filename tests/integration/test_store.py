@@ -738,3 +738,36 @@ def test_two_starts_now_on_one_bench_one_wins(
         assert sorted(outcomes) == ["busy", "queued"]
         (active,) = repo.list_runs(state="queued").items
         ops.request(repo, ALICE, active.id, "abort")
+
+
+def test_migration_0006_bench_stops_up_and_down_in_place(
+    repo: Repository, db_url: str, engines: list[Engine]
+) -> None:
+    """0006 adds the bench stop request (benches) and the stop's sample (bench_leases) in place:
+    down and up again, every bench, run and audit row is kept, the audit log stays append-only,
+    and a bench from before counts no stop request."""
+    from service.store import bench_stops
+
+    run_id = new_run(repo)
+    with repo.transaction() as s:
+        assert bench_stops.request(s, "sim-1", "alice", "smoke").pending
+    command.downgrade(alembic_config(db_url), "0005")
+    engine = make_engine(db_url)
+    engines.append(engine)
+    columns = {c["name"] for c in inspect(engine).get_columns("benches")}
+    assert "stop_requests" not in columns and "stop_requested_by" not in columns
+    assert "stop_sample" not in {c["name"] for c in inspect(engine).get_columns("bench_leases")}
+    with engine.begin() as conn:
+        assert conn.execute(text("SELECT COUNT(*) FROM runs")).scalar_one() == 1
+        audited = conn.execute(text("SELECT COUNT(*) FROM audit")).scalar_one()
+        assert audited == 1
+    with pytest.raises(Exception, match="append-only"), engine.begin() as conn:
+        conn.execute(text("DELETE FROM audit"))
+    engine.dispose()
+    assert migrate(db_url) == head_revision()
+    with repo.transaction() as s:
+        stop = bench_stops.get(s, "sim-1")
+    assert stop is not None and (stop.number, stop.served, stop.pending) == (0, 0, False)
+    assert repo.get_run(run_id).state == RunState.QUEUED
+    with pytest.raises(Exception, match="append-only"), repo.transaction() as s:
+        s.execute(text("DELETE FROM audit"))

@@ -4,21 +4,27 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Request, status
+from starlette.concurrency import run_in_threadpool
 
-from service.api.deps import ServicesDep, Viewer
+from service.api import lenient, operations
+from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
 from service.api.schemas import (
     BENCH_ID_PATTERN,
     BenchPublic,
+    BenchStopPublic,
     OwnerPublic,
     RatingsPublic,
     StopPublic,
+    StopRequestPublic,
     error_responses,
 )
 from service.api.services import Services
 from service.ownership import probe_free
+from service.store import bench_stops
 from service.store import leases as lease_rows
+from service.store.bench_stops import StopRequest
 from service.store.leases import LeaseRow
 
 router = APIRouter(prefix="/benches", tags=["benches"], route_class=StrictJSONRoute)
@@ -58,6 +64,18 @@ def _lease(services: Services, bench_id: str) -> LeaseRow | None:
         return lease_rows.get(s, bench_id)
 
 
+def _stop_request(services: Services, bench_id: str) -> StopRequest | None:
+    with services.repo.reading() as s:
+        stop = bench_stops.get(s, bench_id)
+    return stop if stop is not None and stop.number > 0 else None
+
+
+def stop_request_public(stop: StopRequest) -> StopRequestPublic:
+    return StopRequestPublic(
+        number=stop.number, at=stop.at, by=stop.by, reason=stop.reason, pending=stop.pending
+    )
+
+
 def bench_state(services: Services, bench_id: str) -> tuple[str, LeaseRow | None]:
     """(idle | running | paused | stopped | offline, the owner's lease row): what the bench's
     owner says in its heartbeat; offline without a live owner."""
@@ -74,6 +92,8 @@ def bench_state(services: Services, bench_id: str) -> tuple[str, LeaseRow | None
 
 def bench_public(services: Services, bench_id: str) -> BenchPublic:
     slot = services.benches.get(bench_id)
+    # the request before the lease row: a stop it shows served is in the lease row read after
+    stop = _stop_request(services, bench_id)
     state, lease = bench_state(services, bench_id)
     ratings: Any
     if slot is not None:
@@ -102,9 +122,15 @@ def bench_public(services: Services, bench_id: str) -> BenchPublic:
         current_run_id=lease.run_id if lease is not None and live else None,
         last_sample=lease.last_sample if lease is not None else None,
         last_sample_t_s=lease.last_sample_t_s if lease is not None else None,
-        last_stop=StopPublic(at=lease.stopped_at, reason=lease.stop_reason)
+        last_stop=StopPublic(
+            at=lease.stopped_at,
+            reason=lease.stop_reason,
+            sample=lease.stop_sample,
+            sample_t_s=lease.stop_sample_t_s,
+        )
         if lease is not None and lease.stopped_at is not None
         else None,
+        stop_request=stop_request_public(stop) if stop is not None else None,
     )
 
 
@@ -138,3 +164,46 @@ def get_bench(
     _caller: Viewer,
 ) -> BenchPublic:
     return bench_public(services, bench_id)
+
+
+BenchIdPath = Annotated[str, Path(pattern=BENCH_ID_PATTERN, examples=["sim-1"])]
+
+STOP_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": False,
+        "description": "optional; a text 'reason' is recorded. Nothing in the body can refuse or "
+        "delay the stop: it is recorded before the body is parsed, and a body that is not JSON, "
+        "or a reason that is not text, is ignored.",
+        "content": {
+            "application/json": {"schema": {}, "example": {"reason": "smoke from the coupling"}}
+        },
+    }
+}
+
+
+@router.post(
+    "/{bench_id}/stop",
+    summary="Bring the bench to a safe stop, whatever runs (never refused to an operator)",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=BenchStopPublic,
+    responses=error_responses(401, 403, 404, 422),
+    openapi_extra=STOP_BODY,
+)
+async def stop_bench(
+    bench_id: BenchIdPath, request: Request, services: ServicesDep, caller: Operator
+) -> BenchStopPublic:
+    reason = lenient.reason_in(await lenient.body_or_nothing(request))
+    done = await run_in_threadpool(operations.stop_bench, services, caller, bench_id, reason)
+    runs = [r.id for r in done.aborted]
+    aborted = (
+        f"aborts {', '.join(f'run {i}' for i in runs)} (within one sample block)"
+        if runs
+        else "no run was executing or queued"
+    )
+    return BenchStopPublic(
+        bench_id=bench_id,
+        request=stop_request_public(done.request),
+        aborted_run_ids=runs,
+        outcome=f"stop recorded for bench {bench_id}: {aborted}; its worker brings the bench to "
+        f"a safe stop and records it with the sample after it (GET /benches/{bench_id}: last_stop)",
+    )

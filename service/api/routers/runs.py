@@ -7,7 +7,6 @@ errors to status codes (``service.api.errors``).
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 from typing import Annotated, Any
 
@@ -15,7 +14,7 @@ from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from service.api import operations
+from service.api import lenient, operations
 from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
@@ -187,35 +186,8 @@ ABORT_BODY: dict[str, Any] = {
 
 
 def _abort_reason(raw: bytes, caller: Principal) -> str:
-    """The reason in an abort body, if there is a usable one; never an error, whatever the
-    body (not UTF-8, not JSON, nested too deep to parse, a reason with a NUL in it)."""
-    reason: object = None
-    try:
-        body = json.loads(raw) if raw.strip() else None
-        reason = body.get("reason") if isinstance(body, dict) else None
-    except Exception:  # ValueError, RecursionError, MemoryError...: there is no reason, then
-        reason = None
-    if isinstance(reason, str):
-        # text the database can store: a NUL or a lone surrogate becomes U+FFFD
-        text = "".join(
-            "\ufffd" if c == "\x00" or "\ud800" <= c <= "\udfff" else c for c in reason[:2000]
-        ).strip()[:500]
-        if text:
-            return text
-    return default_reason("abort", caller.name)
-
-
-#: how long an abort waits for its body (for the reason) once it has been delivered in memory
-ABORT_BODY_WAIT_S = 1.0
-
-
-async def _body_or_nothing(request: Request) -> bytes:
-    """The body if it arrives within ``ABORT_BODY_WAIT_S``; else (a slow or vanished client)
-    nothing: the abort is recorded without a reason rather than late."""
-    try:
-        return await asyncio.wait_for(request.body(), timeout=ABORT_BODY_WAIT_S)
-    except Exception:  # TimeoutError, the client went away mid-body...
-        return b""
+    """The reason in an abort body (``lenient.reason_in``), or the default one."""
+    return lenient.reason_in(raw) or default_reason("abort", caller.name)
 
 
 @router.post(
@@ -234,7 +206,7 @@ async def abort_run(
 ) -> RunPublic | JSONResponse:
     # the body is read for at most 1 s and parsed by a function that cannot fail: whatever it
     # holds, the abort is recorded (and the bench's worker woken) in the next statement
-    reason = _abort_reason(await _body_or_nothing(request), caller)
+    reason = _abort_reason(await lenient.body_or_nothing(request), caller)
     row, ended = await run_in_threadpool(operations.abort_run, services, caller, run_id, reason)
     if ended:  # nothing left to abort: 200 with the run as it is
         return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
