@@ -61,6 +61,39 @@ def compile_document(
         raise _located(exc, loc) from None
 
 
+def refuse_clipped(compiled: Compiled, *, loc: tuple[str | int, ...] = ()) -> None:
+    """``SequenceError`` (API: 422) listing every efficiency-map point the bench's envelope
+    clips, each with its reasons (limit, value), unless there is none: a run would silently
+    measure fewer points than the document asks for. ``accept_clipped`` lets them go."""
+    clipped = compiled.plan.clipped
+    if not clipped:
+        return
+    kept = compiled.points_total
+    details = []
+    for c in clipped:
+        why = "; ".join(r.msg for r in c.reasons)
+        first = c.reasons[0] if c.reasons else None
+        details.append(
+            ErrorDetail(
+                type="point_clipped",
+                msg=f"steps[{c.step}]: the point {c.speed_rpm:g} rpm {c.torque_nm:g} N m "
+                f"({c.quadrant}) lies outside the bench's envelope and would not be measured: "
+                f"{why}; send accept_clipped: true to run the {kept} other points",
+                loc=(*loc, "steps", c.step),
+                step=c.step,
+                field="speed_rpm, torque_nm",
+                value={"speed_rpm": c.speed_rpm, "torque_nm": c.torque_nm},
+                limit=first.limit if first else None,
+                limit_name=first.limit_name if first else None,
+            )
+        )
+    raise SequenceError(
+        f"{len(clipped)} points of {compiled.sequence.name!r} are clipped to the bench's envelope",
+        details,
+        "clipped",
+    )
+
+
 def preview(
     document: Mapping[str, Any], ratings: Ratings, *, loc: tuple[str | int, ...] = ()
 ) -> dict[str, Any]:

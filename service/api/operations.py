@@ -63,13 +63,16 @@ def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]
 
 
 def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
-    """Compile the sequence for the bench (once), then queue the run with its plan; with
+    """Compile the sequence for the bench (once), refuse it if the bench's envelope clips
+    points and the request does not accept that, then queue the run with its plan; with
     ``start: "now"`` refuse a busy bench. The bench's worker is woken."""
     who = actor(caller)
     try:
         bench_id, ratings = ratings_for(services, body.bench)
         document, sequence_id = resolve_document(services, body)
         compiled = sequencing.compile_document(document, ratings, loc=document_loc(body))
+        if not body.accept_clipped:
+            sequencing.refuse_clipped(compiled, loc=document_loc(body))
     except Exception as exc:
         operations.refuse(services.repo, who, "start", None, f"bench {body.bench}: {exc}")
         raise

@@ -326,6 +326,12 @@ class RunCreate(SequenceCheck):
         "queue",
         description="'queue': wait behind the bench's other runs; 'now': 409 if the bench is busy",
     )
+    accept_clipped: bool = Field(
+        False,
+        description="run an efficiency map whose points the bench's envelope clips, without "
+        "them; false: 422 listing each clipped point with its reason (POST /sequences/preview "
+        "shows them first)",
+    )
     model_config = ConfigDict(json_schema_extra=_run_create_schema)
 
 
