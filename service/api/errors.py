@@ -35,6 +35,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from sequences import SequenceError
 from service.api.auth import note_refusal
+from service.api.yamlbody import YamlBodyError, is_yaml, yaml_loads
 from service.jsonsafe import json_safe
 from service.runs.operations import BenchBusy
 from service.runs.states import InvalidTransition
@@ -131,9 +132,19 @@ def declare_text_rule(app: FastAPI) -> None:
         schema = build()
         if first:
             _declare_text(schema)
+            _declare_yaml(schema)
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _declare_yaml(document: dict[str, Any]) -> None:
+    """The routes that take a sequence take ``application/yaml`` with the JSON body's schema."""
+    for method, path in YAML_ROUTES:
+        operation = document.get("paths", {}).get(path, {}).get(method.lower())
+        content = (operation or {}).get("requestBody", {}).get("content", {})
+        if "application/json" in content:
+            content["application/yaml"] = dict(content["application/json"])
 
 
 def _declare_text(document: dict[str, Any]) -> None:
@@ -300,12 +311,40 @@ class StrictJSONRequest(Request):
         return self._json
 
 
+#: the routes that take a sequence, and so a YAML body too (``service.api.yamlbody``)
+YAML_ROUTES: frozenset[tuple[str, str]] = frozenset(
+    ("POST", path) for path in ("/runs", "/sequences", "/sequences/validate", "/sequences/preview")
+)
+
+
+async def _as_json(request: StrictJSONRequest) -> StrictJSONRequest:
+    """A YAML body as the JSON request it denotes, after the same text checks as JSON."""
+    raw = await request.body()
+    if not raw.strip():
+        return request
+    try:
+        value = yaml_loads(raw)
+    except YamlBodyError as exc:
+        raise _refuse_items(exc.items) from None
+    problems = bad_text(value, ("body",))
+    if problems:
+        raise _refuse_items(problems)
+    headers = [(k, v) for k, v in request.scope["headers"] if k.lower() != b"content-type"]
+    scope = {**request.scope, "headers": [*headers, (b"content-type", b"application/json")]}
+    converted = StrictJSONRequest(scope, request.receive)
+    converted._body = raw
+    converted._json = value
+    return converted
+
+
 class StrictJSONRoute(APIRoute):
     """Route class of every router: JSON bodies parsed without NaN/Infinity, and text in the
-    body and the parameters that is text (``bad_text``)."""
+    body and the parameters that is text (``bad_text``); on the routes that take a sequence
+    (``YAML_ROUTES``), a YAML body too."""
 
     def get_route_handler(self) -> Callable[[Request], Any]:
         handler = super().get_route_handler()
+        takes_yaml = any((m, self.path) in YAML_ROUTES for m in self.methods or ())
 
         async def strict_handler(request: Request) -> Response:
             problems = bad_text(dict(request.path_params), ("path",))
@@ -313,7 +352,10 @@ class StrictJSONRoute(APIRoute):
                 problems += bad_text({key: value}, ("query",))
             if problems:
                 raise _refuse_items(problems)
-            result: Response = await handler(StrictJSONRequest(request.scope, request.receive))
+            strict = StrictJSONRequest(request.scope, request.receive)
+            if takes_yaml and is_yaml(request.headers.get("content-type")):
+                strict = await _as_json(strict)
+            result: Response = await handler(strict)
             return result
 
         return strict_handler

@@ -41,3 +41,78 @@ def test_a_map_that_fits_needs_no_acceptance(api: Api) -> None:
     r = api.post("/runs", json={"bench": "sim-1", "library": "efficiency_map"})
     assert r.status_code == 202, r.text
     assert r.json()["progress"]["points_total"] == 105
+
+
+# --- YAML bodies ---------------------------------------------------------------------------
+
+YAML = {"Content-Type": "application/yaml"}
+
+TINY_MAP_YAML = """\
+# the same document as tests.api.conftest.TINY_MAP, as a sequence file holds it
+name: tiny-map
+version: 1
+steps:
+  - type: efficiency_map
+    speeds_rpm: [500, 1000]
+    torques_nm: [10, 20]
+"""
+
+
+def yaml_body(api: Api, url: str, text: str, role: str = "operator") -> Any:
+    return api.client.post(url, content=text.encode(), headers={**api.headers(role), **YAML})
+
+
+def test_yaml_is_accepted_wherever_a_sequence_is(api: Api) -> None:
+    from tests.api.conftest import TINY_MAP
+
+    stored = yaml_body(api, "/sequences", TINY_MAP_YAML)
+    assert stored.status_code == 201, stored.text
+    assert stored.json()["body"] == TINY_MAP
+    as_json = api.post("/sequences", json=TINY_MAP)
+    assert as_json.json()["id"] == stored.json()["id"]  # the same document: the same row
+
+    nested = "bench: sim-1\nsequence:\n" + "".join(
+        f"  {line}\n" for line in TINY_MAP_YAML.splitlines()
+    )
+    valid = yaml_body(api, "/sequences/validate", nested, role="viewer")
+    assert valid.status_code == 200, valid.text
+    assert valid.json()["points"] == 4
+    preview = yaml_body(api, "/sequences/preview", nested, role="viewer")
+    assert preview.status_code == 200 and preview.json()["name"] == "tiny-map"
+    run = yaml_body(api, "/runs", nested + "start: queue\n")
+    assert run.status_code == 202, run.text
+    assert run.json()["progress"]["points_total"] == 4
+    library = yaml_body(api, "/runs", "bench: sim-1\nlibrary: step_speed\n")
+    assert library.status_code == 202, library.text
+
+
+def test_yaml_bodies_get_the_checks_json_bodies_get(api: Api) -> None:
+    cases = {
+        # a NUL (YAML escape) and a lone surrogate: text that is not text
+        'bench: sim-1\nsequence: {name: "a\\0b", version: 1, steps: []}\n': "NUL",
+        'bench: sim-1\nsequence: {name: "a\\ud800", version: 1, steps: []}\n': "surrogate",
+        # deeper than 32 levels, like a JSON body
+        "bench: sim-1\nsequence: " + "[" * 40 + "]" * 40 + "\n": "deeper than 32",
+        # aliases expand: refused wherever they are
+        "a: &x [1, 2]\nb: *x\n": "anchors",
+        "bench: sim-1\nbench: sim-2\nlibrary: step_speed\n": "twice",
+        "bench: sim-1\nsequence: {name: x, version: .nan, steps: []}\n": "finite",
+        "bench: sim-1\nsequence: {name: 2026-01-05, version: 1, steps: []}\n": "a date",
+        "{1: a}\n": "key must be text",
+        "bench: [unclosed\n": "YAML: line",
+    }
+    for text, expected in cases.items():
+        r = yaml_body(api, "/runs", text)
+        assert r.status_code == 422, (text, r.text)
+        assert expected in r.text, (text, r.text)
+    big = "bench: sim-1\nlibrary: step_speed\n# " + "x" * 1_000_001 + "\n"
+    assert yaml_body(api, "/runs", big).status_code == 413
+    assert api.queued_count() == 0
+
+
+def test_the_openapi_document_declares_yaml_on_the_sequence_routes(api: Api) -> None:
+    paths = api.client.get("/openapi.json").json()["paths"]
+    for path in ("/runs", "/sequences", "/sequences/validate", "/sequences/preview"):
+        content = paths[path]["post"]["requestBody"]["content"]
+        assert content["application/yaml"] == content["application/json"], path
+    assert "application/yaml" not in paths["/tokens"]["post"]["requestBody"]["content"]
