@@ -364,6 +364,11 @@ class RunPublic(Public):
     ended_at: datetime | None = None
     reason: str | None = None
     progress: ProgressPublic
+    outcome: str | None = Field(
+        None,
+        description="in the answer to an action (pause, resume, stop, abort): what it did, in "
+        "words ('nothing to abort: run 3 had already ended completed')",
+    )
 
 
 class Page(BaseModel, Generic[T]):

@@ -33,3 +33,32 @@ def default_reason(action: Action, by: str | None) -> str:
 def replaces(new: Action, pending: Action | None) -> bool:
     """True if ``new`` may replace the ``pending`` request (it is at least as strong)."""
     return pending is None or PRECEDENCE[new] >= PRECEDENCE[pending]
+
+
+def outcome(action: Action | str, state: RunState, pending: str | None, run_id: int) -> str:
+    """What an operator's action did, in words, from the run as it is after it (the answer
+    says it: an abort of a finished run did nothing, and says so)."""
+    if state in (RunState.COMPLETED, RunState.FAILED) or (
+        state == RunState.ABORTED and action != "abort"
+    ):
+        return f"nothing to {action}: run {run_id} had already ended {state.value}"
+    if action == "abort":
+        if state == RunState.ABORTED:
+            return f"run {run_id} is aborted"
+        return (
+            f"abort requested: run {run_id} stops within one sample block of its bench (safe "
+            "stop), then ends aborted"
+        )
+    if action == "resume":
+        if state == RunState.QUEUED:
+            return f"run {run_id} is queued again; it continues at its first point without a result"
+        if pending in ("abort", "stop"):
+            return f"nothing to resume: a {pending} is pending on run {run_id}"
+        return f"run {run_id} continues"
+    if pending is not None and pending != action:
+        return f"nothing changed: a {pending} is pending on run {run_id} (it is stronger)"
+    if action == "pause":
+        if state == RunState.PAUSED and pending is None:
+            return f"run {run_id} is paused"
+        return f"pause requested: run {run_id} pauses at its next operating point"
+    return f"stop requested: run {run_id} ends completed after its current operating point"

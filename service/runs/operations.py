@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 from service.engine.records import Ending
 from service.runs import transitions
 from service.runs.actions import TARGET, Action, default_reason, replaces
-from service.runs.states import ACTIVE, TERMINAL, InvalidTransition, RunState
+from service.runs.states import ACTIVE, EXECUTING, TERMINAL, InvalidTransition, RunState
 from service.store import audit, bench_stops, catalog, results, run_store
 from service.store.bench_stops import StopRequest
 from service.store.errors import is_unique_violation
@@ -54,20 +54,47 @@ class Actor:
 
 
 class BenchBusy(Exception):
-    """``start: "now"`` asked for a bench whose queue holds another run (API: 409)."""
+    """``start: "now"`` asked for a bench whose queue holds other runs (API: 409). The message
+    names the run that holds the bench and its state, then the runs queued behind it."""
 
-    def __init__(self, bench_id: str, run: RunRow) -> None:
-        doing = {
-            RunState.QUEUED: "is waiting in its queue",
-            RunState.RUNNING: "is running on it",
-            RunState.PAUSED: "is paused on it (resume or abort it first)",
-        }.get(run.state, f"is {run.state.value}")
+    def __init__(self, bench_id: str, holder: RunRow | None, queued: list[RunRow]) -> None:
+        if holder is not None:
+            doing = {
+                RunState.RUNNING: "running",
+                RunState.PAUSED: "paused: resume or abort it first",
+            }.get(holder.state, holder.state.value)
+            text = f"run {holder.id} holds it ({doing})"
+            if queued:
+                text += f"; {_runs(queued)} queued behind it"
+        else:
+            text = f"{_runs(queued)} queued, waiting for the bench's worker to claim it"
         super().__init__(
-            f"bench {bench_id!r} is busy: run {run.id} {doing}; send start='queue' to queue "
-            "behind it"
+            f"bench {bench_id!r} is busy: {text}; send start='queue' to queue behind them"
         )
         self.bench_id = bench_id
-        self.run = run
+        self.run = holder or queued[0]
+
+
+def _runs(rows: list[RunRow]) -> str:
+    """``run 3`` / ``2 runs (3, 4)``, oldest first."""
+    ids = sorted(r.id for r in rows)
+    if len(ids) == 1:
+        return f"run {ids[0]}"
+    return f"{len(ids)} runs ({', '.join(str(i) for i in ids)})"
+
+
+#: what a run must be for an operator's action, in words (the 409 says it)
+NEEDS: dict[str, str] = {
+    "pause": "only a running run can be paused",
+    "stop": "only a running or paused run can be stopped after its point",
+    "abort": "a run that has ended has nothing to abort",
+    "resume": "only a paused or interrupted run can be resumed",
+}
+
+
+def refused_text(run: RunRow, action: str) -> str:
+    """``cannot pause run 3: it is completed (only a running run can be paused)``."""
+    return f"cannot {action} run {run.id}: it is {run.state.value} ({NEEDS[action]})"
 
 
 class _Conflict(Exception):
@@ -178,9 +205,10 @@ def start(
     def work(s: Session) -> RunRow:
         run_store.lock_bench(s, bench_id)  # two starts on one bench: one after the other
         if now:
-            busy = run_store.list_runs(s, state=ACTIVE, bench_id=bench_id, limit=1)
-            if busy.items:
-                raise BenchBusy(bench_id, busy.items[-1])
+            holder = run_store.list_runs(s, state=EXECUTING, bench_id=bench_id, limit=1).items
+            queued = run_store.list_runs(s, state=RunState.QUEUED, bench_id=bench_id, limit=100)
+            if holder or queued.items:
+                raise BenchBusy(bench_id, holder[0] if holder else None, queued.items)
         seq_id = sequence_id
         if seq_id is None:
             seq_id = catalog.put_sequence(s, sequence_name, document).id
@@ -224,7 +252,11 @@ def request(
     def work(s: Session) -> RunRow:
         run = run_store.get_run(s, run_id)
         if not (action == "pause" and run.state == RunState.PAUSED):  # pause is idempotent
-            transitions.changes(run, target, now=utcnow())  # raises InvalidTransition
+            try:
+                transitions.changes(run, target, now=utcnow())
+            except InvalidTransition as exc:
+                exc.args = (refused_text(run, action),)
+                raise
         if run.state in (RunState.QUEUED, RunState.INTERRUPTED):
             why = reason or (
                 f"aborted by {actor.name or 'operator'} "
@@ -295,10 +327,7 @@ def resume(repo: Repository, actor: Actor, run_id: int, reason: str | None = Non
                 row = run_store.get_run(s, run_id)
         else:
             exc = InvalidTransition(run.state, RunState.RUNNING)
-            exc.args = (
-                f"run {run_id} is {run.state.value}; only a paused or interrupted run can be "
-                "resumed",
-            )
+            exc.args = (refused_text(run, "resume"),)
             raise exc
         _audit(s, actor, "resume", run_id, "allowed", reason)
         return row

@@ -116,3 +116,46 @@ def test_the_openapi_document_declares_yaml_on_the_sequence_routes(api: Api) -> 
         content = paths[path]["post"]["requestBody"]["content"]
         assert content["application/yaml"] == content["application/json"], path
     assert "application/yaml" not in paths["/tokens"]["post"]["requestBody"]["content"]
+
+
+# --- what a refusal and an action say ------------------------------------------------------
+
+
+def test_busy_409_names_the_run_that_holds_the_bench_and_its_state(api: Api) -> None:
+    from service.runs import operations as ops
+
+    holder = api.start()
+    ops.claim_next(api.repo, "sim-1")
+    ops.paused(api.repo, holder["id"], reason="paused by test", t_s=1.0)
+    queued = api.start()
+    r = api.post("/runs", json={"bench": "sim-1", "library": "step_speed", "start": "now"})
+    assert r.status_code == 409
+    assert r.json()["detail"] == (
+        f"bench 'sim-1' is busy: run {holder['id']} holds it (paused: resume or abort it "
+        f"first); run {queued['id']} queued behind it; send start='queue' to queue behind them"
+    )
+
+
+def test_busy_409_with_only_queued_runs_says_they_wait(api: Api) -> None:
+    first, second = api.start(), api.start()
+    r = api.post("/runs", json={"bench": "sim-1", "library": "step_speed", "start": "now"})
+    assert r.status_code == 409
+    assert f"2 runs ({first['id']}, {second['id']}) queued, waiting" in r.json()["detail"]
+
+
+def test_an_action_on_a_finished_run_says_what_it_did(api: Api) -> None:
+    run = api.start()
+    assert api.run_next()
+    r = api.post(f"/runs/{run['id']}/abort")
+    assert r.status_code == 200
+    assert r.json()["state"] == "completed"
+    assert r.json()["outcome"] == f"nothing to abort: run {run['id']} had already ended completed"
+    r = api.post(f"/runs/{run['id']}/pause")
+    assert r.status_code == 409
+    assert r.json()["detail"] == (
+        f"cannot pause run {run['id']}: it is completed (only a running run can be paused)"
+    )
+    queued = api.start()
+    r = api.post(f"/runs/{queued['id']}/abort")
+    assert r.status_code == 202 and r.json()["outcome"] == f"run {queued['id']} is aborted"
+    assert api.get(f"/runs/{queued['id']}").json()["outcome"] is None  # reads say nothing

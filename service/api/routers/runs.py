@@ -42,7 +42,7 @@ from service.api.schemas import (
 )
 from service.api.sse import run_stream
 from service.engine.records import EventKind
-from service.runs.actions import default_reason
+from service.runs.actions import default_reason, outcome
 from service.runs.states import RunState
 from service.store import exports
 from service.store.artifacts import can_logs
@@ -56,7 +56,8 @@ router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
 RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])]
 
 
-def run_public(row: RunRow) -> RunPublic:
+def run_public(row: RunRow, action: str | None = None) -> RunPublic:
+    """The run as the API shows it; after an ``action``, with what it did (``outcome``)."""
     return RunPublic(
         id=row.id,
         bench_id=row.bench_id,
@@ -78,6 +79,9 @@ def run_public(row: RunRow) -> RunPublic:
             eta_bench_s=row.eta_bench_s,
             current_label=row.current_label,
         ),
+        outcome=None
+        if action is None
+        else outcome(action, row.state, row.requested_action, row.id),
     )
 
 
@@ -151,7 +155,7 @@ def pause_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
     reason = body.reason if body else None
-    return run_public(operations.request_action(services, caller, run_id, "pause", reason))
+    return run_public(operations.request_action(services, caller, run_id, "pause", reason), "pause")
 
 
 @router.post(
@@ -166,7 +170,7 @@ def resume_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
     reason = body.reason if body else None
-    return run_public(operations.resume_run(services, caller, run_id, reason))
+    return run_public(operations.resume_run(services, caller, run_id, reason), "resume")
 
 
 ABORT_BODY: dict[str, Any] = {
@@ -208,9 +212,11 @@ async def abort_run(
     # holds, the abort is recorded (and the bench's worker woken) in the next statement
     reason = _abort_reason(await lenient.body_or_nothing(request), caller)
     row, ended = await run_in_threadpool(operations.abort_run, services, caller, run_id, reason)
-    if ended:  # nothing left to abort: 200 with the run as it is
-        return JSONResponse(status_code=200, content=run_public(row).model_dump(mode="json"))
-    return run_public(row)
+    if ended:  # nothing left to abort: 200 with the run as it is, and the answer says so
+        content = run_public(row, "abort").model_dump(mode="json")
+        content["outcome"] = f"nothing to abort: run {row.id} had already ended {row.state.value}"
+        return JSONResponse(status_code=200, content=content)
+    return run_public(row, "abort")
 
 
 @router.post(
@@ -224,7 +230,7 @@ def stop_run(
     run_id: RunId, services: ServicesDep, caller: Operator, body: ActionBody = None
 ) -> RunPublic:
     reason = body.reason if body else None
-    return run_public(operations.request_action(services, caller, run_id, "stop", reason))
+    return run_public(operations.request_action(services, caller, run_id, "stop", reason), "stop")
 
 
 # --- results -------------------------------------------------------------------------------
