@@ -25,6 +25,7 @@ from fastapi.staticfiles import StaticFiles
 
 from service.api.auth import TokenCache, install_request_audit
 from service.api.cache import PointsCache
+from service.api.choices import declare_bench_ids
 from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
 from service.api.services import Services
 from service.composition import build_benches
@@ -169,6 +170,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
 
     for module in (benches, sequences, library, runs, tokens, health):
         app.include_router(module.router)
+    declare_bench_ids(app, [*services.benches, *(b.id for b in repo.list_benches())])
 
     app.mount(DOCS_STATIC, StaticFiles(directory=_swagger_assets_dir()), name="docs-static")
 

@@ -159,3 +159,29 @@ def test_an_action_on_a_finished_run_says_what_it_did(api: Api) -> None:
     r = api.post(f"/runs/{queued['id']}/abort")
     assert r.status_code == 202 and r.json()["outcome"] == f"run {queued['id']} is aborted"
     assert api.get(f"/runs/{queued['id']}").json()["outcome"] is None  # reads say nothing
+
+
+# --- choices in the OpenAPI document ----------------------------------------------------------
+
+
+def test_openapi_offers_the_benches_and_the_library_as_choices(make_api: Any) -> None:
+    from sequences import library_names
+
+    api = make_api(benches=["sim", "sim"])
+    spec = api.client.get("/openapi.json").json()
+    schemas = spec["components"]["schemas"]
+    for name in ("RunCreate", "SequenceCheck"):
+        assert schemas[name]["properties"]["bench"]["enum"] == ["sim-1", "sim-2"], name
+        assert schemas[name]["properties"]["library"]["enum"] == library_names(), name
+    parameters = {
+        (path, p["name"]): p["schema"]
+        for path, item in spec["paths"].items()
+        for op in item.values()
+        for p in op.get("parameters", [])
+    }
+    assert parameters[("/benches/{bench_id}", "bench_id")]["enum"] == ["sim-1", "sim-2"]
+    assert parameters[("/benches/{bench_id}/stop", "bench_id")]["enum"] == ["sim-1", "sim-2"]
+    bench_query = parameters[("/runs", "bench")]
+    assert [s.get("enum") for s in bench_query["anyOf"] if s.get("type") == "string"] == [
+        ["sim-1", "sim-2"]
+    ]

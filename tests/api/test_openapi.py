@@ -84,7 +84,7 @@ def test_the_schema_declares_what_the_service_refuses(api: Api) -> None:
     assert all(
         "anyOf" not in p and "default" not in p
         for n, p in run["properties"].items()
-        if n != "start"
+        if n not in ("start", "accept_clipped")  # choices with a default, not sources
     )
     label = schemas["SetPointStep"]["properties"]["label"]["anyOf"][0]
     assert label["pattern"] == "^[^\\u0000]*$"
