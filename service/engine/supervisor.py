@@ -90,6 +90,15 @@ class Limit:
     unit: str
 
 
+#: warning level / rating: above the noise of a point commanded at the rating (the shipped map at
+#: 2000 rpm peaks at 2014.7 rpm on the simulated bench: 1.007 x), below the alarm (1.05, 1.10)
+WARNING_MARGIN: dict[str, float] = {
+    "max_speed_rpm": 1.02,
+    "max_torque_nm": 1.05,
+    "max_power_w": 1.05,
+}
+
+
 @dataclass(frozen=True)
 class Limits:
     """Every limit the supervisor judges. Build it with ``from_ratings``."""
@@ -108,14 +117,17 @@ class Limits:
         ratings: RatingsLike, sequence_limits: dict[str, float] | None = None
     ) -> Limits:
         """Alarms slightly above the rating (measurement noise and transients at a rated point
-        must not trip), warnings at the rating; a sequence's own tighter limits become alarms."""
+        must not trip) and warnings between the two (``WARNING_MARGIN``: a rated point's noise
+        stays below them, a drift towards the alarm does not); a sequence's own tighter limits
+        become alarms, with the warning at the same fraction of them."""
         seq = {k: v for k, v in (sequence_limits or {}).items() if v is not None}
 
         def lim(key: str, rating: float, unit: str, margin: float) -> Limit:
             alarm = rating * margin
             if key in seq:
                 alarm = min(alarm, float(seq[key]))
-            return Limit(warn=min(rating, alarm), alarm=alarm, unit=unit)
+            warn = WARNING_MARGIN[key]
+            return Limit(warn=min(rating * warn, alarm * warn / margin), alarm=alarm, unit=unit)
 
         tracking = float(seq.get("max_speed_error_rpm", 0.1 * ratings.max_speed_rpm))
         return Limits(

@@ -108,3 +108,41 @@ def test_a_missing_channel_is_named(sup: Supervisor) -> None:
     del channels["housing_temp_c"]
     with pytest.raises(LimitAlarm, match="no 'housing_temp_c' channel"):
         sup.check(SampleBlock(b.t_s, channels))
+
+
+def test_warnings_sit_between_the_rating_and_the_alarm() -> None:
+    """Table 1's bench: 2000 rpm, 52 N m, 11 kW. A point at the rating with its noise (the
+    shipped map peaks at 2014.7 rpm) warns nothing; 2 % above the speed rating it does, 5 %
+    above the alarm it stops."""
+    limits = Limits.from_ratings(Ratings())
+    assert (limits.over_speed.warn, limits.over_speed.alarm) == pytest.approx((2040.0, 2100.0))
+    assert (limits.over_torque.warn, limits.over_torque.alarm) == pytest.approx((54.6, 57.2))
+    assert (limits.over_power.warn, limits.over_power.alarm) == pytest.approx((11550.0, 12100.0))
+    sup = Supervisor(limits)
+    noisy = 2000.0 + 14.7 * np.sin(np.arange(100))
+    assert sup.check(block(0.0, speed_rpm=noisy, speed_cmd_rpm=2000.0, torque_nm=1.0)) == []
+    warned = sup.check(block(0.1, speed_rpm=2041.0, speed_cmd_rpm=2000.0, torque_nm=1.0))
+    assert [(w.limit, w.threshold) for w in warned] == [("over_speed", pytest.approx(2040.0))]
+    # a sequence's tighter alarm keeps the warning at the same fraction below it
+    tight = Limits.from_ratings(Ratings(), {"max_speed_rpm": 1500.0})
+    assert tight.over_speed.alarm == 1500.0
+    assert tight.over_speed.warn == pytest.approx(1500.0 * 1.02 / 1.05)
+
+
+def test_the_shipped_map_warns_nothing_at_its_own_rated_speed() -> None:
+    """It used to trip two over-speed warnings at 2000 rpm (warning = rating, noise above)."""
+    from service import sequencing
+    from service.bench.simulated import SimulatedBench
+    from service.engine.execute import execute
+    from service.engine.records import MemorySink
+
+    bench = SimulatedBench()
+    plan = sequencing.compile_document(
+        sequencing.library_document("efficiency_map"), bench.ratings
+    ).plan
+    sink = MemorySink()
+    with bench:
+        outcome = execute(bench, plan, sink)
+    assert outcome.state == "completed" and len(sink.points) == 105
+    assert [e.message for e in sink.events if e.kind == "limit_warning"] == []
+    assert max(abs(p.speed_target_rpm or 0.0) for p in sink.points) == 2000.0
