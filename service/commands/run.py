@@ -1,7 +1,9 @@
-"""``drivebench run SEQUENCE_FILE``: run a sequence on a bench with no server and no database.
+"""``drivebench run SEQUENCE``: run a sequence on a bench with no server and no database.
 
-Shows a progress bar on a terminal (points done / total, bench time, ETA), writes one CSV row per
-measured point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
+``SEQUENCE`` is a sequence file or the name of a shipped one (``drivebench run efficiency_map``,
+as ``drivebench preview`` takes it; a file of that name wins). Shows a progress bar on a terminal
+(points done / total, bench time, ETA) and a summary; with ``--csv``, writes one row per measured
+point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
 everything the run produced: the compiled plan, the points, traces, events and the outcome.
 """
 
@@ -63,12 +65,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="run a sequence file on a bench, without server or database",
         description=__doc__,
     )
-    p.add_argument("sequence", type=Path, help="sequence file (YAML or JSON)")
+    p.add_argument("sequence", help="sequence file (YAML or JSON) or library sequence name")
     p.add_argument("--bench", default="sim", help="'sim' (the simulated bench; default)")
     p.add_argument("--params", type=Path, help="simulator parameters (JSON/YAML, any subset)")
     p.add_argument("--seed", type=int, default=0, help="noise seed of the simulated bench")
     p.add_argument("--no-noise", action="store_true", help="exact (noise-free) simulated sensors")
-    p.add_argument("--csv", type=Path, required=True, help="write one row per measured point")
+    p.add_argument("--csv", type=Path, help="write one row per measured point")
     p.add_argument("--json", type=Path, help="write points, traces, events and the outcome")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
@@ -76,7 +78,14 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sequences import SequenceError, compile_sequence, load_sequence, plan_to_json
+    from sequences import (
+        SequenceError,
+        compile_sequence,
+        library_names,
+        library_sequence,
+        load_sequence,
+        plan_to_json,
+    )
     from service.bench.simulated import SimulatedBench
     from service.engine.execute import execute
     from service.store.exports import efficiency_map_csv
@@ -95,8 +104,17 @@ def main(args: argparse.Namespace) -> int:
         print(f"drivebench run: --params {args.params}: {exc}", file=sys.stderr)
         return 2
     bench = SimulatedBench("sim-1", params, seed=args.seed, noise=not args.no_noise)
+    source = Path(args.sequence)
+    if not source.exists() and args.sequence not in library_names():
+        print(
+            f"drivebench run: {args.sequence}: no such file, nor a library sequence (shipped: "
+            f"{', '.join(library_names())})",
+            file=sys.stderr,
+        )
+        return 2
     try:
-        plan = compile_sequence(load_sequence(args.sequence), bench.ratings)
+        sequence = load_sequence(source) if source.exists() else library_sequence(args.sequence)
+        plan = compile_sequence(sequence, bench.ratings)
     except SequenceError as exc:
         print(f"drivebench run: {args.sequence}: {exc}", file=sys.stderr)
         return 2
@@ -108,7 +126,8 @@ def main(args: argparse.Namespace) -> int:
     with bench:
         outcome = execute(bench, plan, sink, label=str(args.sequence))
     wall_s = time.monotonic() - wall0
-    args.csv.write_text(efficiency_map_csv(sink.points))
+    if args.csv:
+        args.csv.write_text(efficiency_map_csv(sink.points))
     if args.json:
         report = {
             "outcome": {**asdict(outcome), "wall_s": wall_s},
@@ -125,8 +144,7 @@ def main(args: argparse.Namespace) -> int:
         f"bench time {_hms(outcome.bench_time_s)} in {wall_s:.2f} s wall"
         + (f" ({outcome.reason})" if outcome.reason else "")
     )
-    print(
-        f"wrote {len(sink.points)} points to {args.csv}"
-        + (f" and the full record to {args.json}" if args.json else "")
-    )
+    written = [str(path) for path in (args.csv, args.json) if path]
+    if written:
+        print(f"wrote {len(sink.points)} points to {' and '.join(written)}")
     return 0 if outcome.state == "completed" else 1

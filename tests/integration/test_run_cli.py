@@ -35,3 +35,20 @@ def test_an_invalid_sequence_exits_non_zero_and_says_why(tmp_path: Path, capsys)
     err = capsys.readouterr().err
     assert "speed_rpm" in err and "2500" in err and "2000" in err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_run_takes_a_library_name_and_needs_no_csv(tmp_path: Path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.chdir(tmp_path)  # no file named step_torque here: the shipped one
+    assert main(["run", "step_torque", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("completed: 6/6 points")
+    assert "wrote" not in out and list(tmp_path.iterdir()) == []
+    csv = tmp_path / "points.csv"
+    assert main(["run", "step_torque", "--csv", str(csv), "--no-progress"]) == 0
+    assert list(pd.read_csv(csv)["point_index"]) == list(range(6))
+
+
+def test_run_names_the_library_when_the_sequence_is_neither(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["run", str(tmp_path / "nothing.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "no such file, nor a library sequence" in err and "efficiency_map" in err
