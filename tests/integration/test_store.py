@@ -500,7 +500,7 @@ def test_start_needs_a_known_bench_and_sequence_and_keeps_its_snapshots(
     assert run.sequence_id is not None  # the document was stored as a sequence
     repo.upsert_bench("sim-1", "sim", {"ratings": {"max_torque_nm": 10.0}})
     assert repo.get_run_documents(run.id).bench_snapshot["ratings"]["max_torque_nm"] == 52.0
-    with pytest.raises(ops.BenchBusy, match=rf"run {run.id} is waiting in its queue"):
+    with pytest.raises(ops.BenchBusy, match=rf"run {run.id} queued, waiting for the bench"):
         new_run(repo, now=True)
 
 
@@ -743,7 +743,8 @@ def test_two_starts_now_on_one_bench_one_wins(
 def test_migration_0006_bench_stops_up_and_down_in_place(
     repo: Repository, db_url: str, engines: list[Engine]
 ) -> None:
-    """0006 adds the bench stop request (benches) and the stop's sample (bench_leases) in place:
+    """0006 adds the bench stop request (benches), the stop's sample (bench_leases) and a
+    thermal hold's progress (runs) in place:
     down and up again, every bench, run and audit row is kept, the audit log stays append-only,
     and a bench from before counts no stop request."""
     from service.store import bench_stops
@@ -757,6 +758,7 @@ def test_migration_0006_bench_stops_up_and_down_in_place(
     columns = {c["name"] for c in inspect(engine).get_columns("benches")}
     assert "stop_requests" not in columns and "stop_requested_by" not in columns
     assert "stop_sample" not in {c["name"] for c in inspect(engine).get_columns("bench_leases")}
+    assert "progress_thermal" not in {c["name"] for c in inspect(engine).get_columns("runs")}
     with engine.begin() as conn:
         assert conn.execute(text("SELECT COUNT(*) FROM runs")).scalar_one() == 1
         audited = conn.execute(text("SELECT COUNT(*) FROM audit")).scalar_one()
@@ -769,5 +771,6 @@ def test_migration_0006_bench_stops_up_and_down_in_place(
         stop = bench_stops.get(s, "sim-1")
     assert stop is not None and (stop.number, stop.served, stop.pending) == (0, 0, False)
     assert repo.get_run(run_id).state == RunState.QUEUED
+    assert repo.get_run(run_id).progress_thermal is None
     with pytest.raises(Exception, match="append-only"), repo.transaction() as s:
         s.execute(text("DELETE FROM audit"))
