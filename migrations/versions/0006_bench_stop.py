@@ -6,6 +6,8 @@
   a time: no clock of another host is compared.
 * ``bench_leases.stop_sample`` / ``stop_sample_t_s``: the sample read after the last safe stop
   (the bench at rest), kept apart from ``last_sample``, which the heartbeat moves on.
+* ``runs.progress_thermal``: a thermal hold's progress (temperature, gradient, prediction, ETA to
+  equilibrium; ``service.engine.thermal.ThermalProgress``), null outside one.
 
 Revision ID: 0006
 Revises: 0005
@@ -40,9 +42,13 @@ def upgrade() -> None:
     with op.batch_alter_table("bench_leases", recreate="never") as batch:
         batch.add_column(sa.Column("stop_sample", sa.JSON(), nullable=True))
         batch.add_column(sa.Column("stop_sample_t_s", sa.Double(), nullable=True))
+    with op.batch_alter_table("runs", recreate="never") as batch:
+        batch.add_column(sa.Column("progress_thermal", sa.JSON(), nullable=True))
 
 
 def downgrade() -> None:
+    with op.batch_alter_table("runs", recreate="never") as batch:
+        batch.drop_column("progress_thermal")
     with op.batch_alter_table("bench_leases", recreate="never") as batch:
         batch.drop_column("stop_sample_t_s")
         batch.drop_column("stop_sample")

@@ -343,8 +343,19 @@ class ProgressPublic(BaseModel):
     points_done: int
     points_total: int
     bench_time_s: float
-    eta_bench_s: float | None = None
+    eta_bench_s: float | None = Field(
+        None,
+        description="estimated bench time still to go (from the points so far; during a "
+        "thermal hold, its estimate to equilibrium plus the other points')",
+    )
     current_label: str | None = None
+    thermal: dict[str, Any] | None = Field(
+        None,
+        description="during a thermal hold: channel, elapsed_s, temp_c, gradient_k_per_h (IEC "
+        "fit over the last interval), model_gradient_k_per_h, max_gradient_k_per_h, "
+        "predicted_final_c, prediction_uncertainty_k, prediction_valid, tau_s, "
+        "eta_equilibrium_s, equilibrium",
+    )
 
 
 class RunPublic(Public):

@@ -150,4 +150,5 @@ def _progress(row: RunRow) -> dict[str, Any]:
         "bench_time_s": row.bench_time_s,
         "eta_bench_s": row.eta_bench_s,
         "current_label": row.current_label,
+        "thermal": row.progress_thermal,
     }

@@ -181,6 +181,8 @@ class Progress:
     bench_time_s: float
     eta_bench_s: float | None  # estimated bench time still to go
     current_label: str | None = None
+    #: during a thermal hold: ``ThermalProgress.of`` (temperature, gradient, prediction, ETA)
+    thermal: dict[str, Any] | None = None
 
 
 class Sink(Protocol):

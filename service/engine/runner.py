@@ -50,7 +50,7 @@ from service.engine.records import (
 )
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
-from service.engine.thermal import ThermalEquilibrium
+from service.engine.thermal import ThermalEquilibrium, ThermalProgress
 
 log = logging.getLogger(__name__)
 
@@ -306,15 +306,24 @@ class Runner:
     def _event(self, kind: Any, message: str, data: dict[str, Any] | None = None) -> None:
         self._sink.event(EventRecord(self._bench.time_s, kind, message, data or {}))
 
-    def _report_progress(self, label: str | None) -> None:
+    def _report_progress(self, label: str | None, *, thermal: dict[str, Any] | None = None) -> None:
+        """Progress: points done, bench time, ETA (from the points executed so far; during a
+        thermal hold, its own estimate to equilibrium plus the other points' if known)."""
         remaining = self.points_total - self._points_done
         eta = (
             self._executed_bench_s / self._executed_points * remaining
             if self._executed_points
             else None
         )
+        if thermal is not None and thermal.get("eta_equilibrium_s") is not None:
+            others = (
+                self._executed_bench_s / self._executed_points * (remaining - 1)
+                if self._executed_points
+                else 0.0
+            )
+            eta = float(thermal["eta_equilibrium_s"]) + others
         self._sink.progress(
-            Progress(self._points_done, self.points_total, self._bench.time_s, eta, label)
+            Progress(self._points_done, self.points_total, self._bench.time_s, eta, label, thermal)
         )
 
     def _require_point(self, step: object) -> _PointState:
@@ -474,9 +483,19 @@ class Runner:
         point = self._require_point(step)
         detector = ThermalEquilibrium(step.criteria)
         t0 = self._bench.time_s
-        reached = self._watch(
-            lambda block: detector.update(block).stop, self._hold_block_s, step.min_s, step.max_s
-        )
+        progress = ThermalProgress(step, t0)
+
+        def done(block: SampleBlock) -> bool:
+            status = detector.update(block)
+            if progress.due(self._bench.time_s):
+                self._report_progress(point.begin.label, thermal=progress.of(status))
+            return status.stop
+
+        try:
+            reached = self._watch(done, self._hold_block_s, step.min_s, step.max_s)
+        except Exception as exc:  # aborted, alarm, fault: the curve so far is kept
+            self._keep_partial_thermal(point, detector, exc)
+            raise
         thermal_evidence: dict[str, Any] = detector.evidence()
         evidence = {"thermal": thermal_evidence, "hold_s": self._bench.time_s - t0}
         point.evidence.update(evidence)
@@ -497,6 +516,33 @@ class Runner:
         )
         if not reached and step.on_timeout == "fail":
             raise StepFailed(f"{point.begin.label}: {verdict} (thermal_hold on_timeout=fail)")
+
+    def _keep_partial_thermal(
+        self, point: _PointState, detector: ThermalEquilibrium, exc: Exception
+    ) -> None:
+        """A hold that did not end keeps its curve so far, as ``thermal_<i>_partial`` with
+        what ended it (an abort at 3,700 s keeps its heat-up curve). Never raises: the run is
+        ending already, and a store that is gone cannot take it anyway."""
+        if isinstance(exc, RecordingLost) or detector.status.t_s != detector.status.t_s:
+            return  # the store is gone, or not one sample was read (t_s is NaN)
+        why = {
+            _Aborted: self._control.reason or "aborted",
+            LimitAlarm: str(exc),
+            BenchFault: f"bench fault: {exc}",
+        }
+        ended = next((w for k, w in why.items() if isinstance(exc, k)), f"{type(exc).__name__}")
+        metrics = {**detector.evidence(), "partial": True, "ended_by": ended}
+        try:
+            self._sink.trace(
+                TraceRecord(
+                    name=f"thermal_{point.begin.index}_partial",
+                    point_index=point.begin.index,
+                    columns=detector.trace(),
+                    metrics=metrics,
+                )
+            )
+        except Exception:
+            log.warning("%s: the partial thermal curve was not recorded", self._label)
 
     def _cooldown(self, step: Cooldown) -> None:
         block = self._last_block if self._last_block is not None else self._read(self._block_s)

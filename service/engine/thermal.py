@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.optimize import OptimizeWarning, curve_fit
 
-from sequences.steps import ThermalCriteria
+from sequences.steps import ThermalCriteria, ThermalHold
 from service.bench.port import SampleBlock
 from service.engine.stats import BinMeans, FloatArray, fit_lines
 from service.jsonsafe import finite_or_none
@@ -509,4 +509,67 @@ class ThermalEquilibrium:
         return {
             "t_s": self._t[: self._n].tolist(),
             "temp_c": self._y[: self._n].tolist(),
+        }
+
+
+#: bench time between two progress reports of a thermal hold (the first block reports at once)
+PROGRESS_EVERY_S = 60.0
+
+
+@dataclass
+class ThermalProgress:
+    """What a thermal hold in progress tells an operator, every ``every_s`` of bench time: the
+    temperature, the current gradient (IEC: the straight-line fit over the last interval), the
+    predicted final temperature and an ETA to equilibrium.
+
+    The ETA follows the fitted exponential: its slope is ``(final - T) / tau``, decaying with
+    ``tau``, so it falls to the limit ``g_max`` after ``tau * ln(g / g_max)`` (negative once it
+    is below), and the criterion needs two whole intervals below it after that::
+
+        eta = tau * ln(g / g_max) + 2 * interval_s      (clamped to [min_s, max_s] of the hold)
+
+    None until a fit exists (the first one after ``min_fit_span_s`` of data).
+    """
+
+    step: ThermalHold
+    t0_s: float
+    every_s: float = PROGRESS_EVERY_S
+    _next_s: float = field(default=-math.inf, init=False)
+
+    def due(self, t_s: float) -> bool:
+        if t_s < self._next_s:
+            return False
+        self._next_s = t_s + self.every_s
+        return True
+
+    def of(self, status: ThermalStatus) -> dict[str, Any]:
+        c = self.step.criteria
+        p = status.prediction
+        elapsed = status.t_s - self.t0_s if math.isfinite(status.t_s) else 0.0
+        model_gradient = math.nan
+        eta = math.nan
+        if p.model is not None and math.isfinite(p.final_c) and p.tau_s > 0:
+            model_gradient = (p.final_c - status.temp_c) / p.tau_s * 3600.0  # K/h
+            if model_gradient > 0:
+                eta = p.tau_s * math.log(model_gradient / c.max_gradient_k_per_h)
+                eta = max(eta + 2.0 * c.interval_s, 0.0)
+            else:  # at or past the final value: the intervals still to fill
+                eta = max(2.0 * c.interval_s - elapsed, 0.0)
+            eta = min(max(eta, self.step.min_s - elapsed), self.step.max_s - elapsed)
+        if status.stop:
+            eta = 0.0
+        g = status.gradients_k_per_h
+        return {
+            "channel": c.channel,
+            "elapsed_s": finite_or_none(elapsed),
+            "temp_c": finite_or_none(status.temp_c),
+            "gradient_k_per_h": finite_or_none(g[1]) if g else None,
+            "model_gradient_k_per_h": finite_or_none(model_gradient),
+            "max_gradient_k_per_h": c.max_gradient_k_per_h,
+            "predicted_final_c": finite_or_none(p.final_c),
+            "prediction_uncertainty_k": finite_or_none(p.uncertainty_k),
+            "prediction_valid": p.valid,
+            "tau_s": finite_or_none(p.tau_s),
+            "eta_equilibrium_s": finite_or_none(eta),
+            "equilibrium": status.equilibrium,
         }

@@ -59,6 +59,7 @@ def run_row(t: RunTable) -> RunRow:
         bench_time_s=t.bench_time_s,
         current_label=t.current_label,
         eta_bench_s=t.eta_bench_s,
+        progress_thermal=t.progress_thermal,
     )
 
 

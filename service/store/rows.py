@@ -64,6 +64,7 @@ class RunRow:
     bench_time_s: float
     current_label: str | None
     eta_bench_s: float | None
+    progress_thermal: dict[str, Any] | None = None
 
     @property
     def terminal(self) -> bool:

@@ -201,6 +201,7 @@ def update_progress(s: Session, run_id: int, progress: Progress) -> None:
             bench_time_s=finite_or_none(progress.bench_time_s) or 0.0,
             eta_bench_s=finite_or_none(progress.eta_bench_s),
             current_label=progress.current_label,
+            progress_thermal=json_safe(progress.thermal) if progress.thermal else None,
             updated_at=utcnow(),
         )
         .execution_options(synchronize_session=False)

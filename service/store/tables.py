@@ -187,6 +187,8 @@ class RunTable(Base):
     bench_time_s: Mapped[float] = mapped_column(default=0.0)
     current_label: Mapped[str | None] = mapped_column(String(200))
     eta_bench_s: Mapped[float | None]
+    #: a thermal hold's progress (``Progress.thermal``), null outside one (migration 0006)
+    progress_thermal: Mapped[dict[str, Any] | None]
 
 
 class PointTable(Base):

@@ -185,3 +185,41 @@ def test_openapi_offers_the_benches_and_the_library_as_choices(make_api: Any) ->
     assert [s.get("enum") for s in bench_query["anyOf"] if s.get("type") == "string"] == [
         ["sim-1", "sim-2"]
     ]
+
+
+# --- a thermal hold in progress, and its curve when it does not end ---------------------------
+
+
+def test_thermal_progress_and_partial_curves_through_the_api(make_api: Any) -> None:
+    from tests.api.test_bench_stop import until
+
+    api = make_api(pace=2000.0)  # the 2.5 h hold in about 4.5 s
+    worker = api.workers["sim-1"]
+    worker.start()
+    run = api.start(library="temperature_rise")
+    url = f"/runs/{run['id']}"
+
+    def predicting() -> Any:
+        progress = api.get(url).json()["progress"]
+        thermal = progress["thermal"]
+        return thermal and thermal["eta_equilibrium_s"] is not None and progress
+
+    progress = until(predicting)
+    assert progress["bench_time_s"] > 300.0  # it said 0.0 during the hold
+    assert progress["eta_bench_s"] == progress["thermal"]["eta_equilibrium_s"]
+    assert progress["thermal"]["channel"] == "winding_temp_c"
+    assert api.post(f"{url}/abort", json={"reason": "smoke"}).status_code == 202
+    until(lambda: api.get(url).json()["state"] == "aborted")
+    traces = {t["name"]: t for t in api.get(f"{url}/traces").json()}
+    assert traces["thermal_0_partial"]["n_rows"] > 100
+    assert traces["thermal_0_partial"]["metrics"]["ended_by"] == "smoke"
+    csv = api.get(f"{url}/traces/thermal_0_partial.csv")
+    assert csv.status_code == 200 and csv.text.startswith("t_s,temp_c")
+
+    # interrupted (the worker stopped, as on SIGTERM): the curve is kept too
+    second = api.start(library="temperature_rise")
+    until(lambda: api.get(f"/runs/{second['id']}").json()["progress"]["thermal"])
+    worker.stop()
+    assert api.get(f"/runs/{second['id']}").json()["state"] == "interrupted"
+    names = [t["name"] for t in api.get(f"/runs/{second['id']}/traces").json()]
+    assert names == ["thermal_0_partial"]

@@ -78,6 +78,7 @@ def run_public(row: RunRow, action: str | None = None) -> RunPublic:
             bench_time_s=row.bench_time_s,
             eta_bench_s=row.eta_bench_s,
             current_label=row.current_label,
+            thermal=row.progress_thermal,
         ),
         outcome=None
         if action is None
