@@ -517,6 +517,43 @@ class Runner:
         if not reached and step.on_timeout == "fail":
             raise StepFailed(f"{point.begin.label}: {verdict} (thermal_hold on_timeout=fail)")
 
+    def _keep_partial_capture(
+        self,
+        step: StepResponse,
+        point: _PointState,
+        blocks: list[SampleBlock],
+        t_step: float,
+        exc: Exception,
+    ) -> None:
+        """A step response that did not end keeps its capture so far as ``<name>_partial``
+        (time from the step, or from the capture's start if the step was not given yet)."""
+        if isinstance(exc, RecordingLost) or not blocks:
+            return
+        trace = SampleBlock.concat(blocks)
+        t0 = t_step if math.isfinite(t_step) else float(trace.t_s[0])
+        metrics = {"partial": True, "ended_by": self._ended_by(exc), "stepped": t0 == t_step}
+        try:
+            self._sink.trace(
+                TraceRecord(
+                    f"{step.name}_partial",
+                    point.begin.index,
+                    _capture_columns(trace, t0),
+                    metrics,
+                )
+            )
+        except Exception:
+            log.warning("%s: the partial capture was not recorded", self._label)
+
+    def _ended_by(self, exc: Exception) -> str:
+        """What ended a step early, in words (for a partial trace)."""
+        if isinstance(exc, _Aborted):
+            return self._control.reason or "aborted"
+        if isinstance(exc, LimitAlarm):
+            return str(exc)
+        if isinstance(exc, BenchFault):
+            return f"bench fault: {exc}"
+        return type(exc).__name__
+
     def _keep_partial_thermal(
         self, point: _PointState, detector: ThermalEquilibrium, exc: Exception
     ) -> None:
@@ -525,13 +562,7 @@ class Runner:
         ending already, and a store that is gone cannot take it anyway."""
         if isinstance(exc, RecordingLost) or detector.status.t_s != detector.status.t_s:
             return  # the store is gone, or not one sample was read (t_s is NaN)
-        why = {
-            _Aborted: self._control.reason or "aborted",
-            LimitAlarm: str(exc),
-            BenchFault: f"bench fault: {exc}",
-        }
-        ended = next((w for k, w in why.items() if isinstance(exc, k)), f"{type(exc).__name__}")
-        metrics = {**detector.evidence(), "partial": True, "ended_by": ended}
+        metrics = {**detector.evidence(), "partial": True, "ended_by": self._ended_by(exc)}
         try:
             self._sink.trace(
                 TraceRecord(
@@ -576,15 +607,21 @@ class Runner:
     def _step_response(self, step: StepResponse) -> None:
         point = self._require_point(step)
         t_start = self._bench.time_s
-        blocks = list(self._blocks(step.pre_s, self._block_s))
-        t_step = self._bench.time_s
-        if step.kind == "torque":  # Fig. 5: the speed's answer to a drive torque step
-            self._bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(step.to_value)))
-            watched, unit = "speed_rpm", "rpm"
-        else:  # Fig. 6: the shaft torque's answer to a speed step
-            self._bench.command(CommandUpdate(speed_rpm=Setpoint.step(step.to_value)))
-            watched, unit = "torque_nm", "nm"
-        blocks += list(self._blocks(step.capture_s, self._block_s))
+        blocks: list[SampleBlock] = []
+        t_step = math.nan
+        try:
+            blocks.extend(self._blocks(step.pre_s, self._block_s))
+            t_step = self._bench.time_s
+            if step.kind == "torque":  # Fig. 5: the speed's answer to a drive torque step
+                self._bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(step.to_value)))
+                watched, unit = "speed_rpm", "rpm"
+            else:  # Fig. 6: the shaft torque's answer to a speed step
+                self._bench.command(CommandUpdate(speed_rpm=Setpoint.step(step.to_value)))
+                watched, unit = "torque_nm", "nm"
+            blocks.extend(self._blocks(step.capture_s, self._block_s))
+        except Exception as exc:  # aborted, alarm, fault: the capture so far is kept
+            self._keep_partial_capture(step, point, blocks, t_step, exc)
+            raise
         trace = SampleBlock.concat(blocks)
         metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band, unit)
         metrics.update(
@@ -596,10 +633,7 @@ class Runner:
                 "decoupling": self._bench.commands.decoupling,
             }
         )
-        columns = {"t_s": (trace.t_s - t_step).tolist()}
-        for name in ("speed_rpm", "torque_nm", "speed_cmd_rpm", "drive_torque_cmd_nm"):
-            if name in trace.channels:
-                columns[name] = trace.channels[name].tolist()
+        columns = _capture_columns(trace, t_step)
         self._sink.trace(TraceRecord(step.name, point.begin.index, columns, metrics))
         settle = point.settle_s if math.isfinite(point.settle_s) else t_start - point.t_start_s
         self._emit_point(
@@ -610,3 +644,12 @@ class Runner:
             measure_s=self._bench.time_s - t_start,
             evidence={"step_response": metrics, **point.evidence},
         )
+
+
+def _capture_columns(trace: SampleBlock, t0: float) -> dict[str, list[float]]:
+    """A step response's trace columns: time from ``t0`` (the step), then the channels."""
+    columns = {"t_s": (trace.t_s - t0).tolist()}
+    for name in ("speed_rpm", "torque_nm", "speed_cmd_rpm", "drive_torque_cmd_nm"):
+        if name in trace.channels:
+            columns[name] = trace.channels[name].tolist()
+    return columns

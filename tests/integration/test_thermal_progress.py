@@ -79,3 +79,31 @@ def test_an_aborted_hold_keeps_its_heat_up_curve() -> None:
     n = len(t)
     assert partial.columns["temp_c"] == whole.columns["temp_c"][:n]
     assert partial.columns["temp_c"][-1] - partial.columns["temp_c"][0] > 20.0
+
+
+def test_an_aborted_step_response_keeps_its_capture_so_far() -> None:
+    """Aborted 0.7 s into the first torque step's 1.5 s capture: the samples up to the abort,
+    the same as the whole capture's, time from the step."""
+
+    def step_torque(abort_at: float | None) -> MemorySink:
+        bench = SimulatedBench()
+        plan = sequencing.compile_document(
+            sequencing.library_document("step_torque"), bench.ratings
+        ).plan
+        sink = MemorySink()
+        actions = [] if abort_at is None else [(abort_at, lambda c: c.abort("coupling noise"))]
+        with bench:
+            execute(bench, plan, sink, control=ScriptedControl(bench, actions))
+        return sink
+
+    whole = step_torque(None)
+    first = whole.traces[0]
+    t_step = whole.points[0].t_end_s - 1.5  # the capture ends 1.5 s after the step
+    sink = step_torque(t_step + 0.7)
+    (partial,) = sink.traces
+    assert partial.name == f"{first.name}_partial"
+    assert partial.metrics == {"partial": True, "ended_by": "coupling noise", "stepped": True}
+    n = len(partial.columns["t_s"])
+    assert partial.columns["t_s"][0] == pytest.approx(-0.2, abs=0.002)  # pre_s before the step
+    assert 0.6 < partial.columns["t_s"][-1] < 0.9
+    assert partial.columns["speed_rpm"] == first.columns["speed_rpm"][:n]
