@@ -1,6 +1,8 @@
 """Choices in the OpenAPI document, fixed when the app is built: the bench ids (the configured
-benches and those registered in the database then) become enums wherever a bench is named, so
-Swagger offers them instead of a free string. (The shipped library's names are an enum of the
+benches and those registered in the database then) become enums wherever a request names a bench
+to act on or read (the request bodies, the ``/benches/{bench_id}`` paths), so Swagger offers them
+instead of a free string. A filter (``GET /runs?bench=``) stays free: a bench with no runs is an
+empty list, not an error. (The shipped library's names are an enum of the
 request schemas already: ``service.api.schemas``.)
 
 A bench registered later (a worker of another host) is still accepted: the API checks benches
@@ -16,7 +18,7 @@ from fastapi import FastAPI
 
 #: the request schemas' fields, and the parameters, that name a bench
 BENCH_FIELDS: tuple[tuple[str, str], ...] = (("RunCreate", "bench"), ("SequenceCheck", "bench"))
-BENCH_PARAMETERS = frozenset({"bench_id", "bench"})
+BENCH_PARAMETERS = frozenset({"bench_id"})
 
 
 def declare_bench_ids(app: FastAPI, bench_ids: Iterable[str]) -> None:

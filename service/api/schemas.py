@@ -328,6 +328,7 @@ class RunCreate(SequenceCheck):
     )
     accept_clipped: bool = Field(
         False,
+        strict=True,  # true or false: not 0, 1 or "yes"
         description="run an efficiency map whose points the bench's envelope clips, without "
         "them; false: 422 listing each clipped point with its reason (POST /sequences/preview "
         "shows them first)",

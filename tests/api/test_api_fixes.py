@@ -181,10 +181,16 @@ def test_openapi_offers_the_benches_and_the_library_as_choices(make_api: Any) ->
     }
     assert parameters[("/benches/{bench_id}", "bench_id")]["enum"] == ["sim-1", "sim-2"]
     assert parameters[("/benches/{bench_id}/stop", "bench_id")]["enum"] == ["sim-1", "sim-2"]
+    # a filter stays free: a bench without runs is an empty page, not an error
     bench_query = parameters[("/runs", "bench")]
-    assert [s.get("enum") for s in bench_query["anyOf"] if s.get("type") == "string"] == [
-        ["sim-1", "sim-2"]
-    ]
+    assert all("enum" not in s for s in bench_query["anyOf"])
+
+
+def test_accept_clipped_is_true_or_false_not_a_number(api: Api) -> None:
+    for value in (0, 1, "yes"):
+        body = {"bench": "sim-1", "sequence": CLIPPING_MAP, "accept_clipped": value}
+        r = api.post("/runs", json=body)
+        assert r.status_code == 422 and "accept_clipped" in r.text, value
 
 
 # --- a thermal hold in progress, and its curve when it does not end ---------------------------
