@@ -255,6 +255,8 @@ class Worker:
                         outcome.reason or outcome.state,
                         served=stop.number if stop is not None else None,
                     )
+                    if stop is not None:  # the run's events say the bench stop was carried out
+                        self._stop_event(sink, stop)
             except Exception as exc:  # whatever it was, the run ends (the bench is closed)
                 log.exception("run %d: failed outside the engine", run.id)
                 return self._finish(run, RunState.FAILED, f"{type(exc).__name__}: {exc}")
@@ -431,6 +433,21 @@ class Worker:
         path = next_can_log_path(self._data_dir, run_id)
         path.parent.mkdir(parents=True, exist_ok=True)
         return bench.start_raw_log(path)
+
+    def _stop_event(self, sink: RunSink, stop: StopRequest) -> None:
+        """A safe-stop event on the run a bench stop aborted, with the sample after the stop."""
+        live = self.live()
+        try:
+            sink.event(
+                EventRecord(
+                    live.last_sample_t_s if live.last_sample_t_s is not None else 0.0,
+                    "info",
+                    f"{stop.describe()}: the bench is at a safe stop",
+                    {"bench_stop": stop.number, "sample": live.last_sample},
+                )
+            )
+        except Exception as exc:  # the bench's own record (last_stop) has it anyway
+            log.warning("worker %s: the bench stop event was not recorded: %s", self.slot.id, exc)
 
     def _stop_to_serve(self) -> StopRequest | None:
         """A bench stop pending as a run ends: the run's end (its safe stop) carries it out."""

@@ -92,6 +92,14 @@ def test_a_running_bench_is_stopped_its_run_aborted_and_its_queue_too(
     assert api.get(f"/runs/{queued['id']}").json()["state"] == "aborted"
     ended = until(lambda: (j := api.get(f"/runs/{run['id']}").json())["state"] == "aborted" and j)
     assert ended["reason"] == "bench stop by operator-1: smoke from the coupling"
+    events = until(
+        lambda: [
+            e
+            for e in api.get(f"/runs/{run['id']}/events").json()
+            if "the bench is at a safe stop" in e["message"]
+        ]
+    )
+    assert at_rest(events[0]["data"]["sample"]), events[0]
     bench = until(lambda: stopped(api, 1))
     stop = bench["last_stop"]
     assert stop["reason"] == "bench stop by operator-1: smoke from the coupling"
