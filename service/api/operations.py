@@ -19,6 +19,7 @@ from service.bench.port import Ratings
 from service.runs import operations
 from service.runs.actions import Action
 from service.runs.operations import Actor
+from service.store.errors import NotFound
 from service.store.rows import RunRow
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,8 @@ def unavailable_for(services: Services, bench_id: str) -> frozenset[str]:
 
 
 def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
-    """Compile the sequence for the bench (once), then queue the run with its plan; with
+    """Compile the sequence for the bench (once), refuse it if the bench's envelope clips
+    points and the request does not accept that, then queue the run with its plan; with
     ``start: "now"`` refuse a busy bench. The bench's worker is woken."""
     who = actor(caller)
     try:
@@ -89,6 +91,8 @@ def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
             unavailable=unavailable_for(services, bench_id),
             bench=bench_id,
         )
+        if not body.accept_clipped:
+            sequencing.refuse_clipped(compiled, loc=document_loc(body))
     except Exception as exc:
         operations.refuse(services.repo, who, "start", None, f"bench {body.bench}: {exc}")
         raise
@@ -135,3 +139,18 @@ def abort_run(
     if not ended:
         services.wakeup.wake(row.bench_id)
     return row, ended
+
+
+def stop_bench(
+    services: Services, caller: Principal, bench_id: str, reason: str | None
+) -> operations.BenchStop:
+    """Bring a bench to a safe stop whatever runs (``operations.stop_bench``: the request, the
+    runs' aborts and the audit row in one transaction), then wake the bench's worker, which
+    does the stop. The API never touches the bench."""
+    try:
+        stop = operations.stop_bench(services.repo, actor(caller), bench_id, reason)
+    except NotFound:
+        known = {*services.benches, *(b.id for b in services.repo.list_benches())}
+        raise UnknownBench(bench_id, sorted(known)) from None
+    services.wakeup.wake(bench_id)
+    return stop

@@ -141,8 +141,39 @@ class OwnerPublic(BaseModel):
 
 
 class StopPublic(BaseModel):
-    at: datetime
+    """The bench's last safe stop, as its worker recorded it once the bench was at rest."""
+
+    at: datetime = Field(description="when the worker recorded the bench at rest")
+    reason: str | None = Field(description="why: the run's end, or the bench stop's words")
+    sample: dict[str, float | None] | None = Field(
+        None, description="every channel of the sample read after the stop (the bench at rest)"
+    )
+    sample_t_s: float | None = Field(None, description="bench time of that sample")
+
+
+class StopRequestPublic(BaseModel):
+    """A bench stop asked for (``POST /benches/{id}/stop``)."""
+
+    number: int = Field(description="the bench's stop requests so far, this one included")
+    at: datetime | None
+    by: str | None = Field(description="the operator's token name")
     reason: str | None
+    pending: bool = Field(
+        description="true until the bench's worker has brought the bench to a safe stop and "
+        "recorded it (last_stop)"
+    )
+
+
+class BenchStopPublic(BaseModel):
+    """The answer to ``POST /benches/{id}/stop``: what was recorded, before the bench moved."""
+
+    bench_id: str
+    request: StopRequestPublic
+    aborted_run_ids: list[int] = Field(
+        description="the runs this stop aborts: the executing one (within one sample block of "
+        "the bench) and the queued ones (at once)"
+    )
+    outcome: str = Field(description="what the stop does, in words")
 
 
 class BenchPublic(Public):
@@ -168,7 +199,10 @@ class BenchPublic(Public):
     )
     last_sample_t_s: float | None = Field(None, description="bench time of that sample")
     last_stop: StopPublic | None = Field(
-        None, description="the bench's last safe stop (the sample above is from after it)"
+        None, description="the bench's last safe stop, with the sample read after it"
+    )
+    stop_request: StopRequestPublic | None = Field(
+        None, description="the last bench stop asked for (POST /benches/{id}/stop), if any"
     )
 
 
@@ -292,6 +326,13 @@ class RunCreate(SequenceCheck):
         "queue",
         description="'queue': wait behind the bench's other runs; 'now': 409 if the bench is busy",
     )
+    accept_clipped: bool = Field(
+        False,
+        strict=True,  # true or false: not 0, 1 or "yes"
+        description="run an efficiency map whose points the bench's envelope clips, without "
+        "them; false: 422 listing each clipped point with its reason (POST /sequences/preview "
+        "shows them first)",
+    )
     model_config = ConfigDict(json_schema_extra=_run_create_schema)
 
 
@@ -303,8 +344,19 @@ class ProgressPublic(BaseModel):
     points_done: int
     points_total: int
     bench_time_s: float
-    eta_bench_s: float | None = None
+    eta_bench_s: float | None = Field(
+        None,
+        description="estimated bench time still to go (from the points so far; during a "
+        "thermal hold, its estimate to equilibrium plus the other points')",
+    )
     current_label: str | None = None
+    thermal: dict[str, Any] | None = Field(
+        None,
+        description="during a thermal hold: channel, elapsed_s, temp_c, gradient_k_per_h (IEC "
+        "fit over the last interval), model_gradient_k_per_h, max_gradient_k_per_h, "
+        "predicted_final_c, prediction_uncertainty_k, prediction_valid, tau_s, "
+        "eta_equilibrium_s, equilibrium",
+    )
 
 
 class RunPublic(Public):
@@ -324,6 +376,11 @@ class RunPublic(Public):
     ended_at: datetime | None = None
     reason: str | None = None
     progress: ProgressPublic
+    outcome: str | None = Field(
+        None,
+        description="in the answer to an action (pause, resume, stop, abort): what it did, in "
+        "words ('nothing to abort: run 3 had already ended completed')",
+    )
 
 
 class Page(BaseModel, Generic[T]):

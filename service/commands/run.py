@@ -1,12 +1,14 @@
-"""``drivebench run SEQUENCE_FILE``: run a sequence on a bench with no server and no database.
+"""``drivebench run SEQUENCE``: run a sequence on a bench with no server and no database.
 
 The bench is the simulated one (``--bench sim``, the default) or a CAN bench from a profile
 (``--bench PROFILE``), on hardware (``--interface``/``--channel``, default the
 ``DRIVEBENCH_CAN_*`` settings, as ``drivebench serve``) or with ``--emulate`` against the
 built-in emulator on a virtual bus.
 
-Shows a progress bar on a terminal (points done / total, bench time, ETA), writes one CSV row per
-measured point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
+``SEQUENCE`` is a sequence file or the name of a shipped one (``drivebench run efficiency_map``,
+as ``drivebench preview`` takes it; a file of that name wins). Shows a progress bar on a terminal
+(points done / total, bench time, ETA) and a summary; with ``--csv``, writes one row per measured
+point (the same columns as ``GET /runs/{id}/efficiency-map.csv``) and, with ``--json``,
 everything the run produced: the compiled plan, the points, traces, events and the outcome.
 """
 
@@ -73,7 +75,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="run a sequence file on a bench, without server or database",
         description=__doc__,
     )
-    p.add_argument("sequence", type=Path, help="sequence file (YAML or JSON)")
+    p.add_argument("sequence", help="sequence file (YAML or JSON) or library sequence name")
     p.add_argument(
         "--bench",
         default="sim",
@@ -104,7 +106,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed of the simulated bench")
     p.add_argument("--no-noise", action="store_true", help="exact (noise-free) simulated sensors")
-    p.add_argument("--csv", type=Path, required=True, help="write one row per measured point")
+    p.add_argument("--csv", type=Path, help="write one row per measured point")
     p.add_argument("--json", type=Path, help="write points, traces, events and the outcome")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
@@ -112,7 +114,14 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sequences import SequenceError, compile_sequence, load_sequence, plan_to_json
+    from sequences import (
+        SequenceError,
+        compile_sequence,
+        library_names,
+        library_sequence,
+        load_sequence,
+        plan_to_json,
+    )
     from service.bench.port import Bench, BenchError
     from service.bench.simulated import SimulatedBench
     from service.engine.execute import PlanMismatch, execute
@@ -139,8 +148,15 @@ def main(args: argparse.Namespace) -> int:
         except ProfileError as exc:
             return _fail(f"--bench {args.bench}: {exc}")
         ratings = profile.ratings
+    source = Path(args.sequence)
+    if not source.exists() and args.sequence not in library_names():
+        return _fail(
+            f"{args.sequence}: no such file, nor a library sequence (shipped: "
+            f"{', '.join(library_names())})"
+        )
     try:
-        plan = compile_sequence(load_sequence(args.sequence), ratings)
+        sequence = load_sequence(source) if source.exists() else library_sequence(args.sequence)
+        plan = compile_sequence(sequence, ratings)
     except SequenceError as exc:
         return _fail(f"{args.sequence}: {exc}")
     except OSError as exc:
@@ -170,7 +186,8 @@ def main(args: argparse.Namespace) -> int:
     except PlanMismatch as exc:
         return _fail(f"{args.sequence}: {exc}")
     wall_s = time.monotonic() - wall0
-    args.csv.write_text(efficiency_map_csv(sink.points))
+    if args.csv:
+        args.csv.write_text(efficiency_map_csv(sink.points))
     if args.json:
         report = {
             "outcome": {**asdict(outcome), "wall_s": wall_s},
@@ -187,8 +204,7 @@ def main(args: argparse.Namespace) -> int:
         f"bench time {_hms(outcome.bench_time_s)} in {wall_s:.2f} s wall"
         + (f" ({outcome.reason})" if outcome.reason else "")
     )
-    print(
-        f"wrote {len(sink.points)} points to {args.csv}"
-        + (f" and the full record to {args.json}" if args.json else "")
-    )
+    written = [str(path) for path in (args.csv, args.json) if path]
+    if written:
+        print(f"wrote {len(sink.points)} points to {' and '.join(written)}")
     return 0 if outcome.state == "completed" else 1
