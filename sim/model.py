@@ -108,6 +108,14 @@ def _modal(p: SimParams, mode: plant.Mode, dt_s: float) -> _Modal:
     )
 
 
+def load_long_span_filters() -> None:
+    """Import what spans longer than ``_SCAN_MAX`` samples use (``scipy.signal``, 0.5-1.4 s)
+    now. A process with a deadline calls this before it starts (the CAN emulator: after a stall
+    of its process it catches up seconds at once, and an import then, with the interpreter lock
+    contended, kept it from sending for longer than the drives' timeouts)."""
+    import scipy.signal  # noqa: F401
+
+
 def _mode_response(
     lam: complex,
     y0: complex,

@@ -48,6 +48,7 @@ from service.bench.canbus.emulated_devices import InverterProtocol
 from service.bench.canbus.profile import Profile, fault_channel
 from service.bench.canbus.realtime import limit_blas_threads, promote_current_thread
 from sim import SimParams, Simulator
+from sim.model import load_long_span_filters
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +108,7 @@ class Emulator:
         self._owns_bus = owns_bus
         self.params = make_params(params)
         self.sim = Simulator(self.params, seed=seed, noise=noise, dt_s=1e-3)
+        load_long_span_filters()  # never mid-run (a catch-up after a stall needs them)
         codec = ProfileCodec(profile)  # its own counters, independent of the backend's
         self._cmd = codec.tx_by_id
         self._meas = codec.rx
