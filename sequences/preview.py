@@ -285,8 +285,9 @@ def format_preview(p: Preview) -> str:
     at_least = "at least " if p.estimate_is_lower_bound else ""
     lines += [
         "",
-        f"estimated bench time: {at_least}{format_duration(p.estimated_s)} "
-        f"(worst case {format_duration(p.worst_case_s)})",
+        f"estimated bench time: {at_least}{format_duration(p.estimated_s)}",
+        f"  worst case {format_duration(p.worst_case_s)}: if every wait for steady state, "
+        "thermal equilibrium or a cool-down runs to its max_s (a bound, not an estimate)",
         f"  ramps {format_duration(b.ramp_s)}, settling {format_duration(b.settle_s)}, "
         f"measuring {format_duration(b.measure_s)}, holds {format_duration(b.hold_s)}, "
         f"thermal holds {format_duration(b.thermal_s)}, step captures "

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sequences import format_preview, library, load_sequence, preview
-from sequences.preview import TYPICAL_TRANSIENT_S
+from sequences.preview import TYPICAL_TRANSIENT_S, format_duration
 from service.bench.port import Ratings
 
 RATINGS = Ratings()
@@ -74,3 +74,7 @@ def test_efficiency_map_estimate_is_minutes_not_hours() -> None:
     assert 105 * 6.0 < p.estimated_s < 105 * 7.0
     text = format_preview(p)
     assert "105 points" in text and "estimated bench time" in text
+    # the worst case says what it is: every wait at its maximum (105 waits of 30 s here)
+    worst = next(line for line in text.splitlines() if "worst case" in line)
+    assert f"worst case {format_duration(p.worst_case_s)}: if every wait" in worst
+    assert "max_s" in worst and p.worst_case_s > p.estimated_s + 105 * 20.0
