@@ -373,12 +373,19 @@ class Simulator:
         if not math.isfinite(self._speed_ramp):
             self._speed_now = self._speed_target
 
+    @property
+    def regulator_output_nm(self) -> float:
+        """The dynamometer speed regulator's output ``mu_c2`` now (G_DR, Fig. 3: the PI output
+        after its limit; 0 while disabled), the input of P21."""
+        p = self.params
+        if not self._enabled:
+            return 0.0
+        u_pi = p.kp * (self._speed_now - self._z[OMEGA]) + p.ki * self._z[XI_PI]
+        return float(max(-p.pi_limit_nm, min(p.pi_limit_nm, u_pi)))
+
     def _start_p21(self) -> None:
         """Bumpless start of P21's lead-lag: its state at the steady state of the PI output."""
-        p = self.params
-        u_pi = p.kp * (self._speed_now - self._z[OMEGA]) + p.ki * self._z[XI_PI]
-        mu_c2 = max(-p.pi_limit_nm, min(p.pi_limit_nm, u_pi)) if self._enabled else 0.0
-        self._z[X_P21] = mu_c2 / p.decoupler_estimates()[3]
+        self._z[X_P21] = self.regulator_output_nm / self.params.decoupler_estimates()[3]
 
     def settle(
         self, speed_rpm: float, drive_torque_nm: float, decoupling: str | None = None

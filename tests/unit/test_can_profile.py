@@ -46,7 +46,8 @@ def test_shipped_profiles_load() -> None:
     for name in ("drivebench-default", "labx-inverter-b"):
         p = load_profile(name)
         assert set(p.commands) == {"drive_torque_nm", "speed_rpm", "dyno_torque_ff_nm"}
-        assert len(p.measurements) == 8
+        # the default also reports the dynamometer's regulator output (for ``full``)
+        assert len(p.measurements) == (9 if name == "drivebench-default" else 8)
 
 
 def test_signal_typo(tmp_path: Path) -> None:

@@ -93,7 +93,6 @@ class CanBench(BenchBase):
         self.stats: dict[str, int] = dict.fromkeys(STATS, 0)
         self._dt_s = profile.model.sample_period_s
         self._lock = self._command_lock  # one lock: commands, ramps, received data, faults
-        self._warned_full = False
         self._t_read_s = 0.0
         self._last_sample: dict[str, float] = {}
 
@@ -219,11 +218,11 @@ class CanBench(BenchBase):
         return True
 
     def _check(self, new: Commands, update: CommandUpdate) -> None:
-        if new.decoupling in ("p12", "full") and "dyno_torque_ff_nm" not in self.profile.commands:
+        missing = self.profile.decoupling_missing(new.decoupling)
+        if missing:
             raise BenchError(
-                f"bench {self.name}: decoupling {new.decoupling!r} needs the dynamometer torque "
-                f"feed-forward, and profile {self.profile.path} maps no "
-                "commands.dyno_torque_ff_nm"
+                f"bench {self.name}: decoupling {new.decoupling!r} cannot be realised: profile "
+                f"{self.profile.path} has no {'; no '.join(missing)}"
             )
 
     def _applied(self, update: CommandUpdate) -> None:
@@ -234,13 +233,6 @@ class CanBench(BenchBase):
             self._ramps.follow()
         if update.changes("drive_torque_nm") or update.changes("speed_rpm"):
             self._tx.send_now()
-        if update.decoupling == "full" and not self._warned_full:
-            self._warned_full = True
-            log.warning(
-                "%s: 'full' decoupling over CAN realises P12 only (the dynamometer torque "
-                "feed-forward); P21 acts inside the dynamometer's speed regulator",
-                self.name,
-            )
 
     def _read(self, duration_s: float) -> SampleBlock:
         n = max(1, round(duration_s / self._dt_s))

@@ -19,7 +19,11 @@ the instant it fell due.
 Decoupling: a dynamometer torque feed-forward equal to ``-mu_c1`` (what the backend sends in
 ``p12`` mode, eq. (9) with ``P12 = -1``) is the simulator's ``p12`` mode, so the physics is
 exactly the simulator's; any other feed-forward value is applied as the disturbance torque
-``T_F`` (eq. 2), i.e. without the dynamometer's torque lag.
+``T_F`` (eq. 2), i.e. without the dynamometer's torque lag. The dynamometer reports its speed
+regulator's output (``dyno_regulator_nm``, the simulator's PI output ``mu_c2``), so ``full``
+decoupling computes P21 on the host: the drive torque then carries ``mu_c1 + P21 mu_c2`` and
+the feed-forward ``-mu_c1``; with ``mu_c1 = 0`` that is exactly the simulator's ``full``, with
+``mu_c1 != 0`` the feed-forward is the ``T_F`` approximation above.
 
 Fault injection (``drivebench emulate --drop/--freeze-drive/--bus-off``, and tests):
 :meth:`Emulator.silence` stops sending receive messages, :meth:`Emulator.ignore` stops
@@ -334,6 +338,8 @@ class Emulator:
             self._done = target
             with self._lock:
                 self._latest = {k: float(v[-1]) for k, v in blk.channels.items()}
+                # the dynamometer reports its speed regulator's output mu_c2 (P21's input)
+                self._latest["dyno_regulator_nm"] = self.sim.regulator_output_nm
 
     def _catch_up(self, t: float) -> None:
         """The simulation up to monotonic time ``t`` with the commands in force until then,

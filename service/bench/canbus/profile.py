@@ -33,6 +33,7 @@ from cantools.database.can import Database, Message, Signal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from service.bench.canbus.dbcs import DbcError, Dbcs, load_dbcs, signal_range
+from service.bench.canbus.decoupler import P21Params
 from service.bench.canbus.include import IncludeError, expand, read_yaml
 from service.bench.canbus.protocol import (
     DeviceProtocol,
@@ -47,8 +48,10 @@ __all__ = ["ProfileError", "load_profile", "signal_range"]
 #: Command channels a profile may map. ``dyno_torque_ff_nm`` is optional (P12 decoupler).
 COMMAND_CHANNELS: tuple[str, ...] = ("drive_torque_nm", "speed_rpm", "dyno_torque_ff_nm")
 REQUIRED_COMMANDS: tuple[str, ...] = ("drive_torque_nm", "speed_rpm")
-#: Measured channels (bench channel names, units in the names). ``drive_state`` and the fault
-#: words are optional; the four of ``MAY_BE_UNAVAILABLE`` are mapped or declared unavailable.
+#: Measured channels (bench channel names, units in the names). ``drive_state``, the fault
+#: words and ``dyno_regulator_nm`` (the dynamometer's speed regulator output ``mu_c2``, which
+#: ``full`` decoupling needs: P21 acts on it, eq. 12) are optional; the four of
+#: ``MAY_BE_UNAVAILABLE`` are mapped or declared unavailable.
 MEASURED_CHANNELS: tuple[str, ...] = (
     "speed_rpm",
     "torque_nm",
@@ -57,8 +60,11 @@ MEASURED_CHANNELS: tuple[str, ...] = (
     "winding_temp_c",
     "housing_temp_c",
     "drive_state",
+    "dyno_regulator_nm",
 )
-OPTIONAL_MEASUREMENTS: frozenset[str] = frozenset({"drive_state", "fault_code"})
+OPTIONAL_MEASUREMENTS: frozenset[str] = frozenset(
+    {"drive_state", "fault_code", "dyno_regulator_nm"}
+)
 #: measured channels a drive may not have (``measurements.unavailable``); speed and shaft
 #: torque it must have (the limits, the safe stop and every point need them)
 UnavailableChannel = Literal["dc_voltage_v", "dc_current_a", "winding_temp_c", "housing_temp_c"]
@@ -168,6 +174,9 @@ class Measurements(_Model):
     winding_temp_c: SignalRef | None = None
     housing_temp_c: SignalRef | None = None
     drive_state: SignalRef | None = None
+    #: the dynamometer's speed regulator output ``mu_c2`` (its torque reference before the
+    #: feed-forward): ``full`` decoupling computes P21 from it on the host
+    dyno_regulator_nm: SignalRef | None = None
     #: the drive's fault words (one, or a list): any non-zero latches ``drive_fault``
     fault_code: list[FaultWordRef] = Field(default_factory=list)
 
@@ -233,6 +242,17 @@ class EmulatorSettings(_Model):
     tick_s: float = Field(0.001, gt=0, le=0.05)
 
 
+class Decoupling(_Model):
+    """The decoupler's estimates of the test bed's mechanics for P21, eq. (12):
+    ``P21 = (J_M s + B_M) / (J_DN s + B_D)``; with ``measurements.dyno_regulator_nm`` they make
+    ``full`` decoupling possible over CAN."""
+
+    j_m: float = Field(gt=0, allow_inf_nan=False)  # drive motor inertia J_M, kg m^2
+    b_m: float = Field(ge=0, allow_inf_nan=False)  # drive motor damping B_M, N m s/rad
+    j_dn: float = Field(gt=0, allow_inf_nan=False)  # J_D + J_N (dyno + transducer), kg m^2
+    b_d: float = Field(gt=0, allow_inf_nan=False)  # dynamometer damping B_D, N m s/rad
+
+
 class ProfileModel(_Model):
     name: str
     description: str = ""
@@ -251,6 +271,8 @@ class ProfileModel(_Model):
     #: the device protocol (start-up/shut-down steps, direction bits, polled messages), see
     #: ``protocol.py``
     protocol: ProtocolModel | None = None
+    #: P21's parameters (``full`` decoupling over CAN, with ``measurements.dyno_regulator_nm``)
+    decoupling: Decoupling | None = None
 
     @field_validator("dbc", mode="before")
     @classmethod
@@ -384,6 +406,27 @@ class Profile:
     @property
     def name(self) -> str:
         return self.model.name
+
+    @property
+    def p21(self) -> P21Params | None:
+        """P21's parameters (``decoupling:``), ``None`` where the profile gives none."""
+        d = self.model.decoupling
+        return None if d is None else P21Params(d.j_m, d.b_m, d.j_dn, d.b_d)
+
+    def decoupling_missing(self, mode: str) -> list[str]:
+        """What the profile lacks for decoupling ``mode`` (empty: it can be realised)."""
+        missing: list[str] = []
+        if mode in ("p12", "full") and "dyno_torque_ff_nm" not in self.commands:
+            missing.append("commands.dyno_torque_ff_nm (the dynamometer torque feed-forward, P12)")
+        if mode == "full":
+            if "dyno_regulator_nm" not in self.measurements:
+                missing.append(
+                    "measurements.dyno_regulator_nm (the dynamometer's speed regulator output "
+                    "mu_c2, which P21 acts on)"
+                )
+            if self.model.decoupling is None:
+                missing.append("decoupling: {j_m, b_m, j_dn, b_d} (P21's parameters, eq. 12)")
+        return missing
 
     @property
     def ratings(self) -> Ratings:
@@ -672,6 +715,20 @@ class _Resolver:
                 f"{self.path}: commands.dyno_torque_ff_nm: not mapped: decoupling 'p12' and "
                 "'full' are refused on this bench"
             )
+        else:
+            lacks = [
+                what
+                for what, has in (
+                    ("measurements.dyno_regulator_nm", "dyno_regulator_nm" in measurements),
+                    ("decoupling: (P21's j_m, b_m, j_dn, b_d)", m.decoupling is not None),
+                )
+                if not has
+            ]
+            if lacks:
+                self.warnings.append(
+                    f"{self.path}: no {' and no '.join(lacks)}: decoupling 'full' is refused "
+                    "on this bench (P21 needs both)"
+                )
 
         self.protocol_fed = fed_signals(
             m.protocol, {ch: cs.message.name for ch, cs in commands.items()}

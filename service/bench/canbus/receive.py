@@ -53,6 +53,8 @@ class Receiver:
         self._words: dict[str, int] = {}
         #: the newest shaft speed received (the safe stop waits for the shaft to be still)
         self.last_speed_rpm = math.nan
+        #: the newest speed regulator output of the dynamometer (P21's input, ``full``)
+        self.last_regulator_nm = math.nan
         self._listener = _Listener(self)
         self._notifier: can.Notifier | None = None
         #: called (receive thread) with a message name (or page, ``profile.page_key``), its gap
@@ -150,6 +152,8 @@ class Receiver:
             gap_s = None if timeout_s is None else self._live.message_seen(key, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
+            if "dyno_regulator_nm" in frame.channels:
+                self.last_regulator_nm = frame.channels["dyno_regulator_nm"]
             fault = self._fault_words(frame.channels)
         if gap_s is not None and timeout_s is not None and gap_s > timeout_s:
             self.on_gap(key, gap_s, now)

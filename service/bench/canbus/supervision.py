@@ -40,6 +40,7 @@ the gap.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -174,6 +175,8 @@ class Supervisor:
         self._shortest, self.unsupervised_s = min(self._timeouts.items(), key=lambda kv: kv[1])
         speed = profile.measurements["speed_rpm"]
         self._speed_message = page_key(speed.message.name, speed.mux)
+        reg = profile.measurements.get("dyno_regulator_nm")
+        self._regulator_message = None if reg is None else page_key(reg.message.name, reg.mux)
 
     # --- the transmit loop -------------------------------------------------------------------
 
@@ -323,3 +326,15 @@ class Supervisor:
         if last is None or now - last > timeout_s:
             return None
         return self._receiver.last_speed_rpm
+
+    def regulator_output_nm(self, now: float) -> float | None:
+        """The dynamometer's last speed regulator output received (P21's input), ``None``
+        while there is none or its message is overdue (the profile maps none: always)."""
+        name = self._regulator_message
+        if name is None:
+            return None
+        last = self._live.last_rx[name]
+        if last is None or now - last > self._timeouts[name]:
+            return None
+        value = self._receiver.last_regulator_nm
+        return None if math.isnan(value) else value

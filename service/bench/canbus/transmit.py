@@ -28,6 +28,7 @@ import can
 
 from service.bench.canbus.codec import MessageCodec
 from service.bench.canbus.context import BenchContext
+from service.bench.canbus.decoupler import P21
 from service.bench.canbus.history import History
 from service.bench.canbus.profile import SafeStop
 from service.bench.canbus.realtime import promote_current_thread
@@ -188,6 +189,9 @@ class Transmitter:
         self._send_now = False
         self._closing = False
         self._consecutive_send_errors = 0
+        params = ctx.profile.p21
+        #: P21 on the host (``full`` decoupling; None: the profile gives no parameters)
+        self._p21 = None if params is None else P21(params)
         self.thread: threading.Thread | None = None
 
     def start(self) -> None:
@@ -304,12 +308,13 @@ class Transmitter:
             enabled = (mode is Mode.RUN and c.enabled) or mode is Mode.STOPPING
             safe = mode is Mode.STOPPED
             ff = -torque if c.decoupling in ("p12", "full") else 0.0  # eq. (9): P12 = -1
+            drive = torque + self._p21_nm(now, mode, c)  # eq. (9): mu1 = mu_c1 + P21 mu_c2
             if safe:
                 self._history.add_sent(ctx.clock.bench_s(now), 0.0, 0.0)
             else:
                 self._history.add_sent(ctx.clock.bench_s(now), torque, speed)
             overrides = {n: dict(ctx.overrides[n]) for n in names if n in ctx.overrides}
-        values = {"drive_torque_nm": torque, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
+        values = {"drive_torque_nm": drive, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
         out: list[can.Message | None] = []
         for name in names:
             codec: MessageCodec = ctx.codec.tx[name]
@@ -317,6 +322,25 @@ class Transmitter:
                 codec.frame(values, enabled=enabled, safe=safe, overrides=overrides.get(name))
             )
         return out
+
+    def _p21_nm(self, now: float, mode: Mode, c: Commands) -> float:
+        """P21's contribution to the drive torque command (lock held): computed on the newest
+        regulator output in ``full`` decoupling with the drives running; its last value ramps
+        to zero in a safe stop; zero (and reset) otherwise. The sum is kept within the drive's
+        torque rating, as the simulator's drive limits ``mu1``."""
+        p21 = self._p21
+        if p21 is None:
+            return 0.0
+        if mode is Mode.RUN and c.enabled and c.decoupling == "full":
+            mu_c2 = self._supervisor.regulator_output_nm(now)
+            if mu_c2 is not None:
+                return p21.step(now, mu_c2)
+            # no fresh regulator output: hold the last contribution (stale data faults)
+            return p21.output_nm
+        if mode is Mode.STOPPING:
+            return p21.fade(now, self._ctx.profile.model.safe_stop.torque_ramp_nm_per_s)
+        p21.reset()
+        return 0.0
 
     def _send(self, msg: can.Message) -> None:
         ctx = self._ctx

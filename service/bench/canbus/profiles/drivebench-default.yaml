@@ -30,6 +30,8 @@ measurements:
   housing_temp_c: {message: DB_DRIVE_TEMP, signal: HousingTemp, unit: degC}
   drive_state: {message: DB_DRIVE_STAT, signal: DriveState}
   fault_code: {message: DB_DRIVE_STAT, signal: FaultCode}
+  # the dynamometer's speed regulator output mu_c2: P21 of 'full' decoupling acts on it
+  dyno_regulator_nm: {message: DB_DYNO_STAT, signal: RegulatorTorque, unit: Nm}
 
 transmit:
   DB_DRIVE_CMD:
@@ -41,8 +43,13 @@ transmit:
 
 receive:
   DB_XDCR: {period_s: 0.005, timeout_s: 0.040}
+  DB_DYNO_STAT: {period_s: 0.005, timeout_s: 0.040}
   DB_DRIVE_STAT: {period_s: 0.020, timeout_s: 0.050}
   DB_DRIVE_TEMP: {period_s: 0.100, timeout_s: 0.300}
+
+# P21 = (J_M s + B_M)/(J_DN s + B_D), eq. (12) of the paper: the decoupler's estimates of the
+# test bed (Table 1: inertias 0.042 / 0.042 + 0.013 kg m^2, damping 0.003 / 0.005 N m s/rad)
+decoupling: {j_m: 0.042, b_m: 0.003, j_dn: 0.055, b_d: 0.005}
 
 safe_stop:
   torque_ramp_nm_per_s: 200.0
