@@ -126,6 +126,7 @@ class CanBench(BenchBase):
             self._faults,
         )
         self._faults.on_latch(self._tx.on_fault)
+        self._rx.on_regulator = self._tx.regulator_arrived
         # the device protocol (protocol.py): raw signals for its waits, polls, its sequences
         protocol = profile.protocol
         self._board = SignalBoard(ctx, protocol.watched)

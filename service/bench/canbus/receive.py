@@ -63,6 +63,8 @@ class Receiver:
         #: called (receive thread, lock held) with a message name and its payload, for every
         #: frame stored (the protocol's wait steps look at raw signals: ``protocol_runtime.py``)
         self.on_payload: Callable[[str, bytes], None] = lambda name, data: None
+        #: called (receive thread) when a regulator output of the dynamometer arrived
+        self.on_regulator: Callable[[], None] = lambda: None
         #: set while the protocol's start-up sequence runs (it clears the drive's faults): a
         #: fault code then is not latched; the first one after it is
         self.starting_up = False
@@ -152,9 +154,12 @@ class Receiver:
             gap_s = None if timeout_s is None else self._live.message_seen(key, now)
             if "speed_rpm" in frame.channels:
                 self.last_speed_rpm = frame.channels["speed_rpm"]
-            if "dyno_regulator_nm" in frame.channels:
+            regulator = "dyno_regulator_nm" in frame.channels
+            if regulator:
                 self.last_regulator_nm = frame.channels["dyno_regulator_nm"]
             fault = self._fault_words(frame.channels)
+        if regulator:
+            self.on_regulator()
         if gap_s is not None and timeout_s is not None and gap_s > timeout_s:
             self.on_gap(key, gap_s, now)
         if fault and not self.starting_up:

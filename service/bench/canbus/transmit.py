@@ -192,6 +192,10 @@ class Transmitter:
         params = ctx.profile.p21
         #: P21 on the host (``full`` decoupling; None: the profile gives no parameters)
         self._p21 = None if params is None else P21(params)
+        #: the message carrying the drive torque: sent as soon as a new regulator output came
+        #: while P21 runs (the P21 path then waits for no transmit period)
+        self._p21_message = ctx.profile.commands["drive_torque_nm"].message.name
+        self._p21_due = False
         self.thread: threading.Thread | None = None
 
     def start(self) -> None:
@@ -208,6 +212,13 @@ class Transmitter:
         """Send every command frame at once, not at its next period (a new set point)."""
         self._send_now = True
         self._wake.set()
+
+    def regulator_arrived(self) -> None:
+        """A new regulator output of the dynamometer came (receive thread): while P21 runs, the
+        drive torque frame goes out with it now, not at its next period."""
+        if self._p21 is not None and self._p21.running:
+            self._p21_due = True
+            self._wake.set()
 
     def on_fault(self, fault: BenchFault) -> None:
         """A fault was latched (lock held): after a silencing one nothing more is sent; after a
@@ -272,6 +283,9 @@ class Transmitter:
             if self._send_now:
                 self._send_now = False
                 next_due = dict.fromkeys(next_due, now)
+            if self._p21_due:
+                self._p21_due = False
+                next_due[self._p21_message] = now
             if now >= next_check:
                 self._supervisor.check(now)
                 next_check = max(next_check + check, now)
@@ -308,7 +322,9 @@ class Transmitter:
             enabled = (mode is Mode.RUN and c.enabled) or mode is Mode.STOPPING
             safe = mode is Mode.STOPPED
             ff = -torque if c.decoupling in ("p12", "full") else 0.0  # eq. (9): P12 = -1
-            drive = torque + self._p21_nm(now, mode, c)  # eq. (9): mu1 = mu_c1 + P21 mu_c2
+            drive = torque  # eq. (9): mu1 = mu_c1 + P21 mu_c2 (P21 steps once per drive frame)
+            if self._p21_message in names:
+                drive += self._p21_nm(now, mode, c)
             if safe:
                 self._history.add_sent(ctx.clock.bench_s(now), 0.0, 0.0)
             else:

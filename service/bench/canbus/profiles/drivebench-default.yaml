@@ -43,7 +43,7 @@ transmit:
 
 receive:
   DB_XDCR: {period_s: 0.005, timeout_s: 0.040}
-  DB_DYNO_STAT: {period_s: 0.005, timeout_s: 0.040}
+  DB_DYNO_STAT: {period_s: 0.002, timeout_s: 0.040}
   DB_DRIVE_STAT: {period_s: 0.020, timeout_s: 0.050}
   DB_DRIVE_TEMP: {period_s: 0.100, timeout_s: 0.300}
 
