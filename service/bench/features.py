@@ -78,6 +78,20 @@ def unavailable_channels(bench: object) -> frozenset[str]:
 
 
 @runtime_checkable
+class PartialDecoupling(Protocol):
+    """A bench that cannot realise every decoupling mode (a CAN profile without the
+    dynamometer's feed-forward, its regulator output or P21's parameters): a sequence that sets
+    such a mode is refused before anything moves."""
+
+    def decoupling_missing(self, mode: str) -> list[str]: ...
+
+
+def decoupling_missing(bench: object, mode: str) -> list[str]:
+    """What ``bench`` lacks for decoupling ``mode`` (nothing, for a bench that has every mode)."""
+    return bench.decoupling_missing(mode) if isinstance(bench, PartialDecoupling) else []
+
+
+@runtime_checkable
 class Resolution(Protocol):
     """The quantisation step and report period of each measured channel: the engine states
     their effect in a point's evidence, and a sequence is checked against them."""

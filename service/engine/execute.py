@@ -13,8 +13,8 @@ from collections.abc import Callable, Iterable
 from sequences import Plan
 from sequences.channels import MissingChannel, fit_to_channels
 from sequences.envelope import ratings_of
-from sequences.steps import Step
-from service.bench.features import unavailable_channels
+from sequences.steps import SetDecoupling, Step
+from service.bench.features import decoupling_missing, unavailable_channels
 from service.bench.port import Bench, SampleBlock
 from service.engine.control import RunControl
 from service.engine.records import EventRecord, Sink
@@ -50,6 +50,20 @@ def check_channels(plan: Plan, bench: Bench) -> tuple[list[Step], list[str]]:
         raise PlanMismatch(f"the plan of {plan.name!r}: {exc}") from exc
 
 
+def check_decoupling(plan: Plan, bench: Bench) -> None:
+    """:class:`PlanMismatch` if the plan sets a decoupling mode the bench cannot realise
+    (``features.PartialDecoupling``), naming the step and what the bench lacks: refused before
+    anything moves, not at the step."""
+    for i, step in enumerate(plan.steps):
+        if isinstance(step, SetDecoupling):
+            missing = decoupling_missing(bench, step.mode)
+            if missing:
+                raise PlanMismatch(
+                    f"the plan of {plan.name!r}: step {i} sets decoupling {step.mode!r}, which "
+                    f"bench {bench.name} cannot realise: it has no {'; no '.join(missing)}"
+                )
+
+
 def execute(
     bench: Bench,
     plan: Plan,
@@ -63,6 +77,7 @@ def execute(
 ) -> RunOutcome:
     """Execute ``plan`` on ``bench`` to its end (the bench ends in ``safe_stop()``)."""
     check_ratings(plan, bench)
+    check_decoupling(plan, bench)
     steps, notes = check_channels(plan, bench)
     for note in notes:
         sink.event(EventRecord(bench.time_s, "info", note, {"unavailable": note}))

@@ -154,6 +154,10 @@ class CanBench(BenchBase):
         """Measured channels this bench does not have (``features.PartialChannels``)."""
         return self.profile.unavailable
 
+    def decoupling_missing(self, mode: str) -> list[str]:
+        """What the profile lacks for decoupling ``mode`` (``features.PartialDecoupling``)."""
+        return self.profile.decoupling_missing(mode)
+
     @property
     def command_period_s(self) -> float:
         return min(spec.period_s for spec in self.profile.tx.values())
@@ -219,7 +223,7 @@ class CanBench(BenchBase):
         return True
 
     def _check(self, new: Commands, update: CommandUpdate) -> None:
-        missing = self.profile.decoupling_missing(new.decoupling)
+        missing = self.decoupling_missing(new.decoupling)
         if missing:
             raise BenchError(
                 f"bench {self.name}: decoupling {new.decoupling!r} cannot be realised: profile "

@@ -225,7 +225,10 @@ def test_a_refused_update_stores_nothing(tmp_path: Path, relaxed: dict[str, Path
     path.write_text(yaml.safe_dump(data))
     with open_can_bench(path, channel=f"test-{uuid.uuid4().hex[:8]}") as bench:
         bench.command(CommandUpdate(speed_rpm=Setpoint.step(300.0), enabled=True))
-        with pytest.raises(BenchError, match="needs the dynamometer torque feed-forward"):
+        with pytest.raises(
+            BenchError,
+            match=r"decoupling 'p12' cannot be realised: .* no commands.dyno_torque_ff_nm",
+        ):
             bench.command(CommandUpdate(speed_rpm=Setpoint.step(100.0), decoupling="p12"))
         assert bench.commands.speed_rpm == Setpoint.step(300.0)  # nothing of it was stored
         assert bench.commands.decoupling == "none"

@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
-from service.bench.canbus import load_profile, open_can_bench
+from sequences import compile_sequence, parse_sequence
+from service.bench.canbus import Mode, load_profile, open_can_bench
 from service.bench.canbus.codec import ProfileCodec
-from service.bench.commands import CommandUpdate, Setpoint
+from service.bench.commands import AT_REST, CommandUpdate, Setpoint
 from service.bench.port import Bench, BenchError, SampleBlock
 from service.bench.simulated import SimulatedBench
+from service.engine.execute import PlanMismatch, execute
+from service.engine.records import MemorySink
 from tests.can_helpers import DRIVE_CMD, Sniffer, relaxed_profile
 
 DYNO_STAT = 0x202
@@ -180,3 +183,25 @@ def test_full_is_refused_naming_the_missing_channel(tmp_path: Path) -> None:
         assert "measurements.dyno_regulator_nm" in str(err.value)
         assert "decoupling:" not in str(err.value)  # the parameters are there
         assert bench.commands.decoupling == "p12"  # refused: nothing changed
+
+
+def test_a_plan_that_sets_full_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    data = yaml.safe_load(_profile(tmp_path).read_text())
+    del data["decoupling"]
+    path = tmp_path / "no-p21.yaml"
+    path.write_text(yaml.safe_dump(data))
+    doc = {
+        "name": "fig6",
+        "version": 1,
+        "steps": [
+            {"type": "set_decoupling", "mode": "full"},
+            {"type": "set_point", "speed_rpm": 500, "torque_nm": 0},
+        ],
+    }
+    with open_can_bench(path, seed=1) as bench:
+        plan = compile_sequence(parse_sequence(doc), bench.ratings)
+        with pytest.raises(PlanMismatch) as err:
+            execute(bench, plan, MemorySink())
+        assert "step 0 sets decoupling 'full'" in str(err.value)
+        assert "decoupling: {j_m, b_m, j_dn, b_d}" in str(err.value)
+        assert bench.commands == AT_REST and bench.mode is Mode.STOPPED
