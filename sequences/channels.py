@@ -17,9 +17,9 @@ Checked when a run is submitted (the service: 422) and again before anything mov
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
-from sequences.steps import Cooldown, Step, ThermalHold, WaitSteady
+from sequences.steps import Cooldown, SetDecoupling, Step, ThermalHold, WaitSteady
 
 #: sequence limits and the channel each one watches
 LIMIT_CHANNELS: dict[str, str] = {
@@ -36,6 +36,21 @@ class MissingChannel(ValueError):
         super().__init__(message)
         self.channel = channel
         self.loc = loc
+
+
+def decoupling_refusal(
+    steps: Sequence[Step], missing: Mapping[str, Sequence[str]], bench: str
+) -> str | None:
+    """Why the plan cannot run on a bench that lacks ``missing[mode]`` for a decoupling mode
+    (a CAN profile without the dynamometer's feed-forward, its regulator output or P21's
+    parameters), naming the first step that sets such a mode; ``None`` if it can."""
+    for i, step in enumerate(steps):
+        if isinstance(step, SetDecoupling) and missing.get(step.mode):
+            return (
+                f"plan step {i} sets decoupling {step.mode!r}, which bench {bench} cannot "
+                f"realise: it has no {'; no '.join(missing[step.mode])}"
+            )
+    return None
 
 
 def fit_to_channels(

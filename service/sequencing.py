@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import sequences as sq
-from sequences.channels import MissingChannel, fit_to_channels
+from sequences.channels import MissingChannel, decoupling_refusal, fit_to_channels
 from sequences.errors import ErrorDetail, SequenceError, SequenceLimitError, SequenceSchemaError
 from sequences.models import Sequence
 from service.bench.port import Ratings
@@ -57,11 +57,13 @@ def compile_document(
     loc: tuple[str | int, ...] = (),
     unavailable: frozenset[str] = frozenset(),
     bench: str = "the bench",
+    decoupling_missing: Mapping[str, list[str]] | None = None,
 ) -> Compiled:
     """Parse and compile against ``ratings``, once; raises ``SequenceError`` whose details sit
     under ``loc`` (the document's place in the request body). A plan that needs a channel in
     ``unavailable`` (one the bench does not measure: a limit, a thermal hold or a cool-down on
-    it) is a ``SequenceLimitError`` naming it (``sequences.channels``)."""
+    it), or sets a decoupling mode the bench lacks something for (``decoupling_missing``: mode
+    -> what), is a ``SequenceLimitError`` naming it (``sequences.channels``)."""
     try:
         seq = parse(document)
         plan = sq.compile_sequence(seq, ratings)
@@ -72,6 +74,10 @@ def compile_document(
                 type="sequence_limit", msg=str(exc), loc=exc.loc, field=exc.channel
             )
             raise SequenceLimitError(f"sequence: needs {exc.channel}", [detail]) from None
+        why = decoupling_refusal(plan.steps, decoupling_missing or {}, bench)
+        if why is not None:
+            detail = ErrorDetail(type="sequence_limit", msg=why, loc=(), field="mode")
+            raise SequenceLimitError(f"sequence: {why}", [detail])
         return Compiled(seq, dict(document), plan)
     except SequenceError as exc:
         raise _located(exc, loc) from None
@@ -85,11 +91,19 @@ def preview(
     unavailable: frozenset[str] = frozenset(),
     bench: str = "the bench",
     resolution: Mapping[str, Any] | None = None,
+    decoupling_missing: Mapping[str, list[str]] | None = None,
 ) -> dict[str, Any]:
     """What the sequence will do on a bench with ``ratings`` (points, estimated bench time) and,
     given the bench's ``resolution``, where its signals are coarse for it; refused as
     :func:`compile_document` refuses it."""
-    compiled = compile_document(document, ratings, loc=loc, unavailable=unavailable, bench=bench)
+    compiled = compile_document(
+        document,
+        ratings,
+        loc=loc,
+        unavailable=unavailable,
+        bench=bench,
+        decoupling_missing=decoupling_missing,
+    )
     result: dict[str, Any] = sq.preview_plan(compiled.plan, resolution=resolution).model_dump(
         mode="json"
     )

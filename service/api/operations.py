@@ -61,9 +61,9 @@ def ratings_for(services: Services, bench_id: str | None) -> tuple[str, Ratings]
     return bench_id, Ratings.model_validate(ratings)
 
 
-def unavailable_for(services: Services, bench_id: str) -> frozenset[str]:
-    """The channels the bench does not measure (its profile's ``measurements.unavailable``),
-    from its slot in this process or the snapshot another process registered."""
+def _profile_snapshot(services: Services, bench_id: str) -> dict[str, Any]:
+    """The bench's profile snapshot (a CAN bench's; empty for another), from its slot in this
+    process or the snapshot another process registered."""
     slot = services.benches.get(bench_id)
     if slot is not None:
         snapshot: Any = slot.snapshot
@@ -71,8 +71,21 @@ def unavailable_for(services: Services, bench_id: str) -> frozenset[str]:
         row = {b.id: b for b in services.repo.list_benches()}.get(bench_id)
         snapshot = row.profile if row is not None else {}
     profile = snapshot.get("profile") if isinstance(snapshot, dict) else None
-    names = profile.get("unavailable") if isinstance(profile, dict) else None
+    return profile if isinstance(profile, dict) else {}
+
+
+def unavailable_for(services: Services, bench_id: str) -> frozenset[str]:
+    """The channels the bench does not measure (its profile's ``measurements.unavailable``)."""
+    names = _profile_snapshot(services, bench_id).get("unavailable")
     return frozenset(str(n) for n in names) if isinstance(names, list) else frozenset()
+
+
+def decoupling_missing_for(services: Services, bench_id: str) -> dict[str, list[str]]:
+    """Decoupling mode -> what the bench's profile lacks for it (modes it can realise absent)."""
+    missing = _profile_snapshot(services, bench_id).get("decoupling_missing")
+    if not isinstance(missing, dict):
+        return {}
+    return {str(m): [str(w) for w in ws] for m, ws in missing.items() if isinstance(ws, list)}
 
 
 def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
@@ -87,6 +100,7 @@ def start_run(services: Services, caller: Principal, body: RunCreate) -> RunRow:
             ratings,
             loc=document_loc(body),
             unavailable=unavailable_for(services, bench_id),
+            decoupling_missing=decoupling_missing_for(services, bench_id),
             bench=bench_id,
         )
     except Exception as exc:

@@ -11,9 +11,10 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from sequences import Plan
-from sequences.channels import MissingChannel, fit_to_channels
+from sequences.channels import MissingChannel, decoupling_refusal, fit_to_channels
 from sequences.envelope import ratings_of
-from sequences.steps import SetDecoupling, Step
+from sequences.steps import Step
+from service.bench.commands import DECOUPLING_MODES
 from service.bench.features import decoupling_missing, unavailable_channels
 from service.bench.port import Bench, SampleBlock
 from service.engine.control import RunControl
@@ -54,14 +55,10 @@ def check_decoupling(plan: Plan, bench: Bench) -> None:
     """:class:`PlanMismatch` if the plan sets a decoupling mode the bench cannot realise
     (``features.PartialDecoupling``), naming the step and what the bench lacks: refused before
     anything moves, not at the step."""
-    for i, step in enumerate(plan.steps):
-        if isinstance(step, SetDecoupling):
-            missing = decoupling_missing(bench, step.mode)
-            if missing:
-                raise PlanMismatch(
-                    f"the plan of {plan.name!r}: step {i} sets decoupling {step.mode!r}, which "
-                    f"bench {bench.name} cannot realise: it has no {'; no '.join(missing)}"
-                )
+    missing: dict[str, list[str]] = {m: decoupling_missing(bench, m) for m in DECOUPLING_MODES}
+    why = decoupling_refusal(plan.steps, missing, bench.name)
+    if why is not None:
+        raise PlanMismatch(f"the plan of {plan.name!r}: {why}")
 
 
 def execute(

@@ -73,6 +73,32 @@ def test_a_limit_on_a_channel_the_bench_lacks_is_refused_at_submission(
     assert r.status_code == 200, r.text
 
 
+def test_full_decoupling_on_a_bench_without_p21_is_refused_at_submission(
+    make_api: Any, tmp_path: Path
+) -> None:
+    """The lab's dynamometer takes a torque feed-forward (p12) but reports no regulator output
+    and its profile gives no P21 parameters: a sequence that sets full is refused at every
+    door, naming what is missing."""
+    from tests.can_fixtures import write_lab
+
+    api: Api = make_api(benches=[str(write_lab(tmp_path / "lab"))], emulate=True)
+
+    def decoupled(mode: str) -> dict[str, Any]:
+        return {**SHORT, "steps": [{"type": "set_decoupling", "mode": mode}, *SHORT["steps"]]}
+
+    for url in ("/runs", "/sequences/validate", "/sequences/preview"):
+        r = api.post(url, json={"sequence": decoupled("full"), "bench": "lab-float-mux"})
+        assert r.status_code == 422, r.text
+        (detail,) = r.json()["detail"]
+        assert "sets decoupling 'full'" in detail["msg"]
+        assert "measurements.dyno_regulator_nm" in detail["msg"]
+        assert "decoupling: {j_m, b_m, j_dn, b_d}" in detail["msg"]
+    assert api.queued_count() == 0
+    p12 = {"sequence": decoupled("p12"), "bench": "lab-float-mux"}
+    r = api.post("/sequences/validate", json=p12)
+    assert r.status_code == 200, r.text
+
+
 COARSE_PROFILE = Path(__file__).resolve().parents[1] / "profiles" / "coarse-dc.yaml"
 
 

@@ -16,6 +16,7 @@ from service.api.auth import Principal
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
 from service.api.operations import (
+    decoupling_missing_for,
     document_loc,
     ratings_for,
     resolve_document,
@@ -147,6 +148,7 @@ def validate_sequence(
         ratings,
         loc=document_loc(check),
         unavailable=unavailable_for(services, bench_id),
+        decoupling_missing=decoupling_missing_for(services, bench_id),
         bench=bench_id,
     )
     return ValidationReport(
@@ -176,6 +178,7 @@ def preview_sequence(
         ratings,
         loc=document_loc(check),
         unavailable=unavailable_for(services, bench_id),
+        decoupling_missing=decoupling_missing_for(services, bench_id),
         bench=bench_id,
         resolution=slot.resolution if slot is not None else None,
     )

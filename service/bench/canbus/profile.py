@@ -448,6 +448,12 @@ class Profile:
             ],
             "profile": self.model.model_dump(mode="json"),
             "unavailable": sorted(self.unavailable),
+            #: decoupling mode -> what the profile lacks for it (modes it can realise absent)
+            "decoupling_missing": {
+                mode: missing
+                for mode in ("p12", "full")
+                if (missing := self.decoupling_missing(mode))
+            },
         }
 
 
