@@ -33,7 +33,20 @@ from scipy.signal import lfilter
 from sim import plant
 from sim.noise import SensorNoise
 from sim.params import SimParams
-from sim.plant import MU_C1, N_W, N_X, OMEGA, OMEGA_REF, ONE, T_D, T_F, T_M, X_P21, XI_PI
+from sim.plant import (
+    MU_C1,
+    MU_FF,
+    N_W,
+    N_X,
+    OMEGA,
+    OMEGA_REF,
+    ONE,
+    T_D,
+    T_F,
+    T_M,
+    X_P21,
+    XI_PI,
+)
 from sim.steady import RPM_TO_RAD_S, steady_state
 from sim.thermal import run_thermal
 
@@ -284,6 +297,7 @@ class Simulator:
         self._torque_ramp = math.inf  # N m/s
         self._speed_ramp = math.inf  # rad/s^2
         self._t_f = 0.0
+        self._dyno_ff = 0.0  # N m, an external torque feed-forward of the dynamometer
         self._decoupling = "p12"
         self._enabled = True
         self._tw = self.params.t_amb_c
@@ -331,12 +345,16 @@ class Simulator:
         torque_ramp_nm_per_s: float | None = None,
         speed_ramp_rpm_per_s: float | None = None,
         enabled: bool | None = None,
+        dyno_ff_nm: float | None = None,
     ) -> None:
-        """Change commands; None keeps a value. Ramp rates: > 0, ``inf`` or 0 = step."""
+        """Change commands; None keeps a value. Ramp rates: > 0, ``inf`` or 0 = step.
+        ``dyno_ff_nm``: a torque feed-forward sent to the dynamometer drive from outside,
+        added to its torque reference (through G_D) in every decoupling mode."""
         for name, val in (
             ("drive_torque_cmd_nm", drive_torque_cmd_nm),
             ("speed_cmd_rpm", speed_cmd_rpm),
             ("t_f_nm", t_f_nm),
+            ("dyno_ff_nm", dyno_ff_nm),
         ):
             if val is not None and not math.isfinite(val):
                 raise ValueError(f"{name} = {val!r} is invalid: must be finite")
@@ -360,6 +378,8 @@ class Simulator:
             self._speed_target = float(speed_cmd_rpm) * RPM_TO_RAD_S
         if t_f_nm is not None:
             self._t_f = float(t_f_nm)
+        if dyno_ff_nm is not None:
+            self._dyno_ff = float(dyno_ff_nm)
         if torque_ramp_nm_per_s is not None:
             self._torque_ramp = torque_ramp_nm_per_s or math.inf
         if speed_ramp_rpm_per_s is not None:
@@ -427,6 +447,7 @@ class Simulator:
         w[OMEGA_REF] = _ramp(self._speed_now, self._speed_target, self._speed_ramp, n, self.dt_s)
         w[T_F] = self._t_f
         w[ONE] = 1.0
+        w[MU_FF] = self._dyno_ff
         self._torque_now = float(w[MU_C1, -1])
         self._speed_now = float(w[OMEGA_REF, -1])
         return w

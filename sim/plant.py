@@ -8,7 +8,9 @@ States (continuous), named after the physics::
     xi_pi  PI integrator state, rad               G_DR
     x_p21  state of the lead-lag P21, eq. (12)    x_p21 = mu_c2 / (J_DN s + B_D)
 
-Inputs (held constant over each sample interval): ``w = [mu_c1, omega_ref, t_f, 1]``.
+Inputs (held constant over each sample interval): ``w = [mu_c1, omega_ref, t_f, 1, mu_ff]``;
+``mu_ff`` is a torque feed-forward the dynamometer drive is sent from outside (over CAN: the
+host's ``P12 mu_c1``, which need not equal this ``mu_c1`` when the host runs P21 itself).
 
 Signals (rows over ``[x | w]``)::
 
@@ -17,6 +19,7 @@ Signals (rows over ``[x | w]``)::
     mu_c2 = u_pi  or  +-L (PI saturated)                 regulator output
     mu1   = mu_c1 + P21*mu_c2   (full)  or  mu_c1        eq. (9), drive torque command
     mu2   = P12*mu_c1 + mu_c2   (p12, full) or mu_c2     eq. (9), P12 = -1 (eq. 11)
+            (+ mu_ff, an external feed-forward, in every mode)
     P21*mu_c2 = (J_M/J_DN)*mu_c2 + (B_M - B_D*J_M/J_DN)*x_p21   eq. (12), decoupler's estimates
 
 Dynamics::
@@ -51,8 +54,8 @@ Array = NDArray[np.float64]
 OMEGA, T_M, T_D, XI_PI, X_P21 = range(5)
 N_X = 5
 # input indices
-MU_C1, OMEGA_REF, T_F, ONE = range(4)
-N_W = 4
+MU_C1, OMEGA_REF, T_F, ONE, MU_FF = range(5)
+N_W = 5
 DECOUPLING_MODES = ("none", "p12", "full")
 Mode = tuple[str, bool, int, int, int]
 
@@ -92,6 +95,7 @@ def signal_rows(p: SimParams, decoupling: str, s_pi: int) -> Signals:
         mu1 = mu1 + (jm / jdn) * mu_c2
         mu1[X_P21] += bm - bd * jm / jdn
     mu2 = mu_c2 - mu_c1 if decoupling in ("p12", "full") else mu_c2.copy()  # eq. (11): P12 = -1
+    mu2[N_X + MU_FF] += 1.0  # the dynamometer's external torque feed-forward
     return Signals(u_pi=u_pi, mu_c2=mu_c2, mu1=mu1, mu2=mu2)
 
 
@@ -235,7 +239,7 @@ def first_mode_change(p: SimParams, mode: Mode, x: Array, w: Array) -> int:
     if decoupling == "full":
         jm, bm, jdn, bd = p.decoupler_estimates()
         mu1 = mu1 + (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * x[X_P21]
-    mu2 = mu_c2 - w[MU_C1] if decoupling in ("p12", "full") else mu_c2
+    mu2 = (mu_c2 - w[MU_C1] if decoupling in ("p12", "full") else mu_c2) + w[MU_FF]
     bad = bad | _outside(mu1, s_m, p.t_max_nm) | _outside(mu2, s_d, p.t_max_d_nm)
     i = int(np.argmax(bad))
     return i if bad[i] else -1
@@ -252,7 +256,7 @@ def limit_mode(p: SimParams, decoupling: str, z: Array, w: Array) -> tuple[int, 
     if decoupling == "full":
         jm, bm, jdn, bd = p.decoupler_estimates()
         mu1 += (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * float(z[X_P21])
-    mu2 = mu_c2 - mu_c1 if decoupling in ("p12", "full") else mu_c2
+    mu2 = (mu_c2 - mu_c1 if decoupling in ("p12", "full") else mu_c2) + float(w[MU_FF])
     s_m = 1 if mu1 > p.t_max_nm else -1 if mu1 < -p.t_max_nm else 0
     s_d = 1 if mu2 > p.t_max_d_nm else -1 if mu2 < -p.t_max_d_nm else 0
     return s_pi, s_m, s_d

@@ -32,7 +32,7 @@ def _sat(value: float, limit: float) -> tuple[float, int]:
 
 
 def commands(
-    p: SimParams, decoupling: str, x: Array, mu_c1: float, omega_ref: float
+    p: SimParams, decoupling: str, x: Array, mu_c1: float, omega_ref: float, mu_ff: float = 0.0
 ) -> tuple[float, float, float, float, tuple[int, int, int]]:
     """(u_pi, mu_c2, mu1, mu2) after the limits, and the active limits, at one sample."""
     u_pi = p.kp * (omega_ref - x[_OMEGA]) + p.ki * x[_XI]  # G_DR, PI
@@ -43,7 +43,7 @@ def commands(
         p21_out = (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * x[_XP]
     p12 = -1.0 if decoupling in ("p12", "full") else 0.0  # eq. (11)
     mu1, s_m = _sat(mu_c1 + p21_out, p.t_max_nm)  # eq. (9)
-    mu2, s_d = _sat(p12 * mu_c1 + mu_c2, p.t_max_d_nm)
+    mu2, s_d = _sat(p12 * mu_c1 + mu_c2 + mu_ff, p.t_max_d_nm)
     return u_pi, mu_c2, mu1, mu2, (s_pi, s_m, s_d)
 
 
@@ -55,16 +55,18 @@ def derivatives(
     lag_m: float | None = None,
     lag_d: float | None = None,
 ) -> Array:
-    """dx/dt in one limit mode. w = [mu_c1, omega_ref, t_f, 1]; lag_m/lag_d: delayed mu1/mu2."""
+    """dx/dt in one limit mode. w = [mu_c1, omega_ref, t_f, 1, mu_ff]; lag_m/lag_d: delayed
+    mu1/mu2."""
     decoupling, enabled, s_pi, s_m, s_d = mode
-    mu_c1, omega_ref, t_f, one = w
+    mu_c1, omega_ref, t_f, one, mu_ff = w
     u_pi = p.kp * (omega_ref - x[_OMEGA]) + p.ki * x[_XI]
     mu_c2 = (u_pi if s_pi == 0 else s_pi * p.pi_limit_nm * one) if enabled else 0.0
     jm, bm, jdn, bd = p.decoupler_estimates()
     p21_out = (jm / jdn) * mu_c2 + (bm - bd * jm / jdn) * x[_XP] if decoupling == "full" else 0.0
     p12 = -1.0 if decoupling in ("p12", "full") else 0.0
     mu1 = (mu_c1 + p21_out if s_m == 0 else s_m * p.t_max_nm * one) if enabled else 0.0
-    mu2 = (p12 * mu_c1 + mu_c2 if s_d == 0 else s_d * p.t_max_d_nm * one) if enabled else 0.0
+    mu2_lin = p12 * mu_c1 + mu_c2 + mu_ff
+    mu2 = (mu2_lin if s_d == 0 else s_d * p.t_max_d_nm * one) if enabled else 0.0
     if lag_m is not None:  # transport delay: the lag sees an earlier sample of mu1
         mu1 = lag_m
     if lag_d is not None:
@@ -111,12 +113,12 @@ class ReferenceSimulator(Simulator):
         """Exact ZOH of the affine mode, from the equations evaluated on unit vectors."""
         if mode not in self._zoh:
             dm, dd = self._n_m > 0, self._n_d > 0
-            nu = 4 + dm + dd
+            nu = 5 + dm + dd
 
             def f(x: Array, u: Array) -> Array:
-                lag_m = u[4] if dm else None
-                lag_d = u[4 + dm] if dd else None
-                return derivatives(self.params, mode, x, u[:4], lag_m, lag_d)
+                lag_m = u[5] if dm else None
+                lag_d = u[5 + dm] if dd else None
+                return derivatives(self.params, mode, x, u[:5], lag_m, lag_d)
 
             f0 = f(np.zeros(5), np.zeros(nu))
             m = np.zeros((5 + nu, 5 + nu))
@@ -167,9 +169,9 @@ class ReferenceSimulator(Simulator):
             self._speed_now = _step_towards(
                 self._speed_now, self._speed_target, self._speed_ramp * dt
             )
-            w = np.array([self._torque_now, self._speed_now, self._t_f, 1.0])
+            w = np.array([self._torque_now, self._speed_now, self._t_f, 1.0, self._dyno_ff])
             if self._enabled:
-                _, _, mu1, mu2, lim = commands(p, self._decoupling, x, w[0], w[1])
+                _, _, mu1, mu2, lim = commands(p, self._decoupling, x, w[0], w[1], w[4])
                 mode = (self._decoupling, True, *lim)
             else:
                 mu1 = mu2 = 0.0

@@ -127,7 +127,7 @@ def test_delay_modes_use_the_scan_and_match_a_plain_recursion() -> None:
     d = plant.discrete(p, ("none", True, 0, 0, 0), 1e-3)
     rng = np.random.default_rng(0)
     z0 = rng.normal(size=d.f.shape[0])
-    w = rng.normal(size=(4, 300))
+    w = rng.normal(size=(plant.N_W, 300))
     z = np.empty((d.f.shape[0], 301))
     z[:, 0] = z0
     for k in range(300):

@@ -213,3 +213,17 @@ def test_switching_to_full_decoupling_mid_run_is_bumpless() -> None:
     assert abs(after["drive_torque_nm"][0] - before["drive_torque_nm"][-1]) < 0.7
     ss = steady_state(sim.params, 1000.0, 10.0, "full", winding_temp_c=sim.winding_temp_c)
     assert after["torque_nm"][-1] == pytest.approx(ss.t_sh_nm, abs=1e-3)
+
+
+def test_an_external_dyno_feed_forward_of_minus_mu_c1_is_p12() -> None:
+    """The dynamometer's external feed-forward (what a CAN host sends it) goes through G_D as
+    P12 does: ``none`` with ``dyno_ff_nm = -mu_c1`` is ``p12``, sample for sample, in a torque
+    step; ``full`` with P21 moved outside is built on it (the CAN emulator)."""
+    runs = []
+    for kw in ({"decoupling": "p12"}, {"decoupling": "none", "dyno_ff_nm": -15.0}):
+        sim = Simulator(noise=False)
+        sim.settle(speed_rpm=800.0, drive_torque_nm=0.0, decoupling="p12")
+        sim.set_inputs(drive_torque_cmd_nm=15.0, **kw)  # type: ignore[arg-type]
+        runs.append(sim.advance(0.3).truth)
+    for ch in ("speed_rpm", "torque_nm", "dyno_torque_nm"):
+        np.testing.assert_allclose(runs[1][ch], runs[0][ch], rtol=1e-9, atol=1e-9)

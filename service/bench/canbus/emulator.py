@@ -18,12 +18,12 @@ the instant it fell due.
 
 Decoupling: a dynamometer torque feed-forward equal to ``-mu_c1`` (what the backend sends in
 ``p12`` mode, eq. (9) with ``P12 = -1``) is the simulator's ``p12`` mode, so the physics is
-exactly the simulator's; any other feed-forward value is applied as the disturbance torque
-``T_F`` (eq. 2), i.e. without the dynamometer's torque lag. The dynamometer reports its speed
-regulator's output (``dyno_regulator_nm``, the simulator's PI output ``mu_c2``), so ``full``
-decoupling computes P21 on the host: the drive torque then carries ``mu_c1 + P21 mu_c2`` and
-the feed-forward ``-mu_c1``; with ``mu_c1 = 0`` that is exactly the simulator's ``full``, with
-``mu_c1 != 0`` the feed-forward is the ``T_F`` approximation above.
+exactly the simulator's; any other feed-forward value is added to the dynamometer's torque
+reference as the simulator's external feed-forward (``dyno_ff_nm``, through G_D). The
+dynamometer reports its speed regulator's output (``dyno_regulator_nm``, the simulator's PI
+output ``mu_c2``), so ``full`` decoupling computes P21 on the host: the drive torque then
+carries ``mu_c1 + P21 mu_c2`` and the feed-forward ``-mu_c1``, which is the simulator's
+``full`` with P21 moved to the host.
 
 Fault injection (``drivebench emulate --drop/--freeze-drive/--bus-off``, and tests):
 :meth:`Emulator.silence` stops sending receive messages, :meth:`Emulator.ignore` stops
@@ -468,11 +468,13 @@ class Emulator:
             ff = 0.0
         kwargs: dict[str, Any] = {}
         if abs(ff) <= 1e-12:
-            kwargs.update(decoupling="none" if torque else None, t_f_nm=0.0)
+            kwargs.update(decoupling="none" if torque else None, dyno_ff_nm=0.0)
         elif abs(ff + torque) <= self._ff_tol:
-            kwargs.update(decoupling="p12", t_f_nm=0.0)  # mu2 = P12 * mu_c1 + mu_c2, eq. (9)
-        else:
-            kwargs.update(decoupling="none", t_f_nm=ff)  # eq. (2): T_F
+            kwargs.update(decoupling="p12", dyno_ff_nm=0.0)  # mu2 = P12 * mu_c1 + mu_c2, eq. (9)
+        else:  # the dynamometer adds the feed-forward to its torque reference (through G_D):
+            # under 'full' over CAN the drive's command carries mu_c1 + P21 mu_c2 and this
+            # feed-forward -mu_c1 (eq. 9)
+            kwargs.update(decoupling="none", dyno_ff_nm=ff)
         if frozen:
             kwargs.pop("decoupling", None)  # the drive's torque (and its mode) stay as they were
         else:

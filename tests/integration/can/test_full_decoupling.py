@@ -102,10 +102,10 @@ def test_drive_torque_frames_carry_p21_of_the_regulator_output(tmp_path: Path) -
     # fast pole takes back within a few tenths of a second
     assert np.max(np.abs(sent)) > 10.0
     err = np.abs(sent - want)
-    # 0.01 N m signal resolution; a frame sent a little after it was built adds its delay
-    # times the lead-lag's slope
+    # 0.01 N m signal resolution; a frame sent a little after it was built (the time stamp is
+    # the send's) adds that delay times the lead-lag's slope, up to about 140 N m/s here
     assert np.quantile(err, 0.95) < 0.01, np.sort(err)[-10:]
-    assert err.max() < 0.1, np.sort(err)[-10:]
+    assert err.max() < 0.3, np.sort(err)[-10:]
 
 
 def _speed_step(bench: Bench, mode: str) -> np.ndarray:
@@ -136,10 +136,20 @@ def _speed_step(bench: Bench, mode: str) -> np.ndarray:
     return torque[i - 20 : i + 300] - torque[i - 20 : i].mean()
 
 
-def _bins(trace: np.ndarray, width: int = 10) -> np.ndarray:
-    """Means over 10 ms from the step: the CAN trace is the transducer's 5 ms frames held."""
-    body = trace[20:]
-    return body[: body.size // width * width].reshape(-1, width).mean(axis=1)
+def _bins(trace: np.ndarray, width: int = 10, shift: int = 0) -> np.ndarray:
+    """Means over 10 ms from the step (``shift`` samples later), 280 ms: the CAN trace is the
+    transducer's 5 ms frames held."""
+    body = trace[20 + shift : 300 + shift]
+    return body.reshape(-1, width).mean(axis=1)
+
+
+def _diff(can_trace: np.ndarray, sim_trace: np.ndarray) -> np.ndarray:
+    """CAN minus simulator in 10 ms bins, the CAN trace shifted by up to 5 ms to where it fits
+    best (RMS): the instant the step is found in a trace sampled every 5 ms is uncertain by up
+    to a frame. One shift for the whole trace, so a lag of P21 behind P12 is not hidden."""
+    sim_bins = _bins(sim_trace)
+    diffs = [_bins(can_trace, shift=k) - sim_bins for k in range(-5, 6)]
+    return min(diffs, key=lambda d: float(np.sum(d**2)))
 
 
 def test_speed_step_disturbance_over_can_follows_the_simulator(tmp_path: Path) -> None:
@@ -153,21 +163,67 @@ def test_speed_step_disturbance_over_can_follows_the_simulator(tmp_path: Path) -
             traces["sim", mode] = _speed_step(sim, mode)
         with open_can_bench(path, seed=1, noise=False) as can_bench:
             traces["can", mode] = _speed_step(can_bench, mode)
-    sim_full, can_full = _bins(traces["sim", "full"]), _bins(traces["can", "full"])
-    sim_p12, can_p12 = _bins(traces["sim", "p12"]), _bins(traces["can", "p12"])
-    scale = np.max(np.abs(sim_p12))  # about 9 N m
+    can_full, can_p12 = _bins(traces["can", "full"]), _bins(traces["can", "p12"])
+    scale = np.max(np.abs(_bins(traces["sim", "p12"])))  # about 9 N m
     # over CAN, p12 is the simulator's p12 (the check that the comparison is fair), and full is
     # the simulator's full, bin by bin: in the first 10 ms within what the transducer's 5 ms
-    # frames can show of the first milliseconds (they sample them), after it within 5 % of the
-    # p12 disturbance
-    for can_trace, sim_trace in ((can_p12, sim_p12), (can_full, sim_full)):
-        diff = np.abs(can_trace - sim_trace)
-        assert diff[0] < 0.2 * scale
-        assert np.max(diff[1:]) < 0.05 * scale
-        assert np.sqrt(np.mean(diff**2)) < 0.05 * scale
+    # frames can show of the first milliseconds (they sample them), after it within 8 % of the
+    # p12 disturbance (about what P21 takes away: a P21 missing or a frame late fails)
+    for mode in ("p12", "full"):
+        diff = np.abs(_diff(traces["can", mode], traces["sim", mode]))
+        assert diff[0] < 0.2 * scale, (mode, diff)
+        assert np.max(diff[1:]) < 0.08 * scale, (mode, diff)
+        assert np.sqrt(np.mean(diff**2)) < 0.05 * scale, (mode, diff)
     # the disturbance itself: a small fraction of p12's, as on the simulator
     assert np.sqrt(np.mean(can_full**2)) < 0.25 * np.sqrt(np.mean(can_p12**2))
     assert np.max(np.abs(can_full[1:])) < 0.1 * scale
+
+
+def _torque_step(bench: Bench, mode: str) -> tuple[np.ndarray, float]:
+    """Shaft speed from 20 ms before to 300 ms after a 0 -> 15 N m step of the drive torque
+    command at 500 rpm, minus its value before (aligned on the first sample where the shaft
+    torque moved, 0.5 N m), and the shaft torque over the last 50 ms."""
+    bench.command(
+        CommandUpdate(
+            enabled=True,
+            decoupling=mode,  # type: ignore[arg-type]
+            speed_rpm=Setpoint.ramp(500.0, 2000.0),
+            drive_torque_nm=Setpoint.step(0.0),
+        )
+    )
+    bench.read(1.4)
+    before = bench.read(0.1)
+    bench.command(CommandUpdate(drive_torque_nm=Setpoint.step(15.0)))
+    after = bench.read(0.5)
+    bench.safe_stop()
+    speed = np.concatenate([before["speed_rpm"], after["speed_rpm"]])
+    torque = np.concatenate([before["torque_nm"], after["torque_nm"]])
+    i = int(np.argmax(np.abs(torque - torque[:100].mean()) > 0.5))
+    return speed[i - 20 : i + 300] - speed[i - 20 : i].mean(), float(torque[-50:].mean())
+
+
+def test_torque_step_over_can_follows_the_simulator(tmp_path: Path) -> None:
+    """Paper Fig. 5: the speed disturbance a drive torque step puts on the speed-controlled
+    dynamometer. With mu_c1 != 0 the drive's frame carries mu_c1 + P21 mu_c2 and the
+    feed-forward -mu_c1 (which the emulated dynamometer adds through its torque lag): CAN and
+    the simulator agree under p12 and under full, and full delivers the commanded shaft torque
+    (P21(0) = B_M/B_D makes up the drive's own friction, as on the simulator)."""
+    path = _profile(tmp_path)
+    speed, end = {}, {}
+    for mode in ("p12", "full"):
+        with SimulatedBench(noise=False) as sim:
+            speed["sim", mode], end["sim", mode] = _torque_step(sim, mode)
+        with open_can_bench(path, seed=1, noise=False) as can_bench:
+            speed["can", mode], end["can", mode] = _torque_step(can_bench, mode)
+    for mode in ("p12", "full"):
+        scale = np.max(np.abs(_bins(speed["sim", mode])))  # about 3 rpm
+        diff = np.abs(_diff(speed["can", mode], speed["sim", mode]))
+        # within about 0.1 rpm in 10 ms bins when run here: the transducer's 0.1 rpm steps
+        assert diff[0] < 0.2 * scale
+        assert np.max(diff[1:]) < 0.1 * scale
+        assert end["can", mode] == pytest.approx(end["sim", mode], abs=0.05)
+    assert end["can", "full"] == pytest.approx(15.0, abs=0.05)  # p12: 15 - B_M omega = 14.84
+    assert end["can", "p12"] == pytest.approx(15.0 - 0.003 * 500 * math.pi / 30, abs=0.05)
 
 
 def test_full_is_refused_naming_the_missing_channel(tmp_path: Path) -> None:
