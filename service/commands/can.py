@@ -117,6 +117,15 @@ def print_profile(profile: Any, out: TextIO) -> None:
         if rspec.counter is not None:
             w(f"receive {name}: counter {rspec.counter.name}\n")
     w(f"unavailable: {', '.join(sorted(profile.unavailable)) or 'none'}\n")
+    p21 = profile.p21
+    modes = [m for m in ("p12", "full") if not profile.decoupling_missing(m)]
+    w(f"decoupling: none{''.join(', ' + m for m in modes)}")
+    if p21 is not None:
+        w(
+            f" (P21: J_M {_num(p21.j_m)}, B_M {_num(p21.b_m)}, J_DN {_num(p21.j_dn)}, "
+            f"B_D {_num(p21.b_d)})"
+        )
+    w("\n")
     for warning in profile.warnings:
         w(f"warning: {warning}\n")
     if not profile.warnings:
