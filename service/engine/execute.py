@@ -11,10 +11,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from sequences import Plan
-from sequences.channels import MissingChannel, fit_to_channels
+from sequences.channels import MissingChannel, decoupling_refusal, fit_to_channels
 from sequences.envelope import ratings_of
 from sequences.steps import Step
-from service.bench.features import unavailable_channels
+from service.bench.commands import DECOUPLING_MODES
+from service.bench.features import decoupling_missing, unavailable_channels
 from service.bench.port import Bench, SampleBlock
 from service.engine.control import RunControl
 from service.engine.records import EventRecord, Sink
@@ -50,6 +51,16 @@ def check_channels(plan: Plan, bench: Bench) -> tuple[list[Step], list[str]]:
         raise PlanMismatch(f"the plan of {plan.name!r}: {exc}") from exc
 
 
+def check_decoupling(plan: Plan, bench: Bench) -> None:
+    """:class:`PlanMismatch` if the plan sets a decoupling mode the bench cannot realise
+    (``features.PartialDecoupling``), naming the step and what the bench lacks: refused before
+    anything moves, not at the step."""
+    missing: dict[str, list[str]] = {m: decoupling_missing(bench, m) for m in DECOUPLING_MODES}
+    why = decoupling_refusal(plan.steps, missing, bench.name)
+    if why is not None:
+        raise PlanMismatch(f"the plan of {plan.name!r}: {why}")
+
+
 def execute(
     bench: Bench,
     plan: Plan,
@@ -63,6 +74,7 @@ def execute(
 ) -> RunOutcome:
     """Execute ``plan`` on ``bench`` to its end (the bench ends in ``safe_stop()``)."""
     check_ratings(plan, bench)
+    check_decoupling(plan, bench)
     steps, notes = check_channels(plan, bench)
     for note in notes:
         sink.event(EventRecord(bench.time_s, "info", note, {"unavailable": note}))

@@ -28,6 +28,7 @@ import can
 
 from service.bench.canbus.codec import MessageCodec
 from service.bench.canbus.context import BenchContext
+from service.bench.canbus.decoupler import P21
 from service.bench.canbus.history import History
 from service.bench.canbus.profile import SafeStop
 from service.bench.canbus.realtime import promote_current_thread
@@ -188,6 +189,13 @@ class Transmitter:
         self._send_now = False
         self._closing = False
         self._consecutive_send_errors = 0
+        params = ctx.profile.p21
+        #: P21 on the host (``full`` decoupling; None: the profile gives no parameters)
+        self._p21 = None if params is None else P21(params)
+        #: the message carrying the drive torque: sent as soon as a new regulator output came
+        #: while P21 runs (the P21 path then waits for no transmit period)
+        self._p21_message = ctx.profile.commands["drive_torque_nm"].message.name
+        self._p21_due = False
         self.thread: threading.Thread | None = None
 
     def start(self) -> None:
@@ -204,6 +212,13 @@ class Transmitter:
         """Send every command frame at once, not at its next period (a new set point)."""
         self._send_now = True
         self._wake.set()
+
+    def regulator_arrived(self) -> None:
+        """A new regulator output of the dynamometer came (receive thread): while P21 runs, the
+        drive torque frame goes out with it now, not at its next period."""
+        if self._p21 is not None and self._p21.running:
+            self._p21_due = True
+            self._wake.set()
 
     def on_fault(self, fault: BenchFault) -> None:
         """A fault was latched (lock held): after a silencing one nothing more is sent; after a
@@ -268,6 +283,9 @@ class Transmitter:
             if self._send_now:
                 self._send_now = False
                 next_due = dict.fromkeys(next_due, now)
+            if self._p21_due:
+                self._p21_due = False
+                next_due[self._p21_message] = now
             if now >= next_check:
                 self._supervisor.check(now)
                 next_check = max(next_check + check, now)
@@ -304,12 +322,15 @@ class Transmitter:
             enabled = (mode is Mode.RUN and c.enabled) or mode is Mode.STOPPING
             safe = mode is Mode.STOPPED
             ff = -torque if c.decoupling in ("p12", "full") else 0.0  # eq. (9): P12 = -1
+            drive = torque  # eq. (9): mu1 = mu_c1 + P21 mu_c2 (P21 steps once per drive frame)
+            if self._p21_message in names:
+                drive += self._p21_nm(now, mode, c)
             if safe:
                 self._history.add_sent(ctx.clock.bench_s(now), 0.0, 0.0)
             else:
                 self._history.add_sent(ctx.clock.bench_s(now), torque, speed)
             overrides = {n: dict(ctx.overrides[n]) for n in names if n in ctx.overrides}
-        values = {"drive_torque_nm": torque, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
+        values = {"drive_torque_nm": drive, "speed_rpm": speed, "dyno_torque_ff_nm": ff}
         out: list[can.Message | None] = []
         for name in names:
             codec: MessageCodec = ctx.codec.tx[name]
@@ -317,6 +338,25 @@ class Transmitter:
                 codec.frame(values, enabled=enabled, safe=safe, overrides=overrides.get(name))
             )
         return out
+
+    def _p21_nm(self, now: float, mode: Mode, c: Commands) -> float:
+        """P21's contribution to the drive torque command (lock held): computed on the newest
+        regulator output in ``full`` decoupling with the drives running; its last value ramps
+        to zero in a safe stop; zero (and reset) otherwise. The sum is kept within the drive's
+        torque rating, as the simulator's drive limits ``mu1``."""
+        p21 = self._p21
+        if p21 is None:
+            return 0.0
+        if mode is Mode.RUN and c.enabled and c.decoupling == "full":
+            mu_c2 = self._supervisor.regulator_output_nm(now)
+            if mu_c2 is not None:
+                return p21.step(now, mu_c2)
+            # no fresh regulator output: hold the last contribution (stale data faults)
+            return p21.output_nm
+        if mode is Mode.STOPPING:
+            return p21.fade(now, self._ctx.profile.model.safe_stop.torque_ramp_nm_per_s)
+        p21.reset()
+        return 0.0
 
     def _send(self, msg: can.Message) -> None:
         ctx = self._ctx
