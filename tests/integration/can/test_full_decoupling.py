@@ -112,16 +112,21 @@ def _speed_step(bench: Bench, mode: str) -> np.ndarray:
     """Shaft torque from 20 ms before to 300 ms after a 500 -> 600 rpm step of the speed
     command at zero drive torque, minus its value before; aligned on the first sample where
     the shaft speed moved (0.5 rpm), as the bench's sampling of the command is not the
-    instant the dynamometer acts."""
+    instant the dynamometer acts. The decoupling is switched on once the shaft runs steadily at
+    500 rpm, so P21 starts bumplessly from the same steady state on both benches (its 11 s pole
+    would otherwise carry a start inside the ramp's transient, which the two benches time a
+    frame apart, into the step)."""
     bench.command(
         CommandUpdate(
             enabled=True,
-            decoupling=mode,  # type: ignore[arg-type]
+            decoupling="p12",
             speed_rpm=Setpoint.ramp(500.0, 2000.0),
             drive_torque_nm=Setpoint.step(0.0),
         )
     )
-    bench.read(1.4)
+    bench.read(1.0)
+    bench.command(CommandUpdate(decoupling=mode))  # type: ignore[arg-type]
+    bench.read(0.5)
     before = bench.read(0.1)
     bench.command(CommandUpdate(speed_rpm=Setpoint.step(600.0)))
     after = bench.read(0.5)
