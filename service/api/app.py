@@ -3,7 +3,8 @@
 ``create_app(settings)`` connects the repository, describes the benches from their configuration
 (``service.composition``: nothing is opened; each bench's worker owns it, in a process of its own,
 ``drivebench worker``), the wake-up channel to the workers, the SSE broker, the routers, the
-reconciler of runs whose owner is gone, and the offline docs UI (Swagger UI 5 assets served
+reconciler of runs whose owner is gone, the operator console at ``/`` (``service.api.console``)
+and the offline docs UI (Swagger UI 5 assets served
 from the ``swagger-ui-py`` package, no CDN). Migrations are the caller's (``drivebench
 serve``): the factory assumes a migrated database.
 """
@@ -25,6 +26,7 @@ from fastapi.staticfiles import StaticFiles
 
 from service.api.auth import TokenCache, install_request_audit
 from service.api.cache import PointsCache
+from service.api.console import install_console
 from service.api.errors import BodyLimitMiddleware, install_error_handlers, json_invalid_handler
 from service.api.services import Services
 from service.composition import build_benches
@@ -171,6 +173,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
         app.include_router(module.router)
 
     app.mount(DOCS_STATIC, StaticFiles(directory=_swagger_assets_dir()), name="docs-static")
+    install_console(app)
 
     @app.get("/docs", include_in_schema=False)
     def docs() -> HTMLResponse:
