@@ -356,7 +356,8 @@ function benchCard(id) {
       : "no owner has registered this bench";
     const s = derived(b.last_sample);
     put(values, ...CHANNELS.filter(([k]) => k in s).map(([k, name, unit, d]) =>
-      h("div", { class: "value", "data-channel": k }, h("b", {}, num(s[k], d)), h("span", {}, `${name} (${unit})`))));
+      h("div", { class: "value", "data-channel": k }, h("b", {}, num(s[k], d)), h("span", {}, `${name} (${unit})`))),
+      b.last_sample ? null : h("span", { class: "muted small" }, "no sample yet (the bench has not run since its owner started)"));
     const t = b.last_sample_t_s;
     if (t != null && (!history.length || t !== history[history.length - 1][0])) {
       if (history.length && t < history[history.length - 1][0]) history.length = 0;

@@ -1,0 +1,351 @@
+"""The operator console in a real browser (Debian's headless chromium through its chromedriver)
+against a real ``drivebench serve --pace 10`` process: sign in, preview and start the shipped map,
+watch its points arrive on the map, pause and resume, press STOP, open a point's evidence; a
+viewer sees no buttons; the page fits a tablet.
+
+Outside network access is blocked as in ``test_browser.py`` and every resource the page loaded
+must come from the service. Screenshots of each page go to ``$DRIVEBENCH_ARTIFACTS/console`` (or
+the test's tmp dir); with ``DRIVEBENCH_CONSOLE_FIGURES=docs/figures`` they are also written as
+``console-*.png`` there (how the figures in ``docs/console.md`` were made).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.api.test_browser import CHROMEDRIVER, CHROMIUM, closed_port
+from tests.api.test_serve import Server, drivebench
+
+pytestmark = pytest.mark.browser
+
+WAIT_S = 60
+DESKTOP = (1920, 1080)
+TABLET = (1024, 1366)  # a 12.9" tablet, portrait
+ENDED = {"completed", "failed", "aborted", "interrupted"}
+#: a map with two points beyond the simulated bench's 52 N m
+CLIPPED_YAML = """\
+name: too-much-torque
+version: 1
+steps:
+  - type: efficiency_map
+    speeds_rpm: [500, 1000]
+    torques_nm: [10, 200]
+"""
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
+    """(base URL, {role: token}) of ``drivebench serve --pace 10`` on a fresh SQLite file."""
+    url = f"sqlite:///{tmp_path / 'console.db'}"
+    tokens = {}
+    for role in ("operator", "viewer"):
+        done = drivebench(
+            "token", "create", "--role", role, "--name", f"{role}-1", "--database-url", url,
+            cwd=tmp_path,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        tokens[role] = done.stdout.strip()
+    server = Server(tmp_path, "--database-url", url, "--pace", "10")
+    try:
+        server.wait_ready()
+        yield server.url, tokens
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def shots(tmp_path: Path) -> Callable[[Any, str], None]:
+    """``shot(driver, name)``: a screenshot of the page as it is, into the artifact dir."""
+    out = Path(os.environ.get("DRIVEBENCH_ARTIFACTS", tmp_path)) / "console"
+    out.mkdir(parents=True, exist_ok=True)
+    figures = os.environ.get("DRIVEBENCH_CONSOLE_FIGURES")
+
+    def shot(driver: Any, name: str) -> None:
+        assert driver.save_screenshot(str(out / f"console-{name}.png"))
+        if figures:
+            Path(figures).mkdir(parents=True, exist_ok=True)
+            assert driver.save_screenshot(str(Path(figures) / f"console-{name}.png"))
+
+    return shot
+
+
+@pytest.fixture
+def browser(tmp_path: Path) -> Iterator[Any]:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    assert CHROMIUM.exists() and CHROMEDRIVER.exists(), "apt-get install chromium chromium-driver"
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--no-first-run",
+        "--disable-dev-shm-usage",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+        f"--proxy-server=http://127.0.0.1:{closed_port()}",
+        "--proxy-bypass-list=127.0.0.1",
+        f"--window-size={DESKTOP[0]},{DESKTOP[1]}",
+    ):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+class Console:
+    """The console page in ``driver``, with waits that say what they waited for."""
+
+    def __init__(self, driver: Any, base: str) -> None:
+        from selenium.common.exceptions import StaleElementReferenceException
+        from selenium.webdriver.support.ui import WebDriverWait
+
+        self.d = driver
+        self.base = base
+        # the live page redraws its parts: an element found may be replaced a moment later
+        self.wait = WebDriverWait(
+            driver,
+            WAIT_S,
+            poll_frequency=0.1,
+            ignored_exceptions=(StaleElementReferenceException,),
+        )
+
+    def until(self, what: str, condition: Callable[[], Any]) -> Any:
+        return self.wait.until(lambda _d: condition(), message=f"waited for: {what}")
+
+    def css(self, selector: str) -> Any:
+        from selenium.webdriver.common.by import By
+
+        return self.d.find_element(By.CSS_SELECTOR, selector)
+
+    def all(self, selector: str) -> list[Any]:
+        from selenium.webdriver.common.by import By
+
+        return list(self.d.find_elements(By.CSS_SELECTOR, selector))
+
+    def js(self, script: str, *args: Any) -> Any:
+        return self.d.execute_script(script, *args)
+
+    def sign_in(self, token: str) -> None:
+        self.d.get(f"{self.base}/")
+        field = self.until("the sign-in dialog", lambda: self._visible("#token"))
+        field.send_keys(token)
+        self.css("#login-submit").click()
+        self.until("the signed-in name", lambda: self.css("#who").text.strip())
+
+    def _visible(self, selector: str) -> Any:
+        found = self.all(selector)
+        return found[0] if found and found[0].is_displayed() else None
+
+    def go(self, hash_: str) -> None:
+        self.js("location.hash = arguments[0]", hash_)
+
+    def attr(self, selector: str, name: str) -> str | None:
+        value: str | None = self.js(
+            "const e = document.querySelector(arguments[0]);"
+            " return e && e.getAttribute(arguments[1])",
+            selector,
+            name,
+        )
+        return value
+
+    def map_points(self) -> int:
+        return int(self.attr("#map-plot", "data-points") or 0)
+
+    def run_state(self) -> str | None:
+        return self.attr("#run-head .badge", "data-state")
+
+    def requests(self) -> list[dict[str, Any]]:
+        found: list[dict[str, Any]] = self.js("return window.drivebench.requests")
+        return found
+
+
+def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
+    service: tuple[str, dict[str, str]],
+    browser: Any,
+    shots: Callable[[Any, str], None],
+    tmp_path: Path,
+) -> None:
+    base, tokens = service
+    ui = Console(browser, base)
+    api = httpx.Client(
+        base_url=base, headers={"Authorization": f"Bearer {tokens['operator']}"}, timeout=30
+    )
+
+    # the page is served with a policy that keeps every request on this host
+    page = httpx.get(f"{base}/", timeout=30)
+    assert page.status_code == 200
+    assert "default-src 'self'" in page.headers["content-security-policy"]
+
+    ui.sign_in(tokens["operator"])
+    assert "operator-1" in ui.css("#who").text
+    card = ui.until("the sim-1 card", lambda: ui._visible('[data-bench="sim-1"]'))
+    ui.until("sim-1 idle", lambda: ui.attr('[data-bench="sim-1"] .badge', "data-state") == "idle")
+    assert "2000 rpm" in card.text and "52 N m" in card.text  # the ratings
+    assert "owner" in card.text and "heartbeat" in card.text
+    shots(browser, "benches")
+
+    # an uploaded file with clipped points: the preview names them, Start waits for a tick
+    ui.go("#/runs")
+    clipped = tmp_path / "too-much-torque.yaml"
+    clipped.write_text(CLIPPED_YAML)
+    ui.until("the start form", lambda: ui._visible("#start-file")).send_keys(str(clipped))
+    ui.css("#preview-button").click()
+    ui.until("the clipped preview", lambda: ui.attr("#preview .preview", "data-clipped") == "2")
+    assert "ratings.max_torque_nm" in ui.css("#preview").text
+    start = ui.css("#start-run")
+    assert not start.is_enabled()
+    ui.css("#accept-clipped").click()
+    assert start.is_enabled()
+    shots(browser, "runs-clipped")
+
+    # the shipped map from the library: 105 points and its bench time, then started
+    ui.js(
+        "const f = document.querySelector('#start-file');"
+        " f.value = ''; f.dispatchEvent(new Event('change'))"
+    )
+    ui.css("#preview-button").click()
+    ui.until("the map's preview", lambda: ui.attr("#preview .preview", "data-points") == "105")
+    assert ui.attr("#preview .preview", "data-clipped") == "0"
+    assert re.search(r"\d+:\d\d:\d\d estimated", ui.css("#preview-time").text)
+    shots(browser, "runs")
+    ui.css("#start-run").click()
+    ui.until("the run page", lambda: ui.js("return location.hash").startswith("#/runs/1"))
+
+    # points arrive on the map while it runs
+    ui.until("the run running", lambda: ui.run_state() == "running")
+    ui.until("a first point on the map", lambda: ui.map_points() >= 1)
+    first = ui.map_points()
+    ui.until("more points on the map", lambda: ui.map_points() >= first + 3)
+
+    # pause: the run pauses at the next point and no point arrives while it is paused
+    ui.css('#run-head [data-action="pause"]').click()
+    ui.until("the run paused", lambda: ui.run_state() == "paused")
+    held = ui.map_points()
+    assert api.get("/runs/1").json()["state"] == "paused"
+    shots(browser, "run-paused")
+    points = api.get("/runs/1/points").json()
+    assert held == len(points)  # every point committed before the pause is on the map
+    ui.css('#run-head [data-action="resume"]').click()
+    ui.until("the run running again", lambda: ui.run_state() == "running")
+    ui.until("points arriving again", lambda: ui.map_points() > held)
+
+    # enough neighbouring grid points: iso-efficiency lines on the map
+    ui.until("iso-efficiency lines", lambda: int(ui.attr("#map-plot", "data-isolines") or 0) > 0)
+    shots(browser, "run")
+
+    # a point's evidence: its steady window, the criterion that passed
+    ui.until("point 3 in the table", lambda: ui.all('#points tr[data-index="3"]'))
+    ui.css('#points tr[data-index="3"]').click()
+    evidence = ui.until("the evidence of point 3", lambda: ui._visible('#evidence[data-point="3"]'))
+    assert "speed_rpm" in evidence.text and "passed" in evidence.text
+    assert ui.all('#evidence svg[data-channel="speed_rpm"] path')
+    ui.js("document.getElementById('evidence').scrollIntoView()")
+    shots(browser, "evidence")
+    ui.js("window.scrollTo(0, 0)")
+
+    # STOP on the benches page: the bench comes to rest and the run ends
+    ui.go("#/benches")
+    stop = ui.until("the STOP button", lambda: ui._visible('[data-stop="sim-1"]'))
+    assert api.get("/runs/1").json()["state"] == "running"
+    stop.click()
+    sent = ui.until(
+        "the bench stop request",
+        lambda: [
+            r
+            for r in ui.requests()
+            if r["method"] == "POST" and r["path"] == "/benches/sim-1/stop" and r["status"]
+        ],
+    )
+    if sent[0]["status"] in (404, 405):  # a service without the bench stop: the run is aborted
+        text = ui.until(
+            "the fallback message",
+            lambda: "bench stop" in ui.css("#notice").text and ui.css("#notice").text,
+        )
+        assert "has no bench stop" in text and "aborted instead" in text
+        assert any(r["path"] == "/runs/1/abort" for r in ui.requests())
+    else:
+        assert sent[0]["status"] < 300, sent
+    ui.until("run 1 ended", lambda: api.get("/runs/1").json()["state"] in ENDED)
+    ui.until(
+        "the bench at rest",
+        lambda: ui.attr('[data-bench="sim-1"] .badge', "data-state") in ("idle", "stopped"),
+    )
+    assert api.get("/benches/sim-1").json()["state"] in ("idle", "stopped")
+    rest = ui.until(
+        "the last sample", lambda: ui._visible('[data-bench="sim-1"] [data-channel="speed_rpm"]')
+    )
+    assert rest.text.strip()
+    shots(browser, "benches-stopped")
+    ui.go("#/runs/1")
+    ui.until("the run page says it ended", lambda: ui.run_state() in ENDED)
+    ui.until(
+        "the export downloads", lambda: ui.all('#downloads [data-download="efficiency-map.csv"]')
+    )
+
+    # every request of the page went to this service, and the page holds no external URL
+    resources = ui.js("return performance.getEntriesByType('resource').map(e => e.name)")
+    assert resources and all(r.startswith(f"{base}/") for r in resources), resources
+    for path in ("/", "/console-static/console.js", "/console-static/plot.js",
+                 "/console-static/console.css"):  # fmt: skip
+        text = httpx.get(f"{base}{path}", timeout=30).text
+        urls = set(re.findall(r"https?://[^\s\"'`)]+", text)) - {"http://www.w3.org/2000/svg"}
+        assert not urls, (path, urls)
+    severe = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+    assert not [e for e in severe if "/benches/sim-1/stop" not in e["message"]], severe
+
+    # a tablet: the runs page fits the screen's width
+    browser.set_window_size(*TABLET)
+    ui.go("#/runs")
+    ui.until("the runs table", lambda: ui.all('#history tr[data-run="1"]'))
+    assert ui.js("return document.documentElement.scrollWidth <= window.innerWidth + 1")
+    shots(browser, "runs-tablet")
+    browser.set_window_size(*DESKTOP)
+
+
+def test_a_viewer_sees_everything_and_no_control(
+    service: tuple[str, dict[str, str]], browser: Any
+) -> None:
+    base, tokens = service
+    http = httpx.Client(
+        base_url=base, headers={"Authorization": f"Bearer {tokens['operator']}"}, timeout=30
+    )
+    r = http.post(
+        "/runs",
+        json={
+            "bench": "sim-1",
+            "sequence": {
+                "name": "two-points",
+                "version": 1,
+                "steps": [{"type": "efficiency_map", "speeds_rpm": [500], "torques_nm": [10, 20]}],
+            },
+        },
+    )
+    assert r.status_code == 202, r.text
+    ui = Console(browser, base)
+    ui.sign_in(tokens["viewer"])
+    assert "read only" in ui.css("#who").text
+    ui.until("the sim-1 card", lambda: ui.all('[data-bench="sim-1"] .badge'))
+    assert not ui.css('[data-stop="sim-1"]').is_displayed()
+    ui.go("#/runs/1")
+    ui.until("both points on the map", lambda: ui.map_points() == 2)
+    ui.until("the run completed", lambda: ui.run_state() == "completed")
+    assert not ui.all("#run-head [data-action]")
+    assert ui.all("#run-head") and "read only" in ui.css("#run-head").text
+    # the token stays in this tab's session storage only
+    assert ui.js("return sessionStorage.getItem('drivebench-token')") == tokens["viewer"]
+    assert ui.js("return localStorage.length") == 0
