@@ -6,7 +6,7 @@ viewer sees no buttons; the page fits a tablet.
 Outside network access is blocked as in ``test_browser.py`` and every resource the page loaded
 must come from the service. Screenshots of each page go to ``$DRIVEBENCH_ARTIFACTS/console`` (or
 the test's tmp dir); with ``DRIVEBENCH_CONSOLE_FIGURES=docs/figures`` they are also written as
-``console-*.png`` there (how the figures in ``docs/console.md`` were made).
+``console-*.png`` there (``FIGURES``: how the figures in ``docs/console.md`` were made).
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ WAIT_S = 60
 DESKTOP = (1920, 1080)
 TABLET = (1024, 1366)  # a 12.9" tablet, portrait
 ENDED = {"completed", "failed", "aborted", "interrupted"}
+#: the screenshots docs/console.md shows (one per page and state worth seeing)
+FIGURES = {"benches", "runs-clipped", "run", "evidence", "benches-stopped", "runs-tablet"}
 #: a map with two points beyond the simulated bench's 52 N m
 CLIPPED_YAML = """\
 name: too-much-torque
@@ -69,7 +71,7 @@ def shots(tmp_path: Path) -> Callable[[Any, str], None]:
 
     def shot(driver: Any, name: str) -> None:
         assert driver.save_screenshot(str(out / f"console-{name}.png"))
-        if figures:
+        if figures and name in FIGURES:
             Path(figures).mkdir(parents=True, exist_ok=True)
             assert driver.save_screenshot(str(Path(figures) / f"console-{name}.png"))
 

@@ -751,9 +751,10 @@ function runPage(main, runId, pickIndex) {
   const pointsBody = h("tbody");
   const downloads = h("div", { class: "row", id: "downloads" });
   const evidenceBox = h("div", { id: "evidence-box" });
+  let mapCard = null;
   put(main, head,
     h("div", { class: "plots" },
-      h("section", { class: "card" }, h("h2", {}, "Efficiency map"), mapSvg, h("p", { class: "muted small" }, "click a point for its steady-state evidence; iso-efficiency lines appear once four neighbouring grid points are measured")),
+      mapCard = h("section", { class: "card", id: "map-card" }, h("h2", {}, "Efficiency map"), mapSvg, h("p", { class: "muted small" }, "click a point for its steady-state evidence; iso-efficiency lines appear once four neighbouring grid points are measured")),
       h("section", { class: "card" }, h("h2", {}, "Speed and torque"), traceSvg,
         h("div", { class: "legend" }, h("span", {}, h("i", { style: "background:#1f5fbf" }), "speed"), h("span", {}, h("i", { style: "background:#c2410c" }), "torque"), h("span", {}, "dots: point means"))),
       h("section", { class: "card" }, h("h2", {}, "Temperature rise"), thermSvg, thermText,
@@ -862,6 +863,8 @@ function runPage(main, runId, pickIndex) {
       dirty = false;
       const pts = [...points.values()];
       drawMap(mapSvg, pts, bench?.ratings, selected, pick);
+      // a run without map points (a temperature rise, a step response) needs no map
+      mapCard.hidden = pts.length > 0 && !pts.some((p) => p.kind === "map" || p.kind === "reference");
       drawTraces(traceSvg, samples, pts);
       drawThermal(thermSvg, samples, pts, trace, prediction, bench?.ratings);
     }
