@@ -302,8 +302,10 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     # every request of the page went to this service, and the page holds no external URL
     resources = ui.js("return performance.getEntriesByType('resource').map(e => e.name)")
     assert resources and all(r.startswith(f"{base}/") for r in resources), resources
-    for path in ("/", "/console-static/console.js", "/console-static/plot.js",
-                 "/console-static/console.css"):  # fmt: skip
+    static = Path(__file__).parents[2] / "service" / "api" / "console" / "static"
+    ours = sorted(p.name for p in static.iterdir() if p.is_file() and p.suffix != ".html")
+    assert "console.js" in ours and "run.js" in ours
+    for path in ["/", *(f"/console-static/{name}" for name in ours)]:
         text = httpx.get(f"{base}{path}", timeout=30).text
         urls = set(re.findall(r"https?://[^\s\"'`)]+", text)) - {"http://www.w3.org/2000/svg"}
         assert not urls, (path, urls)

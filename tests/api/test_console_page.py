@@ -9,7 +9,20 @@ from importlib.resources import files
 
 from tests.api.conftest import Api
 
-ASSETS = ("console.js", "plot.js", "console.css", "vendor/js-yaml.min.mjs")
+ASSETS = (
+    "console.js",
+    "api.js",
+    "dom.js",
+    "controls.js",
+    "benches.js",
+    "runs.js",
+    "run.js",
+    "runplots.js",
+    "plot.js",
+    "console.css",
+    "vendor/js-yaml.min.mjs",
+    "vendor/js-yaml.LICENSE",
+)
 
 
 def test_the_console_and_its_assets_need_no_token_and_name_no_other_host(api: Api) -> None:
