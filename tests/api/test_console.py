@@ -153,6 +153,12 @@ class Console:
         found = self.all(selector)
         return found[0] if found and found[0].is_displayed() else None
 
+    def click(self, what: str, selector: str) -> None:
+        """Click ``selector`` once it is there, found and clicked in one step (the live parts
+        of the page are redrawn under a finder's feet)."""
+        script = "const e = document.querySelector(arguments[0]); if (e) e.click(); return !!e"
+        self.until(what, lambda: self.js(script, selector))
+
     def go(self, hash_: str) -> None:
         self.js("location.hash = arguments[0]", hash_)
 
@@ -235,14 +241,14 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     ui.until("more points on the map", lambda: ui.map_points() >= first + 3)
 
     # pause: the run pauses at the next point and no point arrives while it is paused
-    ui.css('#run-head [data-action="pause"]').click()
+    ui.click("the pause button", '#run-head [data-action="pause"]')
     ui.until("the run paused", lambda: ui.run_state() == "paused")
     held = ui.map_points()
     assert api.get("/runs/1").json()["state"] == "paused"
     shots(browser, "run-paused")
     points = api.get("/runs/1/points").json()
     assert held == len(points)  # every point committed before the pause is on the map
-    ui.css('#run-head [data-action="resume"]').click()
+    ui.click("the resume button", '#run-head [data-action="resume"]')
     ui.until("the run running again", lambda: ui.run_state() == "running")
     ui.until("points arriving again", lambda: ui.map_points() > held)
 
@@ -312,10 +318,33 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     severe = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
     assert not [e for e in severe if "/benches/sim-1/stop" not in e["message"]], severe
 
+    # the clipped file, confirmed: it runs its two points within the ratings
+    ui.go("#/runs")
+    ui.until("the start form", lambda: ui._visible("#start-file")).send_keys(str(clipped))
+    ui.css("#preview-button").click()
+    ui.until("the clipped preview", lambda: ui.attr("#preview .preview", "data-clipped") == "2")
+    ui.css("#accept-clipped").click()
+    ui.css("#start-run").click()
+    ui.until("run 2's page", lambda: ui.js("return location.hash").startswith("#/runs/2"))
+    ui.until("run 2 completed", lambda: ui.run_state() == "completed")
+    ui.until("its two points on the map", lambda: ui.map_points() == 2)
+
+    # stop after the current point, from the queue on the runs page: the run ends completed
+    ui.go("#/runs")
+    ui.until("the start form", lambda: ui._visible("#preview-button")).click()
+    ui.until("the map's preview", lambda: ui.attr("#preview .preview", "data-points") == "105")
+    ui.css("#start-run").click()
+    ui.until("run 3 running", lambda: ui.run_state() == "running" and ui.map_points() >= 1)
+    ui.go("#/runs")
+    ui.click("run 3's stop button", '#queue tr[data-run="3"] [data-action="stop"]')
+    ui.until("run 3 completed", lambda: api.get("/runs/3").json()["state"] == "completed")
+    assert api.get("/runs/3").json()["progress"]["points_done"] < 105
+    ui.until("run 3 in the history", lambda: ui.all('#history tr[data-run="3"]'))
+
     # a tablet: the runs page fits the screen's width
     browser.set_window_size(*TABLET)
     ui.go("#/runs")
-    ui.until("the runs table", lambda: ui.all('#history tr[data-run="1"]'))
+    ui.until("the runs table", lambda: ui.all('#history tr[data-run="3"]'))
     assert ui.js("return document.documentElement.scrollWidth <= window.innerWidth + 1")
     shots(browser, "runs-tablet")
     browser.set_window_size(*DESKTOP)

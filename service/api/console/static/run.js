@@ -35,7 +35,7 @@ export function runPage(main, runId, pickIndex) {
   let run = null;
   let bench = null;
   const points = new Map();
-  const events = [];
+  const events = new Set(); // ids of the events shown
   const samples = [];
   let prediction = null;
   let trace = null;
@@ -80,7 +80,8 @@ export function runPage(main, runId, pickIndex) {
   }
 
   function addEvent(e) {
-    events.push(e);
+    if (events.has(e.id)) return; // a reopened stream sends the stored events again
+    events.add(e.id);
     const th = e.data?.thermal;
     if (th?.prediction?.valid !== false && th?.prediction) prediction = th.prediction;
     const cls = e.kind === "limit_alarm" || e.kind === "fault" ? "alarm" : "";
