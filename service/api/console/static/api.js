@@ -43,13 +43,20 @@ export async function api(path, { method = "GET", body, raw = false, signal } = 
   trail.requests.push(entry);
   if (trail.requests.length > 2000) trail.requests.splice(0, 1000);
   const r = await fetch(path, {
-    method, headers, signal, cache: "no-store",
+    method,
+    headers,
+    signal,
+    cache: "no-store",
     body: body === undefined ? undefined : JSON.stringify(body),
   });
   entry.status = r.status;
   if (!r.ok) {
     let detail = r.statusText;
-    try { detail = (await r.json()).detail ?? detail; } catch { /* not JSON */ }
+    try {
+      detail = (await r.json()).detail ?? detail;
+    } catch {
+      /* not JSON */
+    }
     if (r.status === 401) hooks.unauthorized(detailText(detail));
     throw new ApiError(r.status, detail, method, path);
   }
@@ -67,7 +74,11 @@ export async function readStream(path, onMessage, signal) {
   trail.requests.push({ method: "GET", path, status: r.status, at: Date.now() });
   if (!r.ok) {
     let detail = r.statusText;
-    try { detail = (await r.json()).detail ?? detail; } catch { /* not JSON */ }
+    try {
+      detail = (await r.json()).detail ?? detail;
+    } catch {
+      /* not JSON */
+    }
     if (r.status === 401) hooks.unauthorized(detailText(detail));
     throw new ApiError(r.status, detail, "GET", path);
   }
@@ -112,9 +123,16 @@ export function every(ms, fn) {
   let stopped = false;
   let timer = null;
   const tick = async () => {
-    try { await fn(); } catch (e) { if (!(e instanceof ApiError && e.status === 401)) console.warn(e); }
+    try {
+      await fn();
+    } catch (e) {
+      if (!(e instanceof ApiError && e.status === 401)) console.warn(e);
+    }
     if (!stopped) timer = setTimeout(tick, ms);
   };
   tick();
-  return () => { stopped = true; clearTimeout(timer); };
+  return () => {
+    stopped = true;
+    clearTimeout(timer);
+  };
 }

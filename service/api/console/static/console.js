@@ -17,7 +17,8 @@ async function checkToken() {
   const who = await api("/whoami");
   me.name = who.name;
   me.role = who.role;
-  $("#who").textContent = `${who.name} (${who.role}${who.role === "operator" ? "" : ", read only"})`;
+  $("#who").textContent =
+    `${who.name} (${who.role}${who.role === "operator" ? "" : ", read only"})`;
   $("#logout").hidden = false;
 }
 
@@ -48,9 +49,17 @@ async function route() {
   page?.stop();
   page = null;
   const main = $("#main");
-  if (!token()) { put(main); signIn(); return; }
+  if (!token()) {
+    put(main);
+    signIn();
+    return;
+  }
   if (!me.role) {
-    try { await checkToken(); } catch { return; }
+    try {
+      await checkToken();
+    } catch {
+      return;
+    }
   }
   const hash = location.hash || "#/benches";
   const run = hash.match(/^#\/runs\/(\d+)(?:\/point\/(\d+))?/);

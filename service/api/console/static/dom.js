@@ -10,7 +10,8 @@ export function h(tag, attrs = {}, ...kids) {
     if (v == null || v === false) continue;
     if (k.startsWith("on")) n.addEventListener(k.slice(2), v);
     else if (k === "class") n.className = v;
-    else if (k === "style") n.style.cssText = v; // CSSOM: allowed by the page's CSP
+    else if (k === "style")
+      n.style.cssText = v; // CSSOM: allowed by the page's CSP
     else n.setAttribute(k, v === true ? "" : v);
   }
   for (const c of kids.flat(Infinity)) {
@@ -21,8 +22,12 @@ export function h(tag, attrs = {}, ...kids) {
 
 // replace a node's children, skipping the null/false of conditional parts
 export function put(node, ...kids) {
-  node.replaceChildren(...kids.flat(Infinity).filter((k) => k != null && k !== false)
-    .map((k) => (k instanceof Node ? k : String(k))));
+  node.replaceChildren(
+    ...kids
+      .flat(Infinity)
+      .filter((k) => k != null && k !== false)
+      .map((k) => (k instanceof Node ? k : String(k))),
+  );
 }
 
 export function svg(attrs = {}) {
@@ -52,8 +57,10 @@ export function when(iso) {
 export function show(v) {
   if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toPrecision(4);
   if (v && typeof v === "object") {
-    return Object.entries(v).filter(([, x]) => x != null && typeof x !== "object")
-      .map(([k, x]) => `${k.replace(/_/g, " ")} ${show(x)}`).join(", ");
+    return Object.entries(v)
+      .filter(([, x]) => x != null && typeof x !== "object")
+      .map(([k, x]) => `${k.replace(/_/g, " ")} ${show(x)}`)
+      .join(", ");
   }
   return String(v);
 }
@@ -68,5 +75,10 @@ export function notice(text, kind = "") {
   box.className = `notice ${kind}`;
   box.hidden = false;
   clearTimeout(notice.timer);
-  notice.timer = setTimeout(() => { box.hidden = true; }, kind === "bad" ? 20000 : 8000);
+  notice.timer = setTimeout(
+    () => {
+      box.hidden = true;
+    },
+    kind === "bad" ? 20000 : 8000,
+  );
 }

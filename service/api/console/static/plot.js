@@ -39,10 +39,19 @@ export function extent(values, lo = null, hi = null, pad = 0.05) {
   let min = Infinity;
   let max = -Infinity;
   for (const v of values) {
-    if (Number.isFinite(v)) { if (v < min) min = v; if (v > max) max = v; }
+    if (Number.isFinite(v)) {
+      if (v < min) min = v;
+      if (v > max) max = v;
+    }
   }
-  if (!Number.isFinite(min)) { min = 0; max = 1; }
-  if (min === max) { min -= 1; max += 1; }
+  if (!Number.isFinite(min)) {
+    min = 0;
+    max = 1;
+  }
+  if (min === max) {
+    min -= 1;
+    max += 1;
+  }
   const p = (max - min) * pad;
   return [lo ?? min - p, hi ?? max + p];
 }
@@ -87,7 +96,10 @@ export function line(f, pts, color, width = 1.8, dash = null) {
   const d = [];
   let pen = false;
   for (const [x, y] of pts) {
-    if (!Number.isFinite(x) || !Number.isFinite(y)) { pen = false; continue; }
+    if (!Number.isFinite(x) || !Number.isFinite(y)) {
+      pen = false;
+      continue;
+    }
     d.push(`${pen ? "L" : "M"}${f.sx(x).toFixed(1)},${f.sy(y).toFixed(1)}`);
     pen = true;
   }
@@ -97,11 +109,18 @@ export function line(f, pts, color, width = 1.8, dash = null) {
 }
 
 export function band(f, x0, x1, y0, y1, color, opacity = 0.15) {
-  return el("rect", {
-    x: f.sx(x0), y: f.sy(Math.max(y0, y1)), width: Math.max(0, f.sx(x1) - f.sx(x0)),
-    height: Math.max(0, f.sy(Math.min(y0, y1)) - f.sy(Math.max(y0, y1))),
-    fill: color, opacity,
-  }, f.g);
+  return el(
+    "rect",
+    {
+      x: f.sx(x0),
+      y: f.sy(Math.max(y0, y1)),
+      width: Math.max(0, f.sx(x1) - f.sx(x0)),
+      height: Math.max(0, f.sy(Math.min(y0, y1)) - f.sy(Math.max(y0, y1))),
+      fill: color,
+      opacity,
+    },
+    f.g,
+  );
 }
 
 export function dot(f, x, y, color, r = 4, attrs = {}) {
@@ -121,8 +140,10 @@ export function colour(t) {
   const i = Math.min(STOPS.length - 2, Math.floor(u));
   const a = STOPS[i];
   const b = STOPS[i + 1];
-  const mix = (k) => Math.round(parseInt(a.slice(k, k + 2), 16) * (1 - (u - i)) +
-    parseInt(b.slice(k, k + 2), 16) * (u - i));
+  const mix = (k) =>
+    Math.round(
+      parseInt(a.slice(k, k + 2), 16) * (1 - (u - i)) + parseInt(b.slice(k, k + 2), 16) * (u - i),
+    );
   return `rgb(${mix(1)},${mix(3)},${mix(5)})`;
 }
 
@@ -132,8 +153,12 @@ export function isolines(xs, ys, z, levels) {
   const out = levels.map(() => []);
   for (let i = 0; i + 1 < xs.length; i++) {
     for (let j = 0; j + 1 < ys.length; j++) {
-      const c = [[xs[i], ys[j], z[i][j]], [xs[i + 1], ys[j], z[i + 1][j]],
-        [xs[i + 1], ys[j + 1], z[i + 1][j + 1]], [xs[i], ys[j + 1], z[i][j + 1]]];
+      const c = [
+        [xs[i], ys[j], z[i][j]],
+        [xs[i + 1], ys[j], z[i + 1][j]],
+        [xs[i + 1], ys[j + 1], z[i + 1][j + 1]],
+        [xs[i], ys[j + 1], z[i][j + 1]],
+      ];
       if (c.some((p) => p[2] == null || !Number.isFinite(p[2]))) continue;
       levels.forEach((lv, k) => {
         const cross = [];
