@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 from importlib.resources import files
+from urllib.parse import quote
 
 from tests.api.conftest import Api
 
@@ -50,3 +51,18 @@ def test_whoami_names_the_token_and_its_role(api: Api) -> None:
         assert r.json() == {"name": f"{role}-1", "role": role}
     r = api.client.get("/whoami")
     assert r.status_code == 401 and "missing bearer token" in r.json()["detail"]
+
+
+def test_a_step_response_trace_downloads_by_its_name(api: Api) -> None:
+    """A trace is named after its step's label, with '->' and parentheses in it: the console's
+    step-response plot and download fetch it by that name."""
+    api.start(library="step_torque")
+    assert api.run_next()
+    traces = api.get("/runs/1/traces").json()
+    assert traces and any("->" in t["name"] and "(" in t["name"] for t in traces)
+    for t in traces:
+        r = api.get(f"/runs/1/traces/{quote(t['name'])}.csv")
+        assert r.status_code == 200, (t["name"], r.text)
+        assert r.text.splitlines()[0].split(",") == t["column_names"]
+    assert api.get("/runs/1/traces/no%20such%20trace.csv").status_code == 404
+    assert api.get("/runs/1/traces/bad%07bell.csv").status_code == 422

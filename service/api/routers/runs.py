@@ -370,7 +370,10 @@ def efficiency_map_png(run_id: RunId, services: ServicesDep, _caller: Viewer) ->
 def trace_csv(
     run_id: RunId,
     name: Annotated[
-        str, Path(pattern=r"^[A-Za-z0-9_.\- ]{1,200}$", examples=["torque_step_1000rpm"])
+        str,
+        # a trace is named after its step's label ("torque step 0 -> 30 N m at 1000 rpm
+        # (decoupling none)"): any text but a slash or a control character
+        Path(pattern=r"^[^/\x00-\x1f\x7f]{1,200}$", examples=["torque_step_1000rpm"]),
     ],
     services: ServicesDep,
     _caller: Viewer,

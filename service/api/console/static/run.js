@@ -4,7 +4,7 @@
 import { ApiError, ENDED, api, download, every, readStream, trail } from "./api.js";
 import { progressBar, runButtons, wallEta } from "./controls.js";
 import { badge, dur, h, notice, num, put, show, svg, when } from "./dom.js";
-import { drawMap, drawThermal, drawTraces, evidenceView } from "./runplots.js";
+import { drawMap, drawThermal, drawTraces, evidenceView, parseCsv } from "./runplots.js";
 
 export function runPage(main, runId, pickIndex) {
   const ctl = new AbortController();
@@ -18,6 +18,32 @@ export function runPage(main, runId, pickIndex) {
   const downloads = h("div", { class: "row", id: "downloads" });
   const evidenceBox = h("div", { id: "evidence-box" });
   let mapCard = null;
+  // the captured traces of step responses (stored with their points), one at a time
+  const stepSelect = h("select", { id: "step-select" });
+  const stepSvg = svg({ id: "step-plot" });
+  const stepCard = h(
+    "section",
+    { class: "card", id: "step-card", hidden: true },
+    h("h2", {}, "Step response"),
+    stepSelect,
+    stepSvg,
+  );
+  stepSelect.addEventListener("change", () => showStep(stepSelect.value));
+  async function showStep(name) {
+    try {
+      const r = await api(`/runs/${runId}/traces/${encodeURIComponent(name)}.csv`, { raw: true });
+      const c = parseCsv(await r.text());
+      const t = c.t_s || Object.values(c)[0] || [];
+      const samples = t.map((x, i) => ({
+        t: x,
+        speed: c.speed_rpm?.[i],
+        torque: c.torque_nm?.[i],
+      }));
+      drawTraces(stepSvg, samples, [], "time from the step (s)");
+    } catch (e) {
+      notice(`trace ${name}: ${e.message}`, "bad");
+    }
+  }
   put(
     main,
     head,
@@ -85,6 +111,7 @@ export function runPage(main, runId, pickIndex) {
         ),
       ),
     ),
+    stepCard,
     evidenceBox,
     h(
       "section",
@@ -223,6 +250,7 @@ export function runPage(main, runId, pickIndex) {
       ),
     );
     if (p.index === selected) showEvidence();
+    if (p.kind === "step") loadTraces().catch(() => {}); // its capture is stored with it
     dirty = true;
   }
 
@@ -306,6 +334,14 @@ export function runPage(main, runId, pickIndex) {
         ),
       ),
     );
+    const steps = traces.filter((t) => t.column_names.includes("speed_rpm"));
+    if (steps.length && stepSelect.options.length !== steps.length) {
+      const keep = stepSelect.value;
+      put(stepSelect, ...steps.map((t) => h("option", { value: t.name }, t.name)));
+      stepCard.hidden = false;
+      if (keep) stepSelect.value = keep;
+      showStep(stepSelect.value);
+    }
     const thermal = traces.find((t) => t.name.startsWith("thermal"));
     if (thermal) {
       const r = await api(`/runs/${runId}/traces/${encodeURIComponent(thermal.name)}.csv`, {

@@ -108,7 +108,7 @@ export function drawMap(el, points, ratings, selected, onPick) {
   el.dataset.points = String(measured.length);
 }
 
-export function drawTraces(el, samples, points) {
+export function drawTraces(el, samples, points, xlabel = "bench time (s)") {
   const xs = samples.map((s) => s.t).concat(points.map((p) => p.t_end_s));
   const f = P.frame(el, {
     width: 640,
@@ -123,7 +123,7 @@ export function drawTraces(el, samples, points) {
           [0],
         ),
     ),
-    xlabel: "bench time (s)",
+    xlabel,
     ylabel: "speed (rpm)",
   });
   // torque on its own scale, drawn against the right-hand axis
@@ -427,4 +427,15 @@ export function evidenceView(p) {
           "this point has no steady-state window (it was not a wait-for-steady point)",
         ),
   );
+}
+
+// a trace's CSV (header of column names with units, time first) as {column: [values]}
+export function parseCsv(text) {
+  const [head, ...rows] = text.trim().split("\n");
+  const names = head.split(",").map((n) => n.replace(/^"|"$/g, ""));
+  const cols = Object.fromEntries(names.map((n) => [n, []]));
+  for (const row of rows) {
+    row.split(",").forEach((v, k) => cols[names[k]]?.push(v === "" ? NaN : Number(v)));
+  }
+  return cols;
 }
