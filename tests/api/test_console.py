@@ -243,11 +243,12 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     # pause: the run pauses at the next point and no point arrives while it is paused
     ui.click("the pause button", '#run-head [data-action="pause"]')
     ui.until("the run paused", lambda: ui.run_state() == "paused")
-    held = ui.map_points()
     assert api.get("/runs/1").json()["state"] == "paused"
+    held = len(api.get("/runs/1/points").json())
+    # every point committed before the pause is on the map (drawn at the next frame)
+    ui.until("every committed point on the map", lambda: ui.map_points() == held)
     shots(browser, "run-paused")
-    points = api.get("/runs/1/points").json()
-    assert held == len(points)  # every point committed before the pause is on the map
+    assert len(api.get("/runs/1/points").json()) == held  # nothing measured while paused
     ui.click("the resume button", '#run-head [data-action="resume"]')
     ui.until("the run running again", lambda: ui.run_state() == "running")
     ui.until("points arriving again", lambda: ui.map_points() > held)
