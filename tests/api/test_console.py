@@ -217,6 +217,19 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     assert "ratings.max_torque_nm" in ui.css("#preview").text
     start = ui.css("#start-run")
     assert not start.is_enabled()
+    # Start without the tick (the button forced on, as on a page older than the bench's
+    # ratings): the API refuses the clipped points and the page says which and why
+    ui.js("document.querySelector('#start-run').disabled = false")
+    start.click()
+    refused = ui.until(
+        "the clipped refusal",
+        lambda: "start refused (422)" in ui.css("#notice").text and ui.css("#notice").text,
+    )
+    assert "2 point(s) lie outside sim-1's ratings" in refused and "200 N m" in refused
+    assert api.get("/runs").json()["total"] == 0  # nothing was queued
+    ui.until("the clipped preview again", lambda: ui._visible("#accept-clipped"))
+    start = ui.css("#start-run")
+    assert not start.is_enabled()
     ui.css("#accept-clipped").click()
     assert start.is_enabled()
     shots(browser, "runs-clipped")
@@ -317,7 +330,10 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
         urls = set(re.findall(r"https?://[^\s\"'`)]+", text)) - {"http://www.w3.org/2000/svg"}
         assert not urls, (path, urls)
     severe = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
-    assert not [e for e in severe if "/benches/sim-1/stop" not in e["message"]], severe
+    # the one failed request: the start of the clipped points without the tick (422)
+    assert not [e for e in severe if not re.search(r"/runs - .* status of 422", e["message"])], (
+        severe
+    )
 
     # the clipped file, confirmed: it runs its two points within the ratings
     ui.go("#/runs")

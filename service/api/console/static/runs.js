@@ -173,28 +173,31 @@ export function startCard(benches, library) {
     );
   }
 
+  // accept_clipped only after the tick: the API refuses clipped points without it (422)
   async function startRun(acceptClipped) {
     if (!source) return;
     const body = { bench: bench.value, start: when_.value, ...source.body };
     if (acceptClipped) body.accept_clipped = true;
     try {
-      let run;
-      try {
-        run = await api("/runs", { method: "POST", body });
-      } catch (e) {
-        // a service that does not know accept_clipped (and runs clipped sequences anyway)
-        const extra =
-          e instanceof ApiError &&
-          e.status === 422 &&
-          Array.isArray(e.detail) &&
-          e.detail.some((d) => (d.loc || []).includes("accept_clipped"));
-        if (!extra) throw e;
-        delete body.accept_clipped;
-        run = await api("/runs", { method: "POST", body });
-      }
+      const run = await api("/runs", { method: "POST", body });
       notice(`run ${run.id} ${run.state}: ${source.what} on ${run.bench_id}`, "good");
       location.hash = `#/runs/${run.id}`;
     } catch (e) {
+      const clipped =
+        e instanceof ApiError && e.status === 422 && Array.isArray(e.detail)
+          ? e.detail.filter((d) => d.type === "point_clipped")
+          : [];
+      if (clipped.length) {
+        // the sequence clips points the preview did not show (the bench changed since?)
+        await preview();
+        notice(
+          `start refused (422): ${clipped.length} point(s) lie outside ${body.bench}'s ratings ` +
+            `and were not confirmed; the preview lists them: tick the confirmation to run the ` +
+            `others. ${clipped.map((d) => d.msg).join("; ")}`,
+          "bad",
+        );
+        return;
+      }
       notice(
         e instanceof ApiError ? `start refused (${e.status}): ${detailText(e.detail)}` : e.message,
         "bad",
