@@ -280,7 +280,8 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     shots(browser, "evidence")
     ui.js("window.scrollTo(0, 0)")
 
-    # STOP on the benches page: the bench comes to rest and the run ends
+    # STOP on the benches page: the answer says which run it aborts; the bench comes to rest,
+    # the run ends aborted by the bench stop and the card shows the safe stop with its sample
     ui.go("#/benches")
     stop = ui.until("the STOP button", lambda: ui._visible('[data-stop="sim-1"]'))
     assert api.get("/runs/1").json()["state"] == "running"
@@ -293,21 +294,45 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
             if r["method"] == "POST" and r["path"] == "/benches/sim-1/stop" and r["status"]
         ],
     )
-    if sent[0]["status"] in (404, 405):  # a service without the bench stop: the run is aborted
-        text = ui.until(
-            "the fallback message",
-            lambda: "bench stop" in ui.css("#notice").text and ui.css("#notice").text,
-        )
-        assert "has no bench stop" in text and "aborted instead" in text
-        assert any(r["path"] == "/runs/1/abort" for r in ui.requests())
-    else:
-        assert sent[0]["status"] < 300, sent
+    assert sent[0]["status"] == 202, sent
+    outcome = ui.until(
+        "the stop's outcome",
+        lambda: (
+            "stop recorded for bench sim-1" in ui.css("#notice").text and ui.css("#notice").text
+        ),
+    )
+    assert "aborts run 1" in outcome
+    assert ui.attr('[data-bench="sim-1"] [data-stop-outcome]', "data-aborted") == "1"
+    assert not any(r["path"] == "/runs/1/abort" for r in ui.requests())
     ui.until("run 1 ended", lambda: api.get("/runs/1").json()["state"] in ENDED)
+    ended = api.get("/runs/1").json()
+    assert ended["state"] == "aborted" and ended["reason"].startswith("bench stop by operator-1")
     ui.until(
         "the bench at rest",
         lambda: ui.attr('[data-bench="sim-1"] .badge', "data-state") in ("idle", "stopped"),
     )
-    assert api.get("/benches/sim-1").json()["state"] in ("idle", "stopped")
+    bench = ui.until(
+        "the stop recorded",
+        lambda: (
+            (b := api.get("/benches/sim-1").json())["last_stop"]
+            and not b["stop_request"]["pending"]
+            and b
+        ),
+    )
+    assert bench["state"] in ("idle", "stopped")
+    assert bench["last_stop"]["reason"].startswith("bench stop by operator-1")
+    assert abs(bench["last_stop"]["sample"]["speed_rpm"]) < 5.0
+    assert abs(bench["last_stop"]["sample"]["torque_nm"]) < 0.5
+    # the card: the last safe stop (this one) with the sample after it, at rest
+    last = '[data-bench="sim-1"] [data-last-stop]'
+    ui.until(
+        "the last safe stop on the card",
+        lambda: any("bench stop by operator-1" in e.text for e in ui.all(last)),
+    )
+    assert not ui.all('[data-bench="sim-1"] [data-stop-pending]')
+    assert abs(float(ui.attr(last, "data-speed") or "nan")) < 5.0
+    assert abs(float(ui.attr(last, "data-torque") or "nan")) < 0.5
+    assert "rpm" in ui.css(last).text and "N m" in ui.css(last).text
     rest = ui.until(
         "the last sample", lambda: ui._visible('[data-bench="sim-1"] [data-channel="speed_rpm"]')
     )
@@ -315,6 +340,7 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     shots(browser, "benches-stopped")
     ui.go("#/runs/1")
     ui.until("the run page says it ended", lambda: ui.run_state() in ENDED)
+    assert ui.run_state() == "aborted" and "bench stop by operator-1" in ui.css("#run-head").text
     ui.until(
         "the export downloads", lambda: ui.all('#downloads [data-download="efficiency-map.csv"]')
     )

@@ -1,6 +1,6 @@
 // The benches page: state, owner, ratings, last sample and trend, alarms, STOP.
 
-import { ApiError, api, canAct, every, me } from "./api.js";
+import { ApiError, api, canAct, detailText, every, me } from "./api.js";
 import { badge, h, notice, num, put, svg, when } from "./dom.js";
 import * as P from "./plot.js";
 
@@ -28,39 +28,71 @@ export function derived(sample) {
   return s;
 }
 
+// STOP: the bench-level stop (every service that serves this console has it). The answer comes
+// before the bench has moved; the card then shows the request pending and, once the bench's
+// worker has recorded it, the last safe stop with the sample read after it.
 export async function stopBench(bench) {
   const reason = `STOP pressed in the console by ${me.name}`;
   try {
-    await api(`/benches/${encodeURIComponent(bench.id)}/stop`, {
+    const answer = await api(`/benches/${encodeURIComponent(bench.id)}/stop`, {
       method: "POST",
       body: { reason },
     });
-    notice(`bench ${bench.id}: safe stop requested`, "good");
+    notice(answer.outcome, "good");
+    return answer;
   } catch (e) {
-    if (!(e instanceof ApiError) || (e.status !== 404 && e.status !== 405)) {
-      notice(`STOP of ${bench.id} failed: ${e.message}`, "bad");
-      return;
-    }
-    // a service without the bench-level stop: the run on the bench is aborted (safe stop)
-    const run = bench.current_run_id;
-    const missing = `This service has no bench stop (POST /benches/${bench.id}/stop answered ${e.status}).`;
-    if (run == null) {
-      notice(
-        `${missing} No run is executing on ${bench.id}, so there was nothing to abort.`,
-        "bad",
-      );
-      return;
-    }
-    try {
-      await api(`/runs/${run}/abort`, { method: "POST", body: { reason } });
-      notice(
-        `${missing} Run ${run} on ${bench.id} was aborted instead: the bench is brought to a safe stop.`,
-        "bad",
-      );
-    } catch (e2) {
-      notice(`${missing} Aborting run ${run} failed too: ${e2.message}`, "bad");
-    }
+    notice(
+      e instanceof ApiError
+        ? `STOP of ${bench.id} refused (${e.status}): ${detailText(e.detail)}`
+        : `STOP of ${bench.id} failed: ${e.message}`,
+      "bad",
+    );
+    return null;
   }
+}
+
+// what the last STOP answered, the request while it is pending, then the bench's last safe stop
+export function stopStatus(b, answer) {
+  const req = b.stop_request;
+  const last = b.last_stop;
+  const s = last?.sample || {};
+  return [
+    answer
+      ? h(
+          "div",
+          {
+            "data-stop-outcome": answer.request.number,
+            "data-aborted": answer.aborted_run_ids.join(","),
+          },
+          answer.aborted_run_ids.length
+            ? `STOP #${answer.request.number} aborted run(s) ${answer.aborted_run_ids.join(", ")}`
+            : `STOP #${answer.request.number}: no run to abort`,
+        )
+      : null,
+    req?.pending
+      ? h(
+          "div",
+          { class: "alarm", "data-stop-pending": req.number },
+          `STOP #${req.number} by ${req.by ?? "–"} at ${when(req.at)}: pending, the bench's worker has not yet brought it to rest`,
+        )
+      : null,
+    last
+      ? h(
+          "div",
+          {
+            "data-last-stop": last.at,
+            "data-speed": s.speed_rpm ?? "",
+            "data-torque": s.torque_nm ?? "",
+          },
+          `last safe stop ${when(last.at)}${last.reason ? ` (${last.reason})` : ""}`,
+          last.sample
+            ? `: after it ${num(s.speed_rpm, 1)} rpm, ${num(s.torque_nm, 2)} N m` +
+                ` (commands ${num(s.speed_cmd_rpm, 0)} rpm, ${num(s.drive_torque_cmd_nm, 2)} N m)` +
+                (last.sample_t_s != null ? ` at bench time ${num(last.sample_t_s, 1)} s` : "")
+            : "",
+        )
+      : h("div", { class: "muted" }, "no safe stop recorded yet"),
+  ];
 }
 
 export function benchCard(id) {
@@ -70,6 +102,7 @@ export function benchCard(id) {
   const values = h("div", { class: "values" });
   const run = h("div", { class: "small" });
   const alarms = h("div", { class: "small" });
+  const stopped = h("div", { class: "small", "data-stop-status": id });
   const ratings = h("div", { class: "small muted" });
   const speedPlot = svg();
   const torquePlot = svg();
@@ -86,6 +119,7 @@ export function benchCard(id) {
       h("div", { style: "flex:1;min-width:240px" }, torquePlot),
     ),
     run,
+    stopped,
     alarms,
     ratings,
   );
@@ -94,7 +128,11 @@ export function benchCard(id) {
   let lastRun = null;
   let alarmRows = [];
   let afterEvent = 0;
-  stop.addEventListener("click", () => stopBench(current));
+  let answer = null; // the answer to this page's last STOP of the bench
+  stop.addEventListener("click", async () => {
+    answer = (await stopBench(current)) ?? answer;
+    if (current) put(stopped, ...stopStatus(current, answer));
+  });
 
   async function update(b) {
     current = b;
@@ -134,9 +172,7 @@ export function benchCard(id) {
     ratings.textContent = r
       ? `ratings: ${r.max_speed_rpm} rpm, ${r.max_torque_nm} N m, ${r.max_power_w} W, winding ${r.max_winding_temp_c} °C, housing ${r.max_housing_temp_c} °C`
       : "ratings unknown";
-    const stopText = b.last_stop
-      ? ` · last safe stop ${when(b.last_stop.at)}${b.last_stop.reason ? ` (${b.last_stop.reason})` : ""}`
-      : "";
+    put(stopped, ...stopStatus(b, answer));
     const latest = (await api(`/runs?bench=${encodeURIComponent(b.id)}&limit=1`)).items[0] || null;
     if (latest?.id !== lastRun?.id) {
       alarmRows = [];
@@ -157,9 +193,9 @@ export function benchCard(id) {
             ),
             " ",
             badge(latest.state),
-            ` ${latest.progress.points_done}/${latest.progress.points_total} points${stopText}`,
+            ` ${latest.progress.points_done}/${latest.progress.points_total} points`,
           )
-        : h("span", { class: "muted" }, `no runs yet${stopText}`),
+        : h("span", { class: "muted" }, "no runs yet"),
     );
     if (latest) {
       const kinds = "kind=limit_alarm&kind=limit_warning&kind=fault";
