@@ -1,7 +1,8 @@
 """The operator console in a real browser (Debian's headless chromium through its chromedriver)
 against a real ``drivebench serve --pace 10`` process: sign in, preview and start the shipped map,
-watch its points arrive on the map, pause and resume, press STOP, open a point's evidence; a
-viewer sees no buttons; the page fits a tablet.
+watch its points arrive on the map, pause and resume, open a point's evidence, press STOP and see
+the bench at rest; a viewer sees no buttons; the page fits a tablet; a temperature rise (``--pace
+500``) shows its gradient, predicted final temperature and ETA while it holds.
 
 Outside network access is blocked as in ``test_browser.py`` and every resource the page loaded
 must come from the service. Screenshots of each page go to ``$DRIVEBENCH_ARTIFACTS/console`` (or
@@ -30,7 +31,15 @@ DESKTOP = (1920, 1080)
 TABLET = (1024, 1366)  # a 12.9" tablet, portrait
 ENDED = {"completed", "failed", "aborted", "interrupted"}
 #: the screenshots docs/console.md shows (one per page and state worth seeing)
-FIGURES = {"benches", "runs-clipped", "run", "evidence", "benches-stopped", "runs-tablet"}
+FIGURES = {
+    "benches",
+    "runs-clipped",
+    "run",
+    "evidence",
+    "benches-stopped",
+    "runs-tablet",
+    "run-thermal",
+}
 #: a map with two points beyond the simulated bench's 52 N m
 CLIPPED_YAML = """\
 name: too-much-torque
@@ -42,9 +51,8 @@ steps:
 """
 
 
-@pytest.fixture
-def service(tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
-    """(base URL, {role: token}) of ``drivebench serve --pace 10`` on a fresh SQLite file."""
+def serve(tmp_path: Path, pace: float) -> Iterator[tuple[str, dict[str, str]]]:
+    """(base URL, {role: token}) of ``drivebench serve --pace <pace>`` on a fresh SQLite file."""
     url = f"sqlite:///{tmp_path / 'console.db'}"
     tokens = {}
     for role in ("operator", "viewer"):
@@ -54,12 +62,24 @@ def service(tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
         tokens[role] = done.stdout.strip()
-    server = Server(tmp_path, "--database-url", url, "--pace", "10")
+    server = Server(tmp_path, "--database-url", url, "--pace", f"{pace:g}")
     try:
         server.wait_ready()
         yield server.url, tokens
     finally:
         server.stop()
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
+    """The service at ``--pace 10``: the shipped map in minutes."""
+    yield from serve(tmp_path, 10)
+
+
+@pytest.fixture
+def fast_service(tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
+    """The service at ``--pace 500``: the shipped temperature rise's 2.5 h hold in about 20 s."""
+    yield from serve(tmp_path, 500)
 
 
 @pytest.fixture
@@ -425,3 +445,54 @@ def test_a_viewer_sees_everything_and_no_control(
     # the token stays in this tab's session storage only
     assert ui.js("return sessionStorage.getItem('drivebench-token')") == tokens["viewer"]
     assert ui.js("return localStorage.length") == 0
+
+
+def test_a_temperature_rise_shows_its_gradient_prediction_and_eta(
+    fast_service: tuple[str, dict[str, str]], browser: Any, shots: Callable[[Any, str], None]
+) -> None:
+    """During the hold the run page and the runs list show the bench time, the current
+    gradient, the predicted final temperature and the ETA to equilibrium (``progress.thermal``);
+    aborted, the run keeps the heat-up curve so far (``thermal_0_partial``)."""
+    base, tokens = fast_service
+    http = httpx.Client(
+        base_url=base, headers={"Authorization": f"Bearer {tokens['operator']}"}, timeout=30
+    )
+    r = http.post("/runs", json={"bench": "sim-1", "library": "temperature_rise"})
+    assert r.status_code == 202, r.text
+    ui = Console(browser, base)
+    ui.sign_in(tokens["operator"])
+    ui.go("#/runs/1")
+    thermal = "#run-head [data-thermal]"
+    ui.until(
+        "a valid prediction and an ETA on the run page",
+        lambda: all(ui.attr(thermal, f"data-{k}") for k in ("gradient", "predicted", "eta")),
+    )
+    progress = http.get("/runs/1").json()["progress"]
+    assert progress["thermal"] and progress["bench_time_s"] > 900.0
+    assert ui.attr(thermal, "data-thermal") == "winding_temp_c"
+    text = ui.css(thermal).text
+    assert re.search(r"gradient -?\d+\.\d\d K/h .*\(limit 2 K/h\)", text), text
+    assert re.search(r"predicted final \d+\.\d ± \d+\.\d °C", text), text
+    assert re.search(r"equilibrium in \d+:\d\d:\d\d bench", text), text
+    temp = float(ui.attr(thermal, "data-temp") or "nan")
+    assert temp < float(ui.attr(thermal, "data-predicted") or "nan") < 200.0  # °C, still rising
+    assert float(ui.attr(thermal, "data-eta") or "nan") > 0.0
+    shown = re.search(r"bench time (\d+:\d\d:\d\d)", ui.css("#run-head").text)
+    assert shown and shown.group(1) != "0:00:00"  # it said 0.0 during the hold
+    assert "predicted final" in ui.css("#thermal-text").text  # under the temperature plot
+    assert not ui.css("#map-card").is_displayed()  # a hold has no map to fill
+    shots(browser, "run-thermal")
+    ui.go("#/runs")
+    row = '#queue tr[data-run="1"] [data-thermal]'
+    ui.until("the thermal progress in the queue", lambda: ui.attr(row, "data-predicted"))
+    assert "K/h" in ui.css(row).text and "equilibrium" in ui.css(row).text
+
+    # aborted mid-hold: the curve so far is a trace of the run
+    assert http.post("/runs/1/abort", json={"reason": "enough"}).status_code == 202
+    ui.go("#/runs/1")
+    ui.until("the run aborted", lambda: ui.run_state() == "aborted")
+    ui.until(
+        "the partial heat-up curve",
+        lambda: ui.all('#downloads [data-download="traces/thermal_0_partial.csv"]'),
+    )
+    assert not ui.all("#run-head [data-thermal]")  # the hold is over

@@ -1,7 +1,7 @@
 // Run control and progress, shared by the runs list and the run page.
 
 import { ApiError, ENDED, TERMINAL, api, canAct, detailText, me } from "./api.js";
-import { h, notice } from "./dom.js";
+import { dur, h, notice, num } from "./dom.js";
 
 export async function act(run, action) {
   const reason = `${action} from the console by ${me.name}`;
@@ -73,5 +73,41 @@ export function progressBar(p) {
     "div",
     { class: "progress", title: `${p.points_done} / ${p.points_total}` },
     h("div", { style: `width:${pct.toFixed(1)}%` }),
+  );
+}
+
+// a thermal hold in progress (`progress.thermal`): the temperature, the current gradient against
+// its limit (the IEC fit over the last interval once one has passed, before that the fitted
+// model's slope), the predicted final temperature and the ETA to equilibrium in bench time; null
+// outside a hold and once the run has ended (an aborted run keeps its last progress)
+export function thermalProgress(run) {
+  const t = run.progress.thermal;
+  if (!t || ENDED.has(run.state)) return null;
+  const valid = t.prediction_valid && t.predicted_final_c != null;
+  const iec = t.gradient_k_per_h != null;
+  const gradient = iec ? t.gradient_k_per_h : t.model_gradient_k_per_h;
+  const parts = [
+    `thermal hold (${t.channel}): ${num(t.temp_c, 1)} °C after ${dur(t.elapsed_s)}`,
+    gradient == null
+      ? `gradient – (limit ${t.max_gradient_k_per_h} K/h)`
+      : `gradient ${num(gradient, 2)} K/h ${iec ? "over the last interval" : "from the model"} (limit ${t.max_gradient_k_per_h} K/h)`,
+    valid
+      ? `predicted final ${num(t.predicted_final_c, 1)} ± ${num(t.prediction_uncertainty_k, 1)} °C`
+      : "predicted final: not yet",
+    t.equilibrium
+      ? "equilibrium reached"
+      : `equilibrium in ${t.eta_equilibrium_s == null ? "–" : dur(t.eta_equilibrium_s)} bench`,
+  ];
+  return h(
+    "div",
+    {
+      class: "small thermal",
+      "data-thermal": t.channel,
+      "data-temp": t.temp_c ?? "",
+      "data-gradient": gradient ?? "",
+      "data-predicted": valid ? t.predicted_final_c : "",
+      "data-eta": t.eta_equilibrium_s ?? "",
+    },
+    parts.join(" · "),
   );
 }

@@ -2,7 +2,7 @@
 // exports.
 
 import { ApiError, ENDED, api, download, every, readStream, trail } from "./api.js";
-import { progressBar, runButtons, wallEta } from "./controls.js";
+import { progressBar, runButtons, thermalProgress, wallEta } from "./controls.js";
 import { badge, dur, h, notice, num, put, show, svg, when } from "./dom.js";
 import { drawMap, drawThermal, drawTraces, evidenceView, parseCsv } from "./runplots.js";
 
@@ -175,9 +175,14 @@ export function runPage(main, runId, pickIndex) {
     const eta = wallEta(run);
     const extra = Object.entries(p).filter(
       ([k]) =>
-        !["points_done", "points_total", "bench_time_s", "eta_bench_s", "current_label"].includes(
-          k,
-        ) && p[k] != null,
+        ![
+          "points_done",
+          "points_total",
+          "bench_time_s",
+          "eta_bench_s",
+          "current_label",
+          "thermal",
+        ].includes(k) && p[k] != null,
     );
     put(
       head,
@@ -207,6 +212,7 @@ export function runPage(main, runId, pickIndex) {
         ),
         p.current_label ? h("span", { class: "muted" }, `now: ${p.current_label}`) : null,
       ),
+      thermalProgress(run),
       extra.length
         ? h(
             "div",
@@ -277,6 +283,16 @@ export function runPage(main, runId, pickIndex) {
           : "");
     }
     dirty = true;
+  }
+
+  // a thermal hold in progress: its prediction on the plot, its numbers under it
+  function showThermal(t) {
+    if (!t) return;
+    if (t.prediction_valid && t.predicted_final_c != null && !trace) {
+      prediction = { final_c: t.predicted_final_c, uncertainty_k: t.prediction_uncertainty_k };
+    }
+    dirty = true;
+    put(thermText, thermalProgress(run));
   }
 
   function drawDownloads() {
@@ -360,6 +376,7 @@ export function runPage(main, runId, pickIndex) {
 
   async function refreshRun() {
     run = await api(`/runs/${runId}`);
+    showThermal(run.progress.thermal);
     drawHead();
   }
 
@@ -370,8 +387,10 @@ export function runPage(main, runId, pickIndex) {
       const pts = [...points.values()];
       drawMap(mapSvg, pts, bench?.ratings, selected, pick);
       // a run without map points (a temperature rise, a step response) needs no map
-      mapCard.hidden =
-        pts.length > 0 && !pts.some((p) => p.kind === "map" || p.kind === "reference");
+      // (nor does a thermal hold before its first point)
+      mapCard.hidden = pts.length
+        ? !pts.some((p) => p.kind === "map" || p.kind === "reference")
+        : run?.progress?.thermal != null;
       drawTraces(traceSvg, samples, pts);
       drawThermal(thermSvg, samples, pts, trace, prediction, bench?.ratings);
     }
@@ -388,6 +407,7 @@ export function runPage(main, runId, pickIndex) {
             else if (type === "event") addEvent(data);
             else if (type === "progress" && run) {
               run = { ...run, progress: { ...run.progress, ...data } };
+              showThermal(run.progress.thermal);
               drawHead();
             } else if (type === "state" && run) {
               const was = run.state;

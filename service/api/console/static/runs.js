@@ -3,7 +3,7 @@
 
 import { load as parseYaml } from "./vendor/js-yaml.min.mjs";
 import { ApiError, ENDED, api, canAct, detailText, every } from "./api.js";
-import { progressBar, runButtons, wallEta } from "./controls.js";
+import { progressBar, runButtons, thermalProgress, wallEta } from "./controls.js";
 import { badge, dur, h, notice, num, put, when } from "./dom.js";
 
 export function startCard(benches, library) {
@@ -257,6 +257,7 @@ export function runRow(run, refresh) {
       {},
       progressBar(run.progress),
       h("span", { class: "small" }, `${run.progress.points_done}/${run.progress.points_total}`),
+      thermalProgress(run),
     ),
     h("td", { class: "num" }, dur(run.progress.bench_time_s)),
     h(
