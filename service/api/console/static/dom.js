@@ -35,7 +35,9 @@ export function svg(attrs = {}) {
 }
 
 export function num(v, digits = 1) {
-  return v == null || !Number.isFinite(v) ? "–" : v.toFixed(digits);
+  if (v == null || !Number.isFinite(v)) return "–";
+  const text = v.toFixed(digits);
+  return /^-0(\.0*)?$/.test(text) ? text.slice(1) : text; // -0.3 rpm at rest: "0", not "-0"
 }
 
 export function dur(s) {
