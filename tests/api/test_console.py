@@ -437,6 +437,14 @@ def test_a_viewer_sees_everything_and_no_control(
     assert "read only" in ui.css("#who").text
     ui.until("the sim-1 card", lambda: ui.all('[data-bench="sim-1"] .badge'))
     assert not ui.css('[data-stop="sim-1"]').is_displayed()
+    # pressed anyway (the button forced on): the API refuses a viewer and the page says so
+    ui.js("document.querySelector('[data-stop=\"sim-1\"]').click()")
+    refused = ui.until(
+        "the STOP refusal",
+        lambda: "STOP of sim-1 refused (403)" in ui.css("#notice").text and ui.css("#notice").text,
+    )
+    assert "operator" in refused, refused
+    assert http.get("/benches/sim-1").json()["stop_request"] is None  # nothing was recorded
     ui.go("#/runs/1")
     ui.until("both points on the map", lambda: ui.map_points() == 2)
     ui.until("the run completed", lambda: ui.run_state() == "completed")
