@@ -252,6 +252,7 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     assert not start.is_enabled()
     ui.css("#accept-clipped").click()
     assert start.is_enabled()
+    ui.js("document.getElementById('notice').hidden = true")  # the figure: the preview alone
     shots(browser, "runs-clipped")
 
     # the shipped map from the library: 105 points and its bench time, then started
@@ -345,11 +346,14 @@ def test_operator_starts_watches_pauses_and_stops_the_shipped_map(
     assert abs(bench["last_stop"]["sample"]["torque_nm"]) < 0.5
     # the card: the last safe stop (this one) with the sample after it, at rest
     last = '[data-bench="sim-1"] [data-last-stop]'
+    # (the aborted run's end is a safe stop too, recorded before the bench stop's: wait for both)
     ui.until(
-        "the last safe stop on the card",
-        lambda: any("bench stop by operator-1" in e.text for e in ui.all(last)),
+        "the last safe stop on the card, the request no longer pending",
+        lambda: (
+            any("bench stop by operator-1" in e.text for e in ui.all(last))
+            and not ui.all('[data-bench="sim-1"] [data-stop-pending]')
+        ),
     )
-    assert not ui.all('[data-bench="sim-1"] [data-stop-pending]')
     assert abs(float(ui.attr(last, "data-speed") or "nan")) < 5.0
     assert abs(float(ui.attr(last, "data-torque") or "nan")) < 0.5
     assert "rpm" in ui.css(last).text and "N m" in ui.css(last).text
