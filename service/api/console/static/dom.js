@@ -55,7 +55,7 @@ export function when(iso) {
   return d.toLocaleString([], { dateStyle: "short", timeStyle: "medium" });
 }
 
-// a progress field the console has no special display for (e.g. a thermal hold's prediction)
+// a progress field the console has no special display for, as text (a thermal hold has one)
 export function show(v) {
   if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toPrecision(4);
   if (v && typeof v === "object") {
