@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from sqlalchemy import Row
+
 from service.engine.records import PointRecord
 from service.runs.states import RunState
 from service.store.rows import (
@@ -37,7 +39,8 @@ def sequence_row(t: SequenceTable) -> SequenceRow:
     return SequenceRow(t.id, t.name, t.version, t.content_hash, t.body, t.created_at)
 
 
-def run_row(t: RunTable) -> RunRow:
+def run_row(t: RunTable | Row[Any]) -> RunRow:
+    """From the ORM object or a row of ``run_store.RUN_COLUMNS`` (same names)."""
     return RunRow(
         id=t.id,
         bench_id=t.bench_id,

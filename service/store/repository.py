@@ -13,7 +13,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import Engine
+from sqlalchemy import Connection, Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -67,6 +67,13 @@ class Repository:
         with self._sessions() as s:
             yield s
 
+    @contextmanager
+    def reading_rows(self) -> Iterator[Connection]:
+        """A connection for Core reads only: a run polled by dozens of clients is read without
+        a Session (its set-up and tear-down cost twice the query on SQLite)."""
+        with self.engine.connect() as c:
+            yield c
+
     # --- benches and sequences -----------------------------------------------------------
 
     def upsert_bench(self, bench_id: str, kind: str, profile: Mapping[str, Any]) -> BenchRow:
@@ -114,7 +121,7 @@ class Repository:
     # --- runs (reads; state changes are service.runs.operations) -----------------------------
 
     def get_run(self, run_id: int) -> RunRow:
-        with self.reading() as s:
+        with self.reading_rows() as s:
             return run_store.get_run(s, run_id)
 
     def list_runs(
@@ -125,7 +132,7 @@ class Repository:
         offset: int = 0,
         limit: int = 50,
     ) -> Page[RunRow]:
-        with self.reading() as s:
+        with self.reading_rows() as s:
             return run_store.list_runs(
                 s, state=state, bench_id=bench_id, offset=offset, limit=limit
             )

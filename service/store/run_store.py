@@ -8,9 +8,10 @@ read>``): two processes racing on one run cannot both win. What a transition wri
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from dataclasses import fields
 from typing import Any
 
-from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy import ColumnElement, Connection, bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Progress
@@ -70,8 +71,17 @@ def insert_run(
     return run_row(row)
 
 
-def get_run(s: Session, run_id: int) -> RunRow:
-    row = s.get(RunTable, run_id, populate_existing=True)
+#: the columns a ``RunRow`` is made of: a run is read with one Core select of these (no ORM
+#: object, no identity map), never with its deferred documents
+RUN_COLUMNS = tuple(RunTable.__table__.c[f.name] for f in fields(RunRow))
+
+
+#: built once: building a select of 21 columns costs more than running it
+_GET_RUN = select(*RUN_COLUMNS).where(RunTable.id == bindparam("run_id"))
+
+
+def get_run(s: Session | Connection, run_id: int) -> RunRow:
+    row = s.execute(_GET_RUN, {"run_id": run_id}).first()
     if row is None:
         raise NotFound("run", run_id)
     return run_row(row)
@@ -101,25 +111,33 @@ def pending_request(s: Session, run_id: int) -> tuple[str | None, str | None, st
 
 
 def list_runs(
-    s: Session,
+    s: Session | Connection,
     *,
     state: RunState | str | Iterable[RunState | str] | None = None,
     bench_id: str | None = None,
     offset: int = 0,
     limit: int = 50,
 ) -> Page[RunRow]:
-    """Runs, newest first, filtered by state(s) and bench; ``total`` counts all matches."""
+    """Runs, newest first, filtered by state(s) and bench; ``total`` counts all matches.
+
+    The count is run only when the page cannot tell it: a page shorter than ``limit`` that
+    holds at least one run (or starts at 0) ends the matches, so ``total`` is ``offset`` plus
+    its length; a full page, or an empty one past the start, counts."""
     where: list[ColumnElement[bool]] = []
     states = _states(state)
     if states is not None:
         where.append(RunTable.state.in_(states))
     if bench_id is not None:
         where.append(RunTable.bench_id == bench_id)
-    total = s.scalar(select(func.count()).select_from(RunTable).where(*where)) or 0
-    rows = s.scalars(
-        select(RunTable).where(*where).order_by(RunTable.id.desc()).offset(offset).limit(limit)
+    rows = s.execute(
+        select(*RUN_COLUMNS).where(*where).order_by(RunTable.id.desc()).offset(offset).limit(limit)
     )
-    return Page([run_row(r) for r in rows], total, offset, limit)
+    items = [run_row(r) for r in rows]
+    if len(items) < limit and (items or offset == 0):
+        total = offset + len(items)
+    else:
+        total = s.scalar(select(func.count()).select_from(RunTable).where(*where)) or 0
+    return Page(items, total, offset, limit)
 
 
 def executing_runs(s: Session, bench_id: str | None = None) -> list[RunRow]:
@@ -127,7 +145,7 @@ def executing_runs(s: Session, bench_id: str | None = None) -> list[RunRow]:
     where: list[ColumnElement[bool]] = [RunTable.state.in_([st.value for st in EXECUTING])]
     if bench_id is not None:
         where.append(RunTable.bench_id == bench_id)
-    return [run_row(r) for r in s.scalars(select(RunTable).where(*where).order_by(RunTable.id))]
+    return [run_row(r) for r in s.execute(select(*RUN_COLUMNS).where(*where).order_by(RunTable.id))]
 
 
 def next_queued_id(s: Session, bench_id: str) -> int | None:

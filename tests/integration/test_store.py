@@ -484,6 +484,25 @@ def test_list_runs_filters_and_pages(repo: Repository) -> None:
     assert [r.bench_id for r in repo.executing_runs()] == ["sim-2"]
 
 
+def test_list_runs_total_is_exact_on_every_page(repo: Repository) -> None:
+    # a short page gives the total without a count; a full one or one past the end counts
+    for _ in range(5):
+        new_run(repo)
+    for offset, limit, n_items in [
+        (0, 2, 2),
+        (2, 2, 2),
+        (4, 2, 1),
+        (0, 5, 5),
+        (0, 9, 5),
+        (5, 2, 0),
+        (7, 2, 0),
+        (3, 9, 2),
+    ]:
+        page = repo.list_runs(offset=offset, limit=limit)
+        assert (len(page.items), page.total) == (n_items, 5), (offset, limit)
+    assert repo.list_runs(state="running").total == 0
+
+
 def test_start_needs_a_known_bench_and_sequence_and_keeps_its_snapshots(
     repo: Repository,
 ) -> None:
