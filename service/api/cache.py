@@ -4,8 +4,9 @@ Points are append-only (a committed point is never changed or removed), so a cac
 reads the rows committed after the last one it has (``list_points(after_id=...)``) and keeps
 each point's JSON, ready to join. An entry is re-read when this process's worker announces a new
 point for the run (``on_message``, from the broker) and, for points committed by a worker in
-another process, when it is older than ``max_age_s``. A few dozen runs are kept, least recently
-used first out.
+another process, when it is older than ``max_age_s``; until then it is served without a
+database read and without leaving the event loop (``fresh_json``). A few dozen runs are kept,
+least recently used first out.
 """
 
 from __future__ import annotations
@@ -65,6 +66,16 @@ class PointsCache:
                 entry = self._entries.get(message.run_id)
             if entry is not None:
                 entry.stale = True
+
+    def fresh_json(self, run_id: int) -> bytes | None:
+        """The cached JSON of the run's points if it needs no database read, else None (then
+        ``points_json``). Never blocks: the event loop may call it. An entry exists only for a
+        run that was found (and runs are never deleted)."""
+        with self._lock:
+            entry = self._entries.get(run_id)
+        if entry is None or entry.stale or self._clock() - entry.read_at >= self._max_age_s:
+            return None
+        return entry.body
 
     def points_json(self, run_id: int) -> bytes:
         """The JSON array of the run's points in commit order (``list[PointPublic]``)."""

@@ -103,6 +103,23 @@ def test_list_runs_filters_and_paginates(api: Api) -> None:
     assert api.get("/runs", params={"state": "sleeping"}).status_code == 422
 
 
+def test_run_reads_answer_404_and_the_thread_pool_is_the_chosen_one(api: Api) -> None:
+    from anyio import to_thread
+
+    from service.api.app import API_THREADS
+
+    assert api.get("/runs/999").status_code == 404
+    assert api.get("/runs/999/points").status_code == 404
+    run = api.start()
+    assert api.get(f"/runs/{run['id']}").json() == {**run, "outcome": None}
+    assert api.get(f"/runs/{run['id']}/points").json() == []
+    assert api.run_next()
+    assert api.get(f"/runs/{run['id']}").json()["state"] == "completed"
+    assert len(api.get(f"/runs/{run['id']}/points").json()) == 4
+    limiter = api.client.portal.call(to_thread.current_default_thread_limiter)  # type: ignore[union-attr]
+    assert limiter.total_tokens == API_THREADS
+
+
 def test_second_run_on_a_busy_bench_409_if_now_else_queued(api: Api) -> None:
     first = api.start()
     r = api.post("/runs", json={"bench": "sim-1", "sequence": TINY_MAP, "start": "now"})

@@ -12,6 +12,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, Query, Request, status
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from pydantic import BaseModel
 from starlette.concurrency import run_in_threadpool
 
 from service.api import lenient, operations
@@ -40,6 +41,7 @@ from service.api.schemas import (
     error_responses,
     example_response,
 )
+from service.api.services import Services
 from service.api.sse import run_stream
 from service.engine.records import EventKind
 from service.runs.actions import default_reason, outcome
@@ -54,6 +56,11 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/runs", tags=["runs"], route_class=StrictJSONRoute)
 
 RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])]
+
+
+def json_response(model: BaseModel, status_code: int = 200) -> Response:
+    """``model`` as JSON, serialised once (the route's ``response_model`` documents it)."""
+    return Response(model.model_dump_json(), status_code=status_code, media_type="application/json")
 
 
 def run_public(row: RunRow, action: str | None = None) -> RunPublic:
@@ -135,8 +142,10 @@ def list_runs(
     response_model=RunPublic,
     responses={200: RUN_EXAMPLE_RESPONSE, **error_responses(401, 403, 404, 422)},
 )
-def get_run(run_id: RunId, services: ServicesDep, _caller: Viewer) -> RunPublic:
-    return run_public(services.repo.get_run(run_id))
+async def get_run(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
+    # polled by every dashboard: one thread-pool hop for the read (a Core select), then the
+    # model serialised once on the event loop (a sync route would hop again to validate it)
+    return json_response(run_public(await run_in_threadpool(services.repo.get_run, run_id)))
 
 
 # --- operator actions ----------------------------------------------------------------------
@@ -243,10 +252,18 @@ def stop_run(
     response_model=list[PointPublic],
     responses={200: example_response([EXAMPLE_POINT]), **error_responses(401, 403, 404, 422)},
 )
-def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
-    services.repo.get_run(run_id)
-    # points never change once committed: serialised once, then only new ones are read
-    return Response(services.points.points_json(run_id), media_type="application/json")
+async def list_points(run_id: RunId, services: ServicesDep, _caller: Viewer) -> Response:
+    # points never change once committed: serialised once, then only new ones are read; a
+    # fresh cache entry is answered on the event loop, without the thread pool or the database
+    body = services.points.fresh_json(run_id)
+    if body is None:
+        body = await run_in_threadpool(_points_json, services, run_id)
+    return Response(body, media_type="application/json")
+
+
+def _points_json(services: Services, run_id: int) -> bytes:
+    services.repo.get_run(run_id)  # NotFound: 404
+    return services.points.points_json(run_id)
 
 
 @router.get(
