@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+from anyio import to_thread
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
@@ -59,6 +61,15 @@ TAGS = [
     {"name": "health", "description": "liveness of the service and its database"},
 ]
 
+
+#: threads that run the blocking parts of requests (database reads and writes, exports): chosen,
+#: not anyio's default 40. A read is ~0.1 ms of Python under one interpreter lock on 2 cores;
+#: more threads than this only queue for the lock, fewer would let one slow export (a PNG)
+#: and a few writers waiting for SQLite's lock stall the pollers
+API_THREADS = 16
+#: the API's connections: one per request thread, the reconciler's, and one per thread of the
+#: event loop's default executor (the SSE streams' reads, ``asyncio.to_thread``)
+API_POOL_SIZE = API_THREADS + 1 + min(32, (os.cpu_count() or 1) + 4)
 
 #: how often the API looks for runs whose worker is gone (their bench's lease is free)
 RECONCILE_S = 1.0
@@ -117,7 +128,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     from service.api.routers import benches, health, library, runs, sequences, tokens
 
     if repo is None:
-        _engine, sessions = connect(settings.database_url)
+        _engine, sessions = connect(settings.database_url, pool_size=API_POOL_SIZE)
         repo = Repository(sessions)
     slots = build_benches(settings)
     broker = Broker()
@@ -138,6 +149,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        to_thread.current_default_thread_limiter().total_tokens = API_THREADS
         stop = threading.Event()
         reconciler = threading.Thread(
             target=reconcile_forever,

@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from service.api.app import create_app
+    from service.api.app import API_POOL_SIZE, create_app
     from service.commands.workers import start_workers, stop_workers
     from service.composition import CompositionError
     from service.store import DatabaseUnavailable, MigrationsNotFound, Repository, connect
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         revision = migrate(settings.database_url)
-        _engine, sessions = connect(settings.database_url)
+        _engine, sessions = connect(settings.database_url, pool_size=API_POOL_SIZE)
     except DatabaseUnavailable as exc:
         return _fail(str(exc), EXIT_DATABASE)
     except MigrationsNotFound as exc:

@@ -1,7 +1,8 @@
 """Engine and session factory from a database URL.
 
-SQLite (the default: a file, nothing to install) gets WAL journaling, foreign keys and a busy
-timeout on every connection; PostgreSQL is reached through psycopg 3
+SQLite (the default: a file, nothing to install) gets WAL journaling, foreign keys, a busy
+timeout and synchronous=FULL on every connection, once, when the connection is opened (the
+pool keeps connections, so a checkout runs no PRAGMA); PostgreSQL is reached through psycopg 3
 (``postgresql+psycopg://user@host:5432/db``). ``connect()`` proves the database answers and turns
 every failure to reach it into one ``DatabaseUnavailable`` with a message a user can act on.
 """
@@ -25,8 +26,12 @@ log = logging.getLogger(__name__)
 #: how long a SQLite connection waits for another writer before giving up
 SQLITE_BUSY_TIMEOUT_MS = 10_000
 DEFAULT_SQLITE_URL = "sqlite:///drivebench.db"  # the same file `drivebench serve` uses
+#: connections a process keeps open (a bench worker: its runner, its control poll, its
+#: heartbeat); the API sizes its pool to its thread pool (``service.api.app.API_POOL_SIZE``)
 POOL_SIZE = 10
-POOL_MAX_OVERFLOW = 20
+#: connections opened beyond the pool in a burst, closed when returned (a SQLite one re-runs
+#: its PRAGMAs when opened again): a safety margin, not a working set
+POOL_MAX_OVERFLOW = 10
 
 
 def _json_serializer(value: Any) -> str:
@@ -138,8 +143,10 @@ def _unavailable(context: ExceptionContext) -> None:
         raise DatabaseUnavailable(url, cause) from exc
 
 
-def make_engine(url: str, *, echo: bool = False) -> Engine:
-    """An Engine for ``url`` with the per-connection settings this project relies on.
+def make_engine(url: str, *, echo: bool = False, pool_size: int = POOL_SIZE) -> Engine:
+    """An Engine for ``url`` with the per-connection settings this project relies on, keeping
+    up to ``pool_size`` connections open (size it to the threads that use the engine at once:
+    a connection returned to a full pool is closed, and a new SQLite one runs its PRAGMAs).
 
     Does not connect; ``connect()`` does (and checks).
     """
@@ -152,9 +159,9 @@ def make_engine(url: str, *, echo: bool = False) -> Engine:
     kwargs: dict[str, Any] = {
         "echo": echo,
         "json_serializer": _json_serializer,
-        # the API serves requests from a thread pool (dozens of pollers): enough connections
-        # that they do not queue for one, few enough for PostgreSQL's default 100
-        "pool_size": POOL_SIZE,
+        # every thread that reads at once keeps its connection (none is opened and closed per
+        # request), few enough for PostgreSQL's default 100 with a few workers
+        "pool_size": pool_size,
         "max_overflow": POOL_MAX_OVERFLOW,
     }
     backend = parsed.get_backend_name()
@@ -212,10 +219,12 @@ def check_connection(engine: Engine) -> None:
         raise DatabaseUnavailable(url, cause) from exc
 
 
-def connect(url: str, *, echo: bool = False) -> tuple[Engine, sessionmaker[Session]]:
+def connect(
+    url: str, *, echo: bool = False, pool_size: int = POOL_SIZE
+) -> tuple[Engine, sessionmaker[Session]]:
     """Engine and session factory for ``url``, after checking that the database answers."""
     check_durable_location(url)
-    engine = make_engine(url, echo=echo)
+    engine = make_engine(url, echo=echo, pool_size=pool_size)
     check_connection(engine)
     log.info("database: %s", safe_url(url))
     return engine, make_sessionmaker(engine)

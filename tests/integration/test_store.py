@@ -16,7 +16,7 @@ import pytest
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import Column, Engine, Integer, MetaData, Table, inspect, text
+from sqlalchemy import Column, Engine, Integer, MetaData, Table, event, inspect, text
 
 from service.engine.records import ChannelStats, EventRecord, PointRecord, Progress, TraceRecord
 from service.runs import operations as ops
@@ -501,6 +501,40 @@ def test_list_runs_total_is_exact_on_every_page(repo: Repository) -> None:
         page = repo.list_runs(offset=offset, limit=limit)
         assert (len(page.items), page.total) == (n_items, 5), (offset, limit)
     assert repo.list_runs(state="running").total == 0
+
+
+def test_concurrent_readers_keep_their_connections_and_sqlite_its_pragmas(
+    db_url: str, engines: list[Engine]
+) -> None:
+    # a pool sized to its readers opens each connection once: no connection is opened (and,
+    # on SQLite, given its PRAGMAs again) per checkout
+    engine, sessions = connect(db_url, pool_size=8)
+    engines.append(engine)
+    repo = Repository(sessions)
+    repo.upsert_bench("sim-1", "sim", {})
+    run_id = new_run(repo)
+    opened: list[object] = []
+    event.listen(engine, "connect", lambda conn, _record: opened.append(conn))
+    barrier = threading.Barrier(8)
+
+    def read() -> None:
+        barrier.wait()
+        for _ in range(200):
+            assert repo.get_run(run_id).id == run_id
+
+    threads = [threading.Thread(target=read) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(opened) <= 8
+    if engine.dialect.name == "sqlite":
+        with engine.connect() as conn:
+            pragmas = [
+                conn.exec_driver_sql(f"PRAGMA {name}").scalar()
+                for name in ("journal_mode", "foreign_keys", "synchronous", "busy_timeout")
+            ]
+        assert pragmas == ["wal", 1, 2, 10_000]  # synchronous 2: FULL
 
 
 def test_start_needs_a_known_bench_and_sequence_and_keeps_its_snapshots(
