@@ -24,6 +24,7 @@ before the answer leaves. A lockout (429) is one row when it begins, not one per
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import re
@@ -112,6 +113,9 @@ class TokenCache:
         self._lock = threading.Lock()
         self._known: dict[str, tuple[Principal, float]] = {}
         self._epoch = 0
+        #: lookups under way on the event loop, by (hash of the secret, epoch): shared by the
+        #: requests that miss together (never a cache: an unknown token is looked up again)
+        self.lookups: dict[tuple[str, int], asyncio.Future[TokenCheck]] = {}
 
     def epoch(self) -> int:
         """Take before a lookup, give to ``put``: a ``forget`` in between voids the put."""
@@ -322,7 +326,17 @@ async def _principal(
         principal: Principal = cached
         return principal
     epoch = services.tokens.epoch()
-    found = await run_in_threadpool(_look_up, services.repo, secret)
+    # the clients that miss at once (a polled token's cache entry just expired) wait for one
+    # lookup, not one thread-pool lookup each; one started before a revocation is not joined
+    key = (hash_secret(secret), epoch)
+    lookups = services.tokens.lookups
+    lookup = lookups.get(key)
+    if lookup is None:
+        lookup = lookups[key] = asyncio.ensure_future(
+            run_in_threadpool(_look_up, services.repo, secret)
+        )
+        lookup.add_done_callback(lambda _done: lookups.pop(key, None))
+    found = await asyncio.shield(lookup)  # a client that goes away does not cancel it
     if found.token is None:
         raise _unauthorized(request, found.refusal or "unknown API token")
     principal = Principal(

@@ -120,6 +120,43 @@ def test_run_reads_answer_404_and_the_thread_pool_is_the_chosen_one(api: Api) ->
     assert limiter.total_tokens == API_THREADS
 
 
+def test_clients_that_miss_the_token_cache_together_share_one_lookup(
+    api: Api, monkeypatch: Any
+) -> None:
+    import asyncio
+
+    import httpx
+
+    from service.api import auth
+
+    secret, _ = api.repo.create_token("viewer", "poller")  # never used: not in the cache
+    calls: list[str] = []
+    release = threading.Event()
+    real = auth._look_up
+
+    def slow_look_up(repo: Any, token: str) -> Any:
+        calls.append(token)
+        release.wait(10)  # held until the other clients have arrived
+        return real(repo, token)
+
+    monkeypatch.setattr(auth, "_look_up", slow_look_up)
+
+    async def poll_together() -> list[int]:
+        transport = httpx.ASGITransport(app=api.app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
+            headers = {"Authorization": f"Bearer {secret}"}
+            polls = [asyncio.create_task(client.get("/runs", headers=headers)) for _ in range(10)]
+            while not calls:
+                await asyncio.sleep(0)
+            for _ in range(200):  # the other nine reach the lookup under way
+                await asyncio.sleep(0)
+            release.set()
+            return [r.status_code for r in await asyncio.gather(*polls)]
+
+    assert asyncio.run(poll_together()) == [200] * 10
+    assert calls == [secret]
+
+
 def test_second_run_on_a_busy_bench_409_if_now_else_queued(api: Api) -> None:
     first = api.start()
     r = api.post("/runs", json={"bench": "sim-1", "sequence": TINY_MAP, "start": "now"})
