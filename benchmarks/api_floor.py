@@ -13,8 +13,9 @@ run of this script:
 
 Latency is from sending a request to having read the whole response (the load generator shares
 the machine's two CPUs with the server). Prints, per load and server, requests, errors, p50,
-p99; the ratio drivebench/floor (goal: p99 within 3x, no error); and each paced run's wall
-time from start to end against its nominal bench time / pace (goal: within 2 %). The load
+p99, the serving process's CPU time per request (steadier than latency on a shared machine),
+the ratio drivebench/floor (goal: p99 within 3x, no error) and each paced run's wall time from
+start to end against its nominal bench time / pace (goal: within 2 %). The load
 average is printed before and after. ``--tree DIR`` runs drivebench from another source tree
 (a checkout of an earlier commit) with the same script and interpreter, for before/after
 figures; ``--compare-tree DIR`` runs both, each load against both trees and the floor.
@@ -42,7 +43,7 @@ from datetime import datetime
 from pathlib import Path
 
 import httpx
-from api_load import create_token, free_port, percentile, start_runs, start_server
+from api_load import create_token, free_port, percentile, process_cpu_s, start_runs, start_server
 
 ROOT = Path(__file__).resolve().parents[1]
 TERMINAL = {"completed", "failed", "aborted", "interrupted"}
@@ -95,6 +96,11 @@ class Result:
     errors: list[str]
     wall_s: float
     paced: list[tuple[float, float]]  # per run: (wall from start to end, nominal)
+    cpu_s: float  # the serving process's CPU time during the load (not the bench workers')
+
+    @property
+    def cpu_ms_per_request(self) -> float:
+        return self.cpu_s * 1000 / max(1, len(self.latencies_ms) + len(self.errors))
 
     def p(self, q: float) -> float:
         return percentile(self.latencies_ms, q)
@@ -189,7 +195,9 @@ def run_drivebench(tree: Path, load: Load, pace: float) -> Result:
                             await asyncio.sleep(0.2)
 
                 gc.disable()
+                cpu0 = process_cpu_s(proc.pid)
                 latencies, errors, wall = asyncio.run(poll(base, headers, ids, load, ended))
+                cpu_s = process_cpu_s(proc.pid) - cpu0
                 gc.enable()
                 paced = []
                 for i in ids:
@@ -202,7 +210,7 @@ def run_drivebench(tree: Path, load: Load, pace: float) -> Result:
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=30)
-    return Result(f"drivebench ({tree.name})", latencies, errors, wall, paced)
+    return Result(f"drivebench ({tree.name})", latencies, errors, wall, paced, cpu_s)
 
 
 def run_floor(load: Load, duration_s: float) -> Result:
@@ -229,12 +237,14 @@ def run_floor(load: Load, duration_s: float) -> Result:
             await asyncio.sleep(duration_s)
 
         gc.disable()
+        cpu0 = process_cpu_s(proc.pid)
         latencies, errors, wall = asyncio.run(poll(base, {}, [1, 2], load, elapsed))
+        cpu_s = process_cpu_s(proc.pid) - cpu0
         gc.enable()
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
-    return Result("floor (bare FastAPI)", latencies, errors, wall, [])
+    return Result("floor (bare FastAPI)", latencies, errors, wall, [], cpu_s)
 
 
 def parse_load(text: str) -> Load:
@@ -251,7 +261,7 @@ def report(load: Load, results: list[Result]) -> None:
     print(f"\n{load.name}: each client GET /runs/{{id}} + GET /runs/{{id}}/points per interval")
     print(
         f"  {'server':<28} {'requests':>8} {'errors':>6} {'req/s':>6} {'p50 ms':>7} "
-        f"{'p99 ms':>7} {'p99/floor':>9} {'paced runs: wall/nominal':>26}"
+        f"{'p99 ms':>7} {'p99/floor':>9} {'CPU ms/req':>10}   paced runs: wall/nominal"
     )
     for r in results:
         ratio = r.p(99) / floor.p(99)
@@ -259,7 +269,7 @@ def report(load: Load, results: list[Result]) -> None:
         print(
             f"  {r.server:<28} {len(r.latencies_ms) + len(r.errors):>8} {len(r.errors):>6} "
             f"{len(r.latencies_ms) / r.wall_s:>6.0f} {r.p(50):>7.1f} {r.p(99):>7.1f} "
-            f"{ratio:>8.2f}x   {paced}"
+            f"{ratio:>8.2f}x {r.cpu_ms_per_request:>10.2f}   {paced}"
         )
     for r in results[:-1]:
         ratio = r.p(99) / floor.p(99)
