@@ -463,6 +463,7 @@ class TokenCreate(Strict):
     )
     expires_in_s: int | None = Field(
         default=None,
+        strict=True,  # a whole number of seconds: true is not 1 s, nor "60" a minute
         ge=1,
         le=int(MAX_LIFETIME.total_seconds()),
         description="the token stops working this many seconds from now; default: never",

@@ -40,7 +40,7 @@ from service import sequencing
 from service.api.app import create_app
 from service.bench.port import Ratings
 from service.settings import Settings
-from service.store import Repository, connect
+from service.store import NotFound, Repository, connect
 from service.store.testing import fresh_database
 
 MAX_EXAMPLES = 100
@@ -88,8 +88,10 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, dict
 DOCUMENT_OPERATIONS = {"POST /runs", "POST /sequences/validate", "POST /sequences/preview"}
 
 
-def language_accepts(case: Any, ratings: Ratings) -> bool:
-    """False for a positive case whose document the language refuses (see the docstring)."""
+def language_accepts(case: Any, ratings: Ratings, repo: Repository) -> bool:
+    """False for a positive case whose document the language refuses (see the docstring), or
+    that names a stored sequence which does not exist (yet: which ids exist depends on what the
+    run stored before) or which the language refuses for the bench."""
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or not isinstance(case.body, dict):
         return True
@@ -98,6 +100,12 @@ def language_accepts(case: Any, ratings: Ratings) -> bool:
             sequencing.parse(case.body)
         elif case.operation.label in DOCUMENT_OPERATIONS and "sequence" in case.body:
             sequencing.compile_document(case.body["sequence"], ratings)
+        elif case.operation.label in DOCUMENT_OPERATIONS and "sequence_id" in case.body:
+            try:
+                stored = repo.get_sequence(int(case.body["sequence_id"]))
+            except (NotFound, TypeError, ValueError, OverflowError):
+                return False
+            sequencing.compile_document(stored.body, ratings)
     except SequenceError:
         return False
     return True  # anything else the language raises is the server's to answer (a 5xx fails)
@@ -116,7 +124,7 @@ def run_schemathesis(
 
     @schema.hook
     def filter_case(_context: Any, case: Any) -> bool:
-        return language_accepts(case, ratings)
+        return language_accepts(case, ratings, app.state.services.repo)
 
     schema = schema.exclude(path_regex=r"/stream$")
     schema = (
