@@ -36,6 +36,7 @@ import numpy as np
 import yaml
 
 from sequences import expand, library_sequence
+from sequences.channels import fit_to_channels
 from sequences.steps import BeginPoint, Step
 from service.bench.canbus import open_can_bench
 from service.bench.canbus.profile import PROFILES_DIR, builtin_profile, load_profile
@@ -131,6 +132,9 @@ def compare(
     base = SimParams() if noise else NOISE_FREE
     params, periods = resolution_settings(resolution, base)
     steps = subset(list(expand(library_sequence("efficiency_map"), prof.ratings)), stride)
+    # as the engine runs a plan on this bench (``engine.execute``): no steady criterion on a
+    # channel the bench does not measure, the same steps on all three benches
+    steps, _notes = fit_to_channels(steps, (), prof.unavailable, prof.name)
     labels = {s.index: s.label for s in steps if isinstance(s, BeginPoint)}
     # the ideal bench keeps its noise: without any, a slow thermal drift is a trend against no
     # noise at all, and the R-test rightly never calls it steady

@@ -463,12 +463,20 @@ class TokenCreate(Strict):
     )
     expires_in_s: int | None = Field(
         default=None,
-        strict=True,  # a whole number of seconds: true is not 1 s, nor "60" a minute
         ge=1,
         le=int(MAX_LIFETIME.total_seconds()),
         description="the token stops working this many seconds from now; default: never",
         examples=[86400],
     )
+
+    @field_validator("expires_in_s", mode="before")
+    @classmethod
+    def _whole_seconds(cls, v: Any) -> Any:
+        # a JSON number with no fraction (86400 or 86400.0), as JSON Schema's integer; true is
+        # not 1 s, nor "60" a minute (pydantic's lax mode would take both)
+        if isinstance(v, bool | str):
+            raise ValueError("expires_in_s is a whole number of seconds, not a boolean or text")
+        return v
 
 
 class TokenPublic(Public):

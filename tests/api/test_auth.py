@@ -112,6 +112,8 @@ def test_tokens_expire_and_the_default_is_never(api: Api) -> None:
     assert api.client.get("/runs", headers=bearer(day.json()["token"])).status_code == 200
     too_long = api.post("/tokens", role="admin", json={"role": "viewer", "expires_in_s": 10**10})
     assert too_long.status_code == 422 and too_long.json()["detail"][0]["loc"][-1] == "expires_in_s"
+    five = api.post("/tokens", role="admin", json={"role": "viewer", "expires_in_s": 5.0})
+    assert five.status_code == 201, five.text  # a JSON integer may be written 5.0
     for not_seconds in (True, "60", 1.5):  # not a whole number of seconds: refused, not coerced
         body = {"role": "viewer", "expires_in_s": not_seconds}
         r = api.post("/tokens", role="admin", json=body)
