@@ -87,11 +87,14 @@ class FaultLatch:
 
     def latch(self, fault: BenchFault) -> None:
         with self._lock:
-            if self.fault is None:
-                self.fault = fault
-                log.error("%s: fault %s: %s", self._name, fault.limit, fault)
+            first = self.fault is None
             for react in self._reactions:
                 react(fault)
+            # visible (to readers that do not take the lock) only once it has been reacted to:
+            # whoever sees the fault sees the bench already silent or stopping
+            if first:
+                self.fault = fault
+                log.error("%s: fault %s: %s", self._name, fault.limit, fault)
         self.event.set()
 
     def raise_if_latched(self) -> None:
