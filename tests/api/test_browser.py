@@ -60,10 +60,11 @@ def live_server(tmp_path: Path) -> Iterator[tuple[str, str]]:
             engine.dispose()
 
 
-@pytest.fixture
-def browser(tmp_path: Path) -> Iterator[Any]:
+def offline_chromium_options(profile_dir: Path, window: tuple[int, int]) -> Any:
+    """Debian's headless Chromium, kept off the network: the flags this machine needs (no
+    background networking: it floods a closed network) and every host but 127.0.0.1 unresolvable
+    and behind a proxy that refuses, so a page that reaches elsewhere fails visibly."""
     from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
 
     assert CHROMIUM.exists() and CHROMEDRIVER.exists(), "apt-get install chromium chromium-driver"
     options = webdriver.ChromeOptions()
@@ -76,13 +77,22 @@ def browser(tmp_path: Path) -> Iterator[Any]:
         "--disable-component-update",
         "--no-first-run",
         "--disable-dev-shm-usage",
-        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+        f"--user-data-dir={profile_dir}",
         "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
         f"--proxy-server=http://127.0.0.1:{closed_port()}",
         "--proxy-bypass-list=127.0.0.1",
-        "--window-size=1400,1000",
+        f"--window-size={window[0]},{window[1]}",
     ):
         options.add_argument(flag)
+    return options
+
+
+@pytest.fixture
+def browser(tmp_path: Path) -> Iterator[Any]:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = offline_chromium_options(tmp_path / "chromium-profile", (1400, 1000))
     driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
     try:
         yield driver

@@ -21,7 +21,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.api.test_browser import CHROMEDRIVER, CHROMIUM, closed_port
+from tests.api.test_browser import CHROMEDRIVER, offline_chromium_options
 from tests.api.test_serve import Server, drivebench
 
 pytestmark = pytest.mark.browser
@@ -103,24 +103,7 @@ def browser(tmp_path: Path) -> Iterator[Any]:
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    assert CHROMIUM.exists() and CHROMEDRIVER.exists(), "apt-get install chromium chromium-driver"
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for flag in (
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--no-first-run",
-        "--disable-dev-shm-usage",
-        f"--user-data-dir={tmp_path / 'chromium-profile'}",
-        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-        f"--proxy-server=http://127.0.0.1:{closed_port()}",
-        "--proxy-bypass-list=127.0.0.1",
-        f"--window-size={DESKTOP[0]},{DESKTOP[1]}",
-    ):
-        options.add_argument(flag)
+    options = offline_chromium_options(tmp_path / "chromium-profile", DESKTOP)
     options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
     try:
