@@ -83,6 +83,11 @@ def _eta(r: Result, idx: int) -> float:
     return p.efficiency if p is not None else float("nan")
 
 
+def _p_mech(r: Result, idx: int) -> float:
+    p = r.points.get(idx)
+    return p.p_mech_w if p is not None else float("nan")
+
+
 def _steady(r: Result, idx: int) -> str:
     p = r.points.get(idx)
     return "-" if p is None else ("y" if p.steady else "N")
@@ -185,6 +190,14 @@ def compare(
     )
     print("   " + _summary("CAN - same resolution", np.asarray(d_same)))
     print("   " + _summary("CAN - ideal bench", np.asarray(d_ideal)))
+    if not np.isfinite(np.asarray(d_same)).any():
+        # no efficiency over CAN (the profile has no DC current or voltage): what the bench does
+        # measure, the mechanical power, against the same-resolution simulation
+        d_mech = [100 * (_p_mech(can, i) / _p_mech(same, i) - 1) for i in sorted(labels)]
+        print(
+            f"   efficiency not measured over CAN (unavailable: {', '.join(sorted(prof.unavailable))}); "
+            + _summary("p_mech CAN / same - 1", np.asarray(d_mech)).replace(" pp", " %")
+        )
     print(f"   all points steady (same, CAN): {'yes' if steady_all else 'NO'}")
 
 
