@@ -46,8 +46,9 @@ from sim.plant import (
     X_P21,
     XI_PI,
 )
+from sim.sensors import SensorErrors
 from sim.steady import RPM_TO_RAD_S, steady_state
-from sim.thermal import run_thermal
+from sim.thermal import heat_inputs, run_thermal
 
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
@@ -292,6 +293,7 @@ class Simulator:
         self.dt_s = float(dt_s)
         self.noise = bool(noise)
         self._noise = SensorNoise(self.params, seed)
+        self._sensors = SensorErrors(self.params, self.dt_s)  # offsets, gains, drift, ripple
         n_m, n_d = plant.delay_samples(self.params, self.dt_s)
         self._z = np.zeros(N_X + n_m + n_d)
         self._k = 0  # samples since start
@@ -541,15 +543,21 @@ class Simulator:
         tm2 = t_m * t_m
         abs_omega = np.abs(omega)
         p_fe = abs_omega * (p.k_e * abs_omega + p.k_h)  # = k_h |omega| + k_e omega^2 (P_fe)
+        # omega^2 only for the friction heat (sim.thermal.heat_inputs; off by default)
+        w_sq = omega * omega if p.friction_heat_to_motor_frac > 0 else None
         if 0 < n <= m:  # one thermal step (the usual engine block): no bookkeeping arrays
+            q_w, q_h = heat_inputs(
+                p, np.array([p_fe.mean()]), None if w_sq is None else np.array([w_sq.mean()])
+            )
             tw_b, th_b = run_thermal(
                 p,
                 self._tw,
                 self._th,
                 np.array([tm2.mean()]),
-                np.array([p_fe.mean() + p.p_0_w]),
+                q_h,
                 np.array([n * self.dt_s]),
                 self._th_cache,
+                None if w_sq is None else np.asarray(q_w),
             )
             frac = np.arange(1, n + 1, dtype=float) / n
             tw = tw_b[0] + (tw_b[1] - tw_b[0]) * frac
@@ -558,9 +566,18 @@ class Simulator:
         elif n:
             counts = np.diff(np.append(starts, n))
             tm2_mean = np.add.reduceat(tm2, starts) / counts
-            pfe_mean = np.add.reduceat(p_fe, starts) / counts + p.p_0_w
+            pfe_mean = np.add.reduceat(p_fe, starts) / counts
+            wsq_mean = None if w_sq is None else np.add.reduceat(w_sq, starts) / counts
+            q_w, q_h = heat_inputs(p, pfe_mean, wsq_mean)
             tw_b, th_b = run_thermal(
-                p, self._tw, self._th, tm2_mean, pfe_mean, counts * self.dt_s, self._th_cache
+                p,
+                self._tw,
+                self._th,
+                tm2_mean,
+                q_h,
+                counts * self.dt_s,
+                self._th_cache,
+                None if w_sq is None else np.asarray(q_w),
             )
             bounds = np.append(starts, n).astype(float)
             idx = np.arange(1, n + 1, dtype=float)
@@ -589,14 +606,12 @@ class Simulator:
             "drive_torque_nm": t_m,
             "dyno_torque_nm": t_d,
         }
-        if self.noise:
-            channels = self._noise.apply(truth)
-        else:
-            channels = {k: v.copy() for k, v in truth.items()}
+        t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * self.dt_s
+        seen = self._sensors.apply(truth, t_s)  # sim.sensors (all off: truth itself)
+        channels = self._noise.apply(seen) if self.noise else {k: v.copy() for k, v in seen.items()}
         truth["p_elec_w"] = p_elec
         truth["p_mech_w"] = t_sh * omega
         truth["p_cu_w"] = p_cu
         truth["p_fe_w"] = p_fe
-        t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * self.dt_s
         self._k += n
         return SimBlock(t_s=t_s, channels=channels, truth=truth)

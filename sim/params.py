@@ -30,7 +30,7 @@ def _p(default: float | None, constraint: str, doc: str) -> Any:
     return field(default=default, metadata={"constraint": constraint, "doc": doc})
 
 
-# constraint keywords: "> 0", ">= 0", "finite"
+# constraint keywords: "> 0", ">= 0", "> -1", "0..1", "finite"; ", whole": an integer value
 @dataclass(frozen=True)
 class SimParams:
     """All parameters of the plant, its controllers, losses, heat and sensors (SI units)."""
@@ -83,6 +83,40 @@ class SimParams:
     q_voltage_v: float = _p(0.0, ">= 0", "voltage quantisation step (0 = off), V")
     q_current_a: float = _p(0.0, ">= 0", "current quantisation step (0 = off), A")
     q_temp_c: float = _p(0.0, ">= 0", "temperature quantisation step (0 = off), K")
+    # --- realism: sensor errors, ripple, heat paths (sim.sensors, sim.thermal; all off by
+    # default, today's numbers unchanged). Channel errors: measured = (1 + gain) * true + offset
+    # + drift * t (t: simulated time since start, h), then noise and quantisation as above.
+    torque_offset_nm: float = _p(0.0, "finite", "torque transducer offset, N m")
+    torque_gain_error: float = _p(0.0, "> -1", "torque transducer gain error (0.001 = +0.1 %)")
+    torque_drift_nm_per_h: float = _p(0.0, "finite", "torque transducer offset drift, N m/h")
+    dc_voltage_offset_v: float = _p(0.0, "finite", "DC voltage channel offset, V")
+    dc_voltage_gain_error: float = _p(0.0, "> -1", "DC voltage channel gain error (fraction)")
+    dc_current_offset_a: float = _p(0.0, "finite", "DC current channel offset, A")
+    dc_current_gain_error: float = _p(0.0, "> -1", "DC current channel gain error (fraction)")
+    dc_current_drift_a_per_h: float = _p(0.0, "finite", "DC current channel offset drift, A/h")
+    # torque ripple in the shaft torque the transducer sees, sampled without anti-alias filter:
+    # amp * sin(order * angle), electrical angle = pole_pairs * mechanical angle
+    pole_pairs: float = _p(4.0, "> 0, whole", "drive motor pole pairs (electrical orders)")
+    ripple_order_elec: float = _p(6.0, "> 0", "torque ripple order, per electrical revolution")
+    ripple_amp_nm: float = _p(
+        0.0, ">= 0", "torque ripple amplitude, electrical order (0 = off), N m"
+    )
+    ripple_order_mech: float = _p(1.0, "> 0", "torque ripple order, per mechanical revolution")
+    ripple_mech_amp_nm: float = _p(
+        0.0, ">= 0", "torque ripple amplitude, mech. order (0 = off), N m"
+    )
+    # inverter torque estimate (drive_torque_nm channel) = real T_M / (1 + kt_error)
+    kt_error: float = _p(0.0, "> -1", "k_t error: real k_t / inverter's k_t - 1 (fraction)")
+    # heat paths: friction loss B_M omega^2 and the constant loss P_0 into the thermal network
+    friction_heat_to_motor_frac: float = _p(
+        0.0, "0..1", "share of the friction loss B_M omega^2 that heats the motor (0 = today)"
+    )
+    friction_heat_to_winding_frac: float = _p(
+        0.0, "0..1", "share of the motor's friction heat into the winding (rest: housing)"
+    )
+    inverter_loss_to_motor_frac: float = _p(
+        1.0, "0..1", "share of P_0 that heats the motor housing (rest: leaves, 1 = today)"
+    )
 
     def __post_init__(self) -> None:
         self.validate()
@@ -126,6 +160,12 @@ class SimParams:
             if constraint.startswith("> 0") and not v > 0:
                 raise ParamError(f.name, value, constraint)
             if constraint.startswith(">= 0") and not v >= 0:
+                raise ParamError(f.name, value, constraint)
+            if constraint.startswith("> -1") and not v > -1:
+                raise ParamError(f.name, value, constraint)
+            if constraint.startswith("0..1") and not 0.0 <= v <= 1.0:
+                raise ParamError(f.name, value, "in 0..1")
+            if constraint.endswith("whole") and v != round(v):
                 raise ParamError(f.name, value, constraint)
         # the PI output limit must not exceed what the dynamometer can apply (else it winds up)
         if self.pi_limit_nm > self.t_max_d_nm:

@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 from sim.efficiency import efficiency
 from sim.losses import copper_loss_w, electrical_power_w, iron_loss_w
 from sim.params import SimParams
-from sim.thermal import thermal_steady_state
+from sim.thermal import housing_steady_c, thermal_steady_state
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -79,11 +79,10 @@ def steady_state(
     t_sh = t_m - p.b_m * omega
     p_fe = float(iron_loss_w(p, omega))
     if winding_temp_c is None:
-        tw, th = thermal_steady_state(p, t_m, p_fe)
+        tw, th = thermal_steady_state(p, t_m, p_fe, omega)
     else:
         tw = float(winding_temp_c)
-        pcu_given = float(copper_loss_w(p, t_m, tw))
-        th = p.t_amb_c + p.r_ha * (pcu_given + p_fe + p.p_0_w)
+        th = housing_steady_c(p, float(copper_loss_w(p, t_m, tw)), p_fe, omega)
     p_cu = float(copper_loss_w(p, t_m, tw))
     p_elec = float(electrical_power_w(p, omega, t_m, tw))
     p_mech = t_sh * omega
