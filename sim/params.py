@@ -105,6 +105,7 @@ class SimParams:
     ripple_mech_amp_nm: float = _p(
         0.0, ">= 0", "torque ripple amplitude, mech. order (0 = off), N m"
     )
+    ripple_phase_rad: float = _p(0.0, "finite", "phase of both ripple orders at t = 0, rad")
     # inverter torque estimate (drive_torque_nm channel) = real T_M / (1 + kt_error)
     kt_error: float = _p(0.0, "> -1", "k_t error: real k_t / inverter's k_t - 1 (fraction)")
     # heat paths: friction loss B_M omega^2 and the constant loss P_0 into the thermal network

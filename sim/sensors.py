@@ -12,17 +12,18 @@ Between the plant's true values (``SimBlock.truth``) and the noise and quantisat
   product does.
 * Torque ripple in the shaft torque the transducer sees::
 
-      T_ripple = A_el sin(n_el p theta) + A_mech sin(n_mech theta),   theta = integral omega dt
+      T_ripple = A_el sin(n_el p theta + phi) + A_mech sin(n_mech theta + phi)
 
-  with ``p`` pole pairs and the orders ``n_el`` (per electrical revolution) and ``n_mech`` (per
+  with theta = integral omega dt (0 at the simulator's start), phi = ``ripple_phase_rad``,
+  ``p`` pole pairs and the orders ``n_el`` (per electrical revolution) and ``n_mech`` (per
   mechanical revolution). The amplitudes are those *at the shaft* (as a transducer would show
   them with a fast enough front end). The channel samples it at the simulator's rate (1 kHz) with
   no anti-alias filter, so a ripple at f = n p |n_rpm| / 60 appears at the alias frequency
   ``|f - k f_s|`` (k = round(f / f_s)); near an integer multiple of f_s it becomes a slow wave that
-  a window mean does not remove. The ripple is not fed back into the mechanics: at these orders
-  (hundreds of Hz) the speed ripple it causes is A / (J 2 pi f), 4e-3 rad/s for 1 N m at 400 Hz,
-  and its continuous-time mean is zero, so ``truth['torque_nm']`` (the mean-carrying shaft torque)
-  stays without it.
+  a window mean does not remove, at exactly k f_s a constant bias A sin(phase). The ripple is not
+  fed back into the mechanics: at these orders (hundreds of Hz) the speed ripple it causes is
+  A / (J 2 pi f), 4e-3 rad/s for 1 N m at 400 Hz, and its continuous-time mean is zero, so
+  ``truth['torque_nm']`` (the mean-carrying shaft torque) stays without it.
 * The inverter's torque estimate (``drive_torque_nm``) with a k_t error. The inverter computes its
   estimate from the current with its own k_t; the motor's real k_t differs by
   ``kt_error = k_t,real / k_t,inverter - 1``, so for the same current::
@@ -73,8 +74,8 @@ class SensorErrors:
     def __init__(self, p: SimParams, dt_s: float) -> None:
         self._p = p
         self._dt_s = float(dt_s)
-        self._phase_el = 0.0  # rad, n_el * p * theta modulo 2 pi
-        self._phase_mech = 0.0  # rad, n_mech * theta modulo 2 pi
+        self._phase_el = p.ripple_phase_rad  # rad, phase + n_el * p * theta modulo 2 pi
+        self._phase_mech = p.ripple_phase_rad  # rad, phase + n_mech * theta modulo 2 pi
         self._ripple = p.ripple_amp_nm > 0 or p.ripple_mech_amp_nm > 0
         self._torque = self._ripple or any(
             (p.torque_offset_nm, p.torque_gain_error, p.torque_drift_nm_per_h)

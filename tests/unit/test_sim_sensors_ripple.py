@@ -104,3 +104,11 @@ def test_ripple_and_gain_error_combine_in_the_transducer() -> None:
     k = np.arange(1, x.shape[0] + 1)
     expected = 1.02 * (t_sh + 0.5 * np.sin(2 * np.pi * 600.0 * k / FS_HZ)) + 0.1 - t_sh
     np.testing.assert_allclose(x, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("phase_rad", [0.0, math.pi / 2, -0.7])
+def test_ripple_synchronous_with_the_sampling_is_a_constant_bias(phase_rad: float) -> None:
+    """At 2500 rpm the 24th order is 1000 Hz = f_s: every sample sees the same phase, the
+    transducer reads a constant bias A sin(phase) that no averaging removes."""
+    x = _ripple({"ripple_amp_nm": 0.5, "ripple_phase_rad": phase_rad}, 2500.0, 0.5)
+    np.testing.assert_allclose(x, 0.5 * math.sin(phase_rad), atol=1e-6)
