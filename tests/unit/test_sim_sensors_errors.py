@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim import SimParams, Simulator
+from sim import ParamError, SimParams, Simulator
 from sim.sensors import SensorErrors
 from sim.steady import steady_state
 
@@ -115,9 +115,25 @@ def test_kt_error_makes_the_inverter_estimate_differ_from_the_real_torque(
 
 
 def test_gain_errors_must_stay_above_minus_one() -> None:
-    from sim import ParamError
-
     with pytest.raises(ParamError, match="torque_gain_error"):
         SimParams.from_mapping({"torque_gain_error": -1.0})
     with pytest.raises(ParamError, match="kt_error"):
         SimParams.from_mapping({"kt_error": -1.5})
+
+
+@pytest.mark.parametrize(
+    ("values", "name"),
+    [
+        ({"friction_heat_to_motor_frac": 1.2}, "friction_heat_to_motor_frac"),
+        ({"friction_heat_to_winding_frac": -0.1}, "friction_heat_to_winding_frac"),
+        ({"inverter_loss_to_motor_frac": 2.0}, "inverter_loss_to_motor_frac"),
+        ({"pole_pairs": 3.5}, "pole_pairs"),
+        ({"pole_pairs": 0.0}, "pole_pairs"),
+        ({"ripple_amp_nm": -0.1}, "ripple_amp_nm"),
+        ({"torque_drift_nm_per_h": float("inf")}, "torque_drift_nm_per_h"),
+    ],
+)
+def test_realism_parameters_are_validated(values: dict[str, float], name: str) -> None:
+    with pytest.raises(ParamError) as err:
+        SimParams.from_mapping(values)
+    assert err.value.name == name and "must be" in str(err.value)
