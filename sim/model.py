@@ -33,6 +33,7 @@ from sim import plant
 from sim.noise import SensorNoise
 from sim.params import SimParams
 from sim.plant import (
+    MEAS,
     MU_C1,
     MU_FF,
     N_W,
@@ -271,6 +272,20 @@ def _ramp(cur: float, target: float, rate_per_s: float, n: int, dt_s: float) -> 
     )
 
 
+def _substeps(loop_sample_s: float, dt_s: float) -> int:
+    """Loop samples per output sample dt_s (1 for a continuous loop)."""
+    if loop_sample_s <= 0:
+        return 1
+    ratio = dt_s / loop_sample_s
+    m = round(ratio)
+    if m < 1 or abs(ratio - m) > 1e-9 * ratio:
+        raise ValueError(
+            f"loop_sample_s = {loop_sample_s!r} is invalid: the sample interval dt_s = {dt_s!r}"
+            " must be a whole number of loop samples"
+        )
+    return m
+
+
 class Simulator:
     """The simulated test bed at sample time ``dt_s``.
 
@@ -292,15 +307,24 @@ class Simulator:
         self.dt_s = float(dt_s)
         self.noise = bool(noise)
         self._noise = SensorNoise(self.params, seed)
-        n_m, n_d = plant.delay_samples(self.params, self.dt_s)
-        self._z = np.zeros(N_X + n_m + n_d)
+        # a sampled loop steps at its own period, dt_s a whole number of them (outputs decimated)
+        self._sub = _substeps(self.params.loop_sample_s, self.dt_s)
+        self._h_s = self.dt_s / self._sub
+        self._lay = plant.layout(self.params, self._h_s)
+        self._z = np.zeros(self._lay.n_z)
+        p = self.params
+        self._meas_sigma = p.speed_meas_noise_rpm * RPM_TO_RAD_S
+        self._meas_rng = np.random.default_rng(None if seed is None else [int(seed), 11])
+        self._counts = p.encoder_counts_per_rev
+        self._count_prev = 0.0  # encoder count at the last loop sample
         self._k = 0  # samples since start
         self._window = 256  # span tried at once in one limit mode (adapts to mode switches)
         self._at_rest: tuple[plant.Mode, bytes, bytes] | None = None  # last fixed point found
         self._modals: dict[plant.Mode, _Modal] = {}
         self._th_cache: dict[float, tuple[float, ...]] = {}
-        rows = plant.output_rows(self.params)
-        self._t_sh_x, self._t_sh_w = rows["t_sh"][:N_X].copy(), rows["t_sh"][N_X:].copy()
+        rows = plant.output_rows(self.params, self._lay)
+        nx = self._lay.n_x
+        self._t_sh_x, self._t_sh_w = rows["t_sh"][:nx].copy(), rows["t_sh"][nx:].copy()
         self._torque_target = 0.0
         self._torque_now = 0.0
         self._speed_target = 0.0  # rad/s
@@ -342,9 +366,20 @@ class Simulator:
 
     @property
     def state(self) -> dict[str, float]:
-        """The mechanical states by name (omega, t_m, t_d, xi_pi, x_p21)."""
+        """The mechanical states by name (omega, t_m, t_d, xi_pi, x_p21; omega_m, theta_s,
+        omega_f, theta_d where their effect is on)."""
         names = ("omega", "t_m", "t_d", "xi_pi", "x_p21")
-        return {n: float(self._z[i]) for i, n in enumerate(names)}
+        out = {n: float(self._z[i]) for i, n in enumerate(names)}
+        lay = self._lay
+        for name, i in (
+            ("omega_m", lay.omega_m),
+            ("theta_s", lay.theta_s),
+            ("omega_f", lay.omega_f),
+            ("theta_d", lay.theta_d),
+        ):
+            if i >= N_X:
+                out[name] = float(self._z[i])
+        return out
 
     # ------------------------------------------------------------------ inputs
     def set_inputs(
@@ -411,7 +446,9 @@ class Simulator:
         p = self.params
         if not self._enabled:
             return 0.0
-        u_pi = p.kp * (self._speed_now - self._z[OMEGA]) + p.ki * self._z[XI_PI]
+        lay = self._lay
+        y = self._z[lay.omega_f] if lay.omega_f >= 0 else self._z[OMEGA]
+        u_pi = p.kp * (self._speed_now - y) + p.ki * self._z[XI_PI]
         return float(max(-p.pi_limit_nm, min(p.pi_limit_nm, u_pi)))
 
     def _start_p21(self) -> None:
@@ -439,9 +476,20 @@ class Simulator:
         self._z[T_D] = ss.t_d_nm
         self._z[XI_PI] = ss.xi_pi
         self._z[X_P21] = ss.x_p21
-        n_m, _n_d = plant.delay_samples(self.params, self.dt_s)
-        self._z[N_X : N_X + n_m] = ss.t_m_nm
-        self._z[N_X + n_m :] = ss.t_d_nm
+        lay = self._lay
+        if lay.theta_s >= 0:  # the twist that carries the steady shaft torque
+            self._z[lay.omega_m] = ss.omega_rad_s
+            k = self.params.shaft_stiffness_nm_per_rad
+            assert k is not None
+            self._z[lay.theta_s] = ss.t_sh_nm / k
+        if lay.omega_f >= 0:
+            self._z[lay.omega_f] = ss.omega_rad_s
+        if lay.theta_d >= 0:  # as if it had turned at this speed for the last loop sample
+            self._count_prev = math.floor(
+                -ss.omega_rad_s * self._h_s * self._counts / (2.0 * math.pi)
+            )
+        self._z[lay.off_m : lay.off_d] = ss.t_m_nm
+        self._z[lay.off_d :] = ss.t_d_nm
 
     def set_temperatures(
         self, winding_c: float | None = None, housing_c: float | None = None
@@ -453,12 +501,18 @@ class Simulator:
 
     # ------------------------------------------------------------------ simulation
     def _inputs(self, n: int) -> Array:
+        """Inputs of n steps of h_s (n / _sub samples)."""
+        h = self._h_s
         w = np.empty((N_W, n))
-        w[MU_C1] = _ramp(self._torque_now, self._torque_target, self._torque_ramp, n, self.dt_s)
-        w[OMEGA_REF] = _ramp(self._speed_now, self._speed_target, self._speed_ramp, n, self.dt_s)
+        w[MU_C1] = _ramp(self._torque_now, self._torque_target, self._torque_ramp, n, h)
+        w[OMEGA_REF] = _ramp(self._speed_now, self._speed_target, self._speed_ramp, n, h)
         w[T_F] = self._t_f
         w[ONE] = 1.0
         w[MU_FF] = self._dyno_ff
+        if self._meas_sigma > 0:  # the loop's speed noise, one draw per loop sample
+            w[MEAS] = self._meas_sigma * self._meas_rng.standard_normal(n)
+        else:
+            w[MEAS] = 0.0
         self._torque_now = float(w[MU_C1, -1])
         self._speed_now = float(w[OMEGA_REF, -1])
         return w
@@ -466,18 +520,20 @@ class Simulator:
     def _mode_at(self, z: Array, w: Array) -> plant.Mode:
         if not self._enabled:
             return (self._decoupling, False, 0, 0, 0)
-        s_pi, s_m, s_d = plant.limit_mode(self.params, self._decoupling, z, w)
+        s_pi, s_m, s_d = plant.limit_mode(self.params, self._lay, self._decoupling, z, w)
         return (self._decoupling, True, s_pi, s_m, s_d)
 
     def _modal(self, mode: plant.Mode) -> _Modal:
         m = self._modals.get(mode)
         if m is None:
-            m = self._modals[mode] = _modal(self.params, mode, self.dt_s)
+            m = self._modals[mode] = _modal(self.params, mode, self._h_s)
         return m
 
     def _mechanics(self, w: Array) -> Array:
         """States after each interval (columns 1..n; column 0 = the state at the start)."""
         n = w.shape[1]
+        if self._counts > 0:
+            return self._mechanics_encoder(w)
         out: Array | None = None
         k, window, z = 0, self._window, self._z
         const = bool(np.all(w == w[:, :1]))
@@ -493,7 +549,7 @@ class Simulator:
             accept = span
             if self._enabled and not flat:
                 change = plant.first_mode_change(
-                    self.params, mode, traj[:, :span], w[:, k : k + span]
+                    self.params, self._lay, mode, traj[:, :span], w[:, k : k + span]
                 )
                 if change >= 0:
                     accept = change
@@ -514,6 +570,39 @@ class Simulator:
             out[:, 0] = z
         return out
 
+    def _mechanics_encoder(self, w: Array) -> Array:
+        """States per loop sample when the loop's speed comes from encoder counts.
+
+        The count is a floor of the dynamometer-side angle, nonlinear in the state: the speed
+        the loop sees, ``(count_k - count_k-1) 2 pi / (N h)``, enters each sample as the
+        measurement error ``w[MEAS]`` (its difference from the true speed, plus the noise), and
+        the exact per-sample map of the mode is applied one sample at a time.
+        """
+        n = w.shape[1]
+        lay, h = self._lay, self._h_s
+        per_rad = self._counts / (2.0 * math.pi)
+        out = np.empty((lay.n_z, n + 1))
+        z = self._z.copy()
+        out[:, 0] = z
+        wrap = 2.0 * math.pi * 4096.0  # whole revolutions taken off the angle now and then
+        for k in range(n):
+            count = math.floor(z[lay.theta_d] * per_rad)
+            raw = (count - self._count_prev) / (per_rad * h)
+            self._count_prev = count
+            wk = w[:, k]
+            wk[MEAS] += raw - z[OMEGA]
+            mode = self._mode_at(z, wk)
+            m = self._modal(mode)
+            z = m.f @ z + m.g @ wk
+            if abs(z[lay.theta_d]) > wrap:
+                turns = math.floor(z[lay.theta_d] / (2.0 * math.pi))
+                z[lay.theta_d] -= turns * 2.0 * math.pi
+                self._count_prev -= turns * self._counts
+            out[:, k + 1] = z
+        self._z = z.copy()
+        self._at_rest = None
+        return out
+
     def advance(self, duration_s: float) -> SimBlock:
         """Simulate the next ``duration_s`` (rounded to whole samples) and return its samples."""
         if not (math.isfinite(duration_s) and duration_s >= 0):
@@ -530,16 +619,25 @@ class Simulator:
         )
 
     def _advance(self, n: int) -> SimBlock:
-        p = self.params
-        w = self._inputs(n) if n else np.empty((N_W, 0))
-        z = self._mechanics(w)[:, 1:] if n else np.empty((self._z.shape[0], 0))
+        p, sub, lay = self.params, self._sub, self._lay
+        w = self._inputs(n * sub) if n else np.empty((N_W, 0))
+        traj = self._mechanics(w) if n else np.empty((self._z.shape[0], 1))
+        if sub > 1:  # a sampled loop faster than the samples: every sub-th loop sample
+            y_loop = plant.measured(lay, traj[:, sub - 1 : -1 : sub], w[:, sub - 1 :: sub])
+            w = w[:, sub - 1 :: sub]
+            z = traj[:, sub::sub]
+        else:
+            y_loop = plant.measured(lay, traj[:, :-1], w)
+            z = traj[:, 1:]
         omega, t_m, t_d = z[OMEGA], z[T_M], z[T_D]
-        t_sh = self._t_sh_x @ z[:N_X] + self._t_sh_w @ w  # eq. (1): T'' = T_M - J_M w' - B_M w
+        # eq. (1): T'' = T_M - J_M w' - B_M w (rigid), the spring + damper torque (compliant)
+        t_sh = self._t_sh_x @ z[: lay.n_x] + self._t_sh_w @ w
+        omega_drive = z[lay.omega_m]
         # heat: thermal steps of thermal_dt_s over the step-mean losses
         m = max(1, round(p.thermal_dt_s / self.dt_s))
         starts = np.arange(0, n, m)
         tm2 = t_m * t_m
-        abs_omega = np.abs(omega)
+        abs_omega = np.abs(omega_drive)  # the drive motor's own speed (omega when rigid)
         p_fe = abs_omega * (p.k_e * abs_omega + p.k_h)  # = k_h |omega| + k_e omega^2 (P_fe)
         if 0 < n <= m:  # one thermal step (the usual engine block): no bookkeeping arrays
             tw_b, th_b = run_thermal(
@@ -573,7 +671,7 @@ class Simulator:
         p_cu = p.k_cu * p.alpha_cu * tw
         p_cu += p.k_cu * (1.0 - 20.0 * p.alpha_cu)
         p_cu *= tm2
-        p_elec = t_m * omega
+        p_elec = t_m * omega_drive
         p_elec += p_cu
         p_elec += p_fe
         p_elec += p.p_0_w
@@ -595,6 +693,9 @@ class Simulator:
             channels = {k: v.copy() for k, v in truth.items()}
         truth["p_elec_w"] = p_elec
         truth["p_mech_w"] = t_sh * omega
+        truth["loop_speed_rpm"] = y_loop / RPM_TO_RAD_S  # what the PI saw over each sample
+        if lay.theta_s >= 0:
+            truth["drive_speed_rpm"] = omega_drive / RPM_TO_RAD_S
         truth["p_cu_w"] = p_cu
         truth["p_fe_w"] = p_fe
         t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * self.dt_s

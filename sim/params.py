@@ -48,6 +48,35 @@ class SimParams:
     delay_d_s: float = _p(0.0, ">= 0", "dynamometer torque loop transport delay, s")
     t_max_nm: float = _p(52.0, "> 0", "drive motor torque limit (both directions), N m")
     t_max_d_nm: float = _p(52.0, "> 0", "dynamometer torque limit (both directions), N m")
+    # --- realism: loop sensing, delays, compliant shaft (issue 11; every one off by default)
+    # the speed the PI sees: sampled every loop_sample_s (0 = the continuous loop of eqs. 1-12),
+    # from encoder counts per loop sample or the true speed, plus noise, through a first-order
+    # filter; the delays above act on the whole torque reference (PI output and P12's -mu_c1)
+    loop_sample_s: float = _p(
+        0.0, ">= 0", "sample time of the speed loop G_DR and the decoupler (0 = continuous), s"
+    )
+    speed_meas_tau_s: float = _p(
+        0.0, ">= 0", "first-order filter of the loop's speed measurement (0 = none), s"
+    )
+    encoder_counts_per_rev: float = _p(
+        0.0, ">= 0", "encoder counts per rev; loop speed from counts per loop sample (0 = exact)"
+    )
+    speed_meas_noise_rpm: float = _p(
+        0.0, ">= 0", "Gaussian noise of the loop's speed measurement per loop sample, rpm"
+    )
+    # two-mass shaft, eqs. (1)-(2) with T'' = k (theta_M - theta_D) + d (omega_M - omega_D):
+    # J_M on the drive side, J_DN = J_D + J_N (transducer + couplings, eq. 2) on the dynamometer's
+    shaft_stiffness_nm_per_rad: float | None = _p(
+        None, "> 0 or null", "shaft (couplings + transducer) stiffness k, null = rigid, N m/rad"
+    )
+    shaft_damping_nm_s_per_rad: float = _p(
+        0.0, ">= 0", "shaft damping d (compliant shaft only), N m s/rad"
+    )
+    t_aw_after_decoupler_s: float | None = _p(
+        None,
+        "> 0 or null",
+        "back-calculation of the PI from the dyno's limit after the decoupler, null = off, s",
+    )
     # --- dynamometer speed regulator G_DR: PI with output limit and back-calculation anti-windup
     kp: float = _p(2.0, "> 0", "PI proportional gain, N m s/rad")
     ki: float = _p(40.0, "> 0", "PI integral gain, N m/rad")
@@ -130,6 +159,19 @@ class SimParams:
         # the PI output limit must not exceed what the dynamometer can apply (else it winds up)
         if self.pi_limit_nm > self.t_max_d_nm:
             raise ParamError("pi_limit_nm", self.pi_limit_nm, f"<= t_max_d_nm ({self.t_max_d_nm})")
+        counts = self.encoder_counts_per_rev
+        if counts != int(counts):
+            raise ParamError("encoder_counts_per_rev", counts, "a whole number of counts")
+        if counts > 0 and self.loop_sample_s == 0:
+            raise ParamError(
+                "encoder_counts_per_rev", counts, "0 unless loop_sample_s > 0 (counts per sample)"
+            )
+        if self.shaft_stiffness_nm_per_rad is None and self.shaft_damping_nm_s_per_rad > 0:
+            raise ParamError(
+                "shaft_damping_nm_s_per_rad",
+                self.shaft_damping_nm_s_per_rad,
+                "0 on a rigid shaft (shaft_stiffness_nm_per_rad null)",
+            )
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], base: SimParams | None = None) -> SimParams:

@@ -95,6 +95,7 @@ class ReferenceSimulator(Simulator):
         dt_s: float = 1e-3,
     ) -> None:
         super().__init__(params, seed, noise, dt_s)
+        _refuse_unmodelled(self.params, self.dt_s)
         self._zoh: dict[tuple[str, bool, int, int, int], tuple[Array, Array]] = {}
         self._rng = np.random.default_rng(seed)
         self._n_m = round(self.params.delay_m_s / self.dt_s)
@@ -223,6 +224,27 @@ class ReferenceSimulator(Simulator):
         t_s = (self._k + np.arange(1, n + 1, dtype=np.float64)) * dt
         self._k += n
         return SimBlock(t_s=t_s, channels=channels, truth=truth)
+
+
+def _refuse_unmodelled(p: SimParams, dt_s: float) -> None:
+    """The reference models the paper's loop (delays of whole samples); refuse the rest (issue
+    11's realism is checked against closed forms and its own independent loops in the tests)."""
+    from sim.params import ParamError
+
+    for name, off in (
+        ("loop_sample_s", 0.0),
+        ("speed_meas_tau_s", 0.0),
+        ("encoder_counts_per_rev", 0.0),
+        ("speed_meas_noise_rpm", 0.0),
+        ("shaft_stiffness_nm_per_rad", None),
+        ("t_aw_after_decoupler_s", None),
+    ):
+        if getattr(p, name) != off:
+            raise ParamError(name, getattr(p, name), f"{off} in the per-sample reference")
+    for name in ("delay_m_s", "delay_d_s"):
+        ratio = getattr(p, name) / dt_s
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ParamError(name, getattr(p, name), f"a whole number of dt_s = {dt_s}")
 
 
 def _step_towards(cur: float, target: float, step: float) -> float:
