@@ -166,6 +166,11 @@ class SimParams:
             raise ParamError(
                 "encoder_counts_per_rev", counts, "0 unless loop_sample_s > 0 (counts per sample)"
             )
+        if self.loop_sample_s > 0:  # the sampled back-calculation xi -= (h/t_aw) xi is stable
+            for name in ("t_aw_s", "t_aw_after_decoupler_s"):
+                t_aw = getattr(self, name)
+                if t_aw is not None and t_aw < self.loop_sample_s / 2:
+                    raise ParamError(name, t_aw, f">= loop_sample_s / 2 ({self.loop_sample_s / 2})")
         if self.shaft_stiffness_nm_per_rad is None and self.shaft_damping_nm_s_per_rad > 0:
             raise ParamError(
                 "shaft_damping_nm_s_per_rad",
