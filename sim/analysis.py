@@ -81,3 +81,32 @@ def step_metrics(
         reference=ref,
         band=b,
     )
+
+
+def band_held_after(
+    t_s: ArrayLike, y: ArrayLike, t_step_s: float, reference: float, after_s: float
+) -> float:
+    """The tightest band +-b around ``reference`` that ``y`` stays in from ``after_s`` after
+    the step on: the band for which :func:`step_metrics` reports a regulation time <= after_s."""
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(y, dtype=float)
+    late = t >= t_step_s + after_s
+    if not np.any(late):
+        raise ValueError(f"after_s = {after_s} reaches past the last sample ({t[-1]} s)")
+    return float(np.max(np.abs(v[late] - reference)))
+
+
+def first_return_s(
+    t_s: ArrayLike, y: ArrayLike, t_step_s: float, reference: float, band: float
+) -> float:
+    """Time from the step until ``y`` first comes back inside +-band after having left it (0 if
+    it never leaves, inf if it never comes back): a regulation time that ignores later swings."""
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(y, dtype=float)
+    after = t >= t_step_s
+    ta, out = t[after], np.abs(v[after] - reference) > band
+    if not np.any(out):
+        return 0.0
+    left = int(np.argmax(out))
+    back = np.flatnonzero(~out[left:])
+    return float(ta[left + back[0]] - t_step_s) if back.size else float("inf")
