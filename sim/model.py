@@ -622,12 +622,17 @@ class Simulator:
         p, sub, lay = self.params, self._sub, self._lay
         w = self._inputs(n * sub) if n else np.empty((N_W, 0))
         traj = self._mechanics(w) if n else np.empty((self._z.shape[0], 1))
+        # the speed the PI saw over each sample (reported only where it is not the true one)
+        sensing = lay.sampled or lay.omega_f >= 0 or self._meas_sigma > 0
+        y_loop = None
         if sub > 1:  # a sampled loop faster than the samples: every sub-th loop sample
-            y_loop = plant.measured(lay, traj[:, sub - 1 : -1 : sub], w[:, sub - 1 :: sub])
+            if sensing:
+                y_loop = plant.measured(lay, traj[:, sub - 1 : -1 : sub], w[:, sub - 1 :: sub])
             w = w[:, sub - 1 :: sub]
             z = traj[:, sub::sub]
         else:
-            y_loop = plant.measured(lay, traj[:, :-1], w)
+            if sensing:
+                y_loop = plant.measured(lay, traj[:, :-1], w)
             z = traj[:, 1:]
         omega, t_m, t_d = z[OMEGA], z[T_M], z[T_D]
         # eq. (1): T'' = T_M - J_M w' - B_M w (rigid), the spring + damper torque (compliant)
@@ -693,7 +698,8 @@ class Simulator:
             channels = {k: v.copy() for k, v in truth.items()}
         truth["p_elec_w"] = p_elec
         truth["p_mech_w"] = t_sh * omega
-        truth["loop_speed_rpm"] = y_loop / RPM_TO_RAD_S  # what the PI saw over each sample
+        if y_loop is not None:
+            truth["loop_speed_rpm"] = y_loop / RPM_TO_RAD_S
         if lay.theta_s >= 0:
             truth["drive_speed_rpm"] = omega_drive / RPM_TO_RAD_S
         truth["p_cu_w"] = p_cu

@@ -123,3 +123,39 @@ def test_damping_needs_a_compliant_shaft_and_the_reference_refuses_one() -> None
         SimParams(shaft_stiffness_nm_per_rad=0.0)
     with pytest.raises(ParamError, match="shaft_stiffness_nm_per_rad"):
         ReferenceSimulator(SimParams(shaft_stiffness_nm_per_rad=3000.0))
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},
+        {"delay_m_s": 0.0013, "delay_d_s": 0.002},
+        {"loop_sample_s": 5e-4, "speed_meas_tau_s": 0.002},
+    ],
+)
+def test_block_propagation_of_a_compliant_plant_through_its_limits_equals_a_plain_recursion(
+    extra: dict[str, float],
+) -> None:
+    """The modal spans and their cuts at limit changes against z+ = F z + G w, one sample at a
+    time with the limits decided at every sample (plant.limit_mode), on the same matrices."""
+    from sim import plant
+
+    p = SimParams(shaft_stiffness_nm_per_rad=4000.0, shaft_damping_nm_s_per_rad=1.0, **extra)
+    sim = Simulator(p, noise=False)
+    sim.settle(speed_rpm=500.0, drive_torque_nm=10.0, decoupling="full")
+    z = sim._z.copy()
+    sim.set_inputs(speed_cmd_rpm=1800.0, drive_torque_cmd_nm=45.0)  # PI and dyno saturate
+    blk = sim.advance(1.0)
+    h, lay = sim._h_s, sim._lay
+    w = np.zeros(plant.N_W)
+    w[plant.MU_C1], w[plant.OMEGA_REF], w[plant.ONE] = 45.0, 1800.0 * 2 * np.pi / 60, 1.0
+    speeds, limited = [], 0
+    for k in range(round(1.0 / h)):
+        mode = ("full", True, *plant.limit_mode(p, lay, "full", z, w))
+        limited += mode[2:] != (0, 0, 0)
+        d = plant.discrete(p, mode, h)
+        z = d.f @ z + d.g @ w
+        if (k + 1) % sim._sub == 0:
+            speeds.append(z[plant.OMEGA] * 60 / (2 * np.pi))
+    assert limited > 50  # the limits were active for a while
+    np.testing.assert_allclose(blk.truth["speed_rpm"], speeds, rtol=0, atol=1e-7)
