@@ -7,13 +7,15 @@ not the step, the speed, the band, the loop's gains or delays. This script runs 
 issue 11 (compliant shaft, transport delays, sampled and filtered speed measurement) and prints,
 per case: the speed peak-to-peak, the regulation time for several band definitions (last exit
 from +-5 and +-10 r/min, first return into +-5 r/min) and the band the speed holds from 13 ms
-after the step on.
+after the step on. Then the P12 residual per ms of dynamometer delay (against the open-loop
+impulse) and the 0 -> 52 N m step with and without anti-windup after the decoupler.
 
     .venv/bin/python benchmarks/paper_residual.py
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,11 +65,11 @@ CASES = (
 )
 
 
-def run(case: Case) -> dict[str, float]:
+def run(case: Case, t_from: float = T_UP_NM, t_to: float = T_DOWN_NM) -> dict[str, float]:
     sim = Simulator(SimParams.from_mapping(case.params), noise=False)
-    sim.settle(speed_rpm=SPEED_RPM, drive_torque_nm=T_UP_NM, decoupling=case.decoupling)
+    sim.settle(speed_rpm=SPEED_RPM, drive_torque_nm=t_from, decoupling=case.decoupling)
     sim.advance(AT_S)
-    sim.set_inputs(drive_torque_cmd_nm=T_DOWN_NM)
+    sim.set_inputs(drive_torque_cmd_nm=t_to)
     blk = sim.advance(DURATION_S - AT_S)
     t, speed = blk.t_s, blk.truth["speed_rpm"]
     t0 = AT_S
@@ -79,6 +81,7 @@ def run(case: Case) -> dict[str, float]:
     return {
         "peak_ms": (t[after][dev.argmax()] - t0) * 1e3,
         "p2p_rpm": m5.peak_to_peak,
+        "maxdev_rpm": m5.max_deviation,
         "reg5_ms": m5.regulation_time_s * 1e3,
         "reg10_ms": m10.regulation_time_s * 1e3,
         "ret5_ms": first_return_s(t, speed, t0, SPEED_RPM, 5.0) * 1e3,
@@ -110,6 +113,30 @@ def main() -> None:
         "(sim.analysis.step_metrics);\nret+-5: first return into +-5 r/min; band@13ms: the band "
         "the speed holds from 13 ms after the step on"
     )
+    delay_sweep()
+    anti_windup()
+
+
+def delay_sweep() -> None:
+    """P12 residual per ms of dyno delay, against the open-loop impulse 52 N m x 1 ms / J."""
+    per_ms = (T_UP_NM - T_DOWN_NM) * 1e-3 / SimParams().j_total * 60.0 / (2.0 * math.pi)
+    print(f"\ndyno delay (same step, P12): open-loop impulse adds {per_ms:.2f} r/min per ms")
+    print(f"{'delay_d_s':>10} {'p2p r/min':>10} {'max dev r/min':>14} {'reg+-5 ms':>10}")
+    for d in (0.0, 0.001, 0.002, 0.005, 0.010):
+        r = run(Case("", {"delay_d_s": d}))
+        print(f"{d:10.3f} {r['p2p_rpm']:10.1f} {r['maxdev_rpm']:14.1f} {r['reg5_ms']:10.0f}")
+
+
+def anti_windup() -> None:
+    """0 -> 52 N m with P12: the dyno saturates after the decoupler (mu_c2 - 52 N m)."""
+    print("\n0 -> 52 N m at 1000 r/min, P12: regulation time into +-5 r/min")
+    for label, params in (
+        ("anti-windup on the PI's limit only (default)", {}),
+        ("t_aw_after_decoupler_s = 0.01", {"t_aw_after_decoupler_s": 0.01}),
+        ("dyno with headroom (t_max_d_nm = 60, no windup)", {"t_max_d_nm": 60.0}),
+    ):
+        r = run(Case(label, params), t_from=0.0, t_to=52.0)
+        print(f"  {label:<50} {r['reg5_ms']:5.0f} ms, p2p {r['p2p_rpm']:5.1f} r/min")
 
 
 if __name__ == "__main__":
