@@ -201,3 +201,14 @@ def test_sampled_loop_through_its_limits_is_independent_of_how_the_span_is_cut(
     whole = run(1)
     assert whole[-1] == pytest.approx(1800.0, abs=0.5)
     np.testing.assert_allclose(run(40), whole, rtol=0, atol=1e-7)
+
+
+def test_with_every_effect_off_the_plant_has_the_paper_loop_states_only() -> None:
+    from sim.plant import layout
+
+    lay = layout(SimParams(), 1e-3)
+    assert (lay.n_z, lay.sampled, lay.omega_f, lay.theta_s, lay.theta_d) == (5, False, -1, -1, -1)
+    truth = Simulator(SimParams(), noise=False).advance(0.01).truth
+    assert "loop_speed_rpm" not in truth and "drive_speed_rpm" not in truth
+    on = Simulator(SimParams(speed_meas_tau_s=0.002), noise=False).advance(0.01).truth
+    assert "loop_speed_rpm" in on
