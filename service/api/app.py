@@ -50,8 +50,10 @@ against a speed-controlled dynamometer): efficiency maps, temperature-rise holds
 then `POST /runs` with the example body to start the shipped efficiency map on `sim-1`; follow it
 with `GET /runs/{run_id}` and download `GET /runs/{run_id}/efficiency-map.csv`.
 
-Roles: `viewer` reads; `operator` also starts, pauses, resumes, aborts and stops runs; `admin`
-also manages tokens. Numbers are finite JSON numbers (NaN/Infinity are refused).
+Roles: `viewer` reads; `operator` also starts, pauses, resumes, aborts and stops runs and submits
+sequences for review; `admin` also manages tokens and sets a bench's approval policy; `engineer`
+also approves sequences and releases run reports. Numbers are finite JSON numbers (NaN/Infinity
+are refused).
 """
 
 TAGS = [
@@ -127,7 +129,16 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     """The app for ``settings``: benches (from their configuration; their workers run in
     processes of their own), routes, docs, and the reconciler of runs whose owner is gone.
     Pass ``repo`` to share one."""
-    from service.api.routers import benches, health, library, runs, sequences, tokens
+    from service.api.routers import (
+        approvals,
+        benches,
+        compare,
+        health,
+        library,
+        runs,
+        sequences,
+        tokens,
+    )
 
     if repo is None:
         _engine, sessions = connect(settings.database_url, pool_size=API_POOL_SIZE)
@@ -182,7 +193,8 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     install_request_audit(app)
     app.add_exception_handler(RequestValidationError, json_invalid_handler)
 
-    for module in (benches, sequences, library, runs, tokens, health):
+    # compare before runs: /runs/compare is not a /runs/{run_id}
+    for module in (benches, sequences, library, approvals, compare, runs, tokens, health):
         app.include_router(module.router)
     declare_bench_ids(app, [*services.benches, *(b.id for b in repo.list_benches())])
 

@@ -56,6 +56,7 @@ class Role(StrEnum):
     viewer = "viewer"
     operator = "operator"
     admin = "admin"
+    engineer = "engineer"
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,7 @@ class Principal:
 #: shows the "Authorize" button in /docs; auto_error=False so that we answer 401 ourselves
 bearer_scheme = HTTPBearer(
     auto_error=False,
-    description="API token from `drivebench token create --role viewer|operator|admin`",
+    description="API token from `drivebench token create --role viewer|operator|admin|engineer`",
 )
 
 #: the actions every attempt at which is audited: (method, route) -> the audit log's name
@@ -85,6 +86,11 @@ AUDITED: dict[tuple[str, str], str] = {
     ("POST", "/sequences"): "store_sequence",
     ("POST", "/tokens"): "create_token",
     ("POST", "/tokens/{name}/revoke"): "revoke_token",
+    ("POST", "/sequences/{sequence_id}/submit"): "submit_sequence",
+    ("POST", "/sequences/{sequence_id}/approve"): "approve_sequence",
+    ("POST", "/sequences/{sequence_id}/reject"): "reject_sequence",
+    ("POST", "/runs/{run_id}/release"): "release_report",
+    ("PUT", "/benches/{bench_id}/policy"): "set_policy",
 }
 #: the actions no failed-authentication limit may refuse to an operator: a run's abort and a
 #: bench's stop (both bring a bench to rest)
@@ -376,6 +382,8 @@ _DUTY_TEXT: dict[str, str] = {
     "read": "reading",
     "run": "running benches",
     "tokens": "managing tokens",
+    "policy": "setting a bench's approval policy",
+    "approve": "approving sequences and reports",
 }
 
 
@@ -388,8 +396,8 @@ def require(duty: Duty) -> Any:
         if not role_allows(principal.role.value, duty):
             message = (
                 f"token {principal.name!r} has role {principal.role.value}; this needs role "
-                f"{' or '.join(roles_for(duty))} ({_DUTY_TEXT[duty]}: admin manages tokens, "
-                "operator runs benches)"
+                f"{' or '.join(roles_for(duty))} ({_DUTY_TEXT[duty]}: admin manages tokens and "
+                "bench policy, operator runs benches, engineer approves sequences and reports)"
             )
             note_refusal(request, message)
             raise HTTPException(status_code=status.HTTP_403_FORBIDDEN, detail=message)
@@ -402,6 +410,8 @@ Caller = Annotated[Principal, Depends(authenticate)]
 Viewer = Annotated[Principal, Depends(require("read"))]
 Operator = Annotated[Principal, Depends(require("run"))]
 Admin = Annotated[Principal, Depends(require("tokens"))]
+PolicyAdmin = Annotated[Principal, Depends(require("policy"))]
+Engineer = Annotated[Principal, Depends(require("approve"))]
 
 
 # --- request ids and the audit row of every attempt ------------------------------------------

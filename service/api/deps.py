@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from service.api.auth import Admin, Caller, Operator, Principal, Viewer
+from service.api.auth import Admin, Caller, Engineer, Operator, PolicyAdmin, Principal, Viewer
 from service.api.services import Services
 from service.store import Repository
 
@@ -24,4 +24,14 @@ async def get_repo(request: Request) -> Repository:
 ServicesDep = Annotated[Services, Depends(get_services)]
 RepoDep = Annotated[Repository, Depends(get_repo)]
 
-__all__ = ["Admin", "Caller", "Operator", "Principal", "RepoDep", "ServicesDep", "Viewer"]
+__all__ = [
+    "Admin",
+    "Caller",
+    "Engineer",
+    "Operator",
+    "PolicyAdmin",
+    "Principal",
+    "RepoDep",
+    "ServicesDep",
+    "Viewer",
+]

@@ -7,6 +7,9 @@ Every error body has the same shape as FastAPI's validation errors: ``{"detail":
 * ``InvalidTransition`` (a run state change the table refuses) -> 409
 * ``NotFound`` (store), ``UnknownBench`` -> 404; ``BenchBusy`` (``start: "now"`` on a busy bench)
   -> 409
+* ``ApprovalRequired`` (an unapproved or changed sequence on a bench that requires approval),
+  ``ReviewRefused`` (a review step the state does not allow), ``RunReleased`` (a change to a
+  released run) -> 409
 * ``DatabaseUnavailable`` while serving -> 503
 * a body over the limit -> 413 (``BodyLimitMiddleware``), NaN/Infinity in JSON -> 422
 * text that is not text (a NUL, a lone surrogate, bytes that are not UTF-8) anywhere in a JSON
@@ -39,7 +42,13 @@ from service.api.yamlbody import YamlBodyError, is_yaml, yaml_loads
 from service.jsonsafe import json_safe
 from service.runs.operations import BenchBusy
 from service.runs.states import InvalidTransition
-from service.store.errors import DatabaseUnavailable, NotFound
+from service.store.errors import (
+    ApprovalRequired,
+    DatabaseUnavailable,
+    NotFound,
+    ReviewRefused,
+    RunReleased,
+)
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +115,9 @@ def install_error_handlers(app: FastAPI) -> None:
         InvalidTransition: transition,
         NotFound: not_found,
         BenchBusy: busy,
+        ApprovalRequired: busy,
+        ReviewRefused: busy,
+        RunReleased: busy,
         UnknownBench: unknown_bench,
         DatabaseUnavailable: unavailable,
         StarletteHTTPException: http_error,

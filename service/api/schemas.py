@@ -452,9 +452,10 @@ class TracePublic(Public):
 
 
 class TokenCreate(Strict):
-    role: Literal["viewer", "operator", "admin"] = Field(
-        description="viewer: reads; operator: reads and runs benches; admin: reads and manages "
-        "tokens"
+    role: Literal["viewer", "operator", "admin", "engineer"] = Field(
+        description="viewer: reads; operator: reads and runs benches; admin: reads, manages "
+        "tokens and sets a bench's approval policy; engineer: reads, approves sequences and "
+        "releases run reports"
     )
     name: str | None = Field(
         default=None,

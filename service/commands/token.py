@@ -54,8 +54,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     create.add_argument(
         "--role",
         required=True,
-        choices=("viewer", "operator", "admin"),
-        help="viewer: read; operator: also start/pause/resume/abort/stop; admin: also tokens",
+        choices=("viewer", "operator", "admin", "engineer"),
+        help="viewer: read; operator: also start/pause/resume/abort/stop; admin: also tokens "
+        "and bench policy; engineer: also approve sequences and release reports",
     )
     create.add_argument("--name", help="a unique name for the token (default: role-random)")
     create.add_argument(

@@ -26,7 +26,7 @@ from service.engine.records import Ending
 from service.runs import transitions
 from service.runs.actions import TARGET, Action, default_reason, replaces
 from service.runs.states import ACTIVE, EXECUTING, TERMINAL, InvalidTransition, RunState
-from service.store import audit, bench_stops, catalog, results, run_store
+from service.store import approvals, audit, bench_stops, catalog, results, run_store
 from service.store.bench_stops import StopRequest
 from service.store.errors import is_unique_violation
 from service.store.repository import Repository
@@ -209,6 +209,7 @@ def start(
             queued = run_store.list_runs(s, state=RunState.QUEUED, bench_id=bench_id, limit=100)
             if holder or queued.items:
                 raise BenchBusy(bench_id, holder[0] if holder else None, queued.items)
+        approvals.check_start(s, bench_id, sequence_id, document)  # the bench's approval gate
         seq_id = sequence_id
         if seq_id is None:
             seq_id = catalog.put_sequence(s, sequence_name, document).id

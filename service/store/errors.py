@@ -60,6 +60,34 @@ class TokenNameTaken(StoreError):
         self.name = name
 
 
+class ApprovalRequired(StoreError):
+    """A run refused on a bench whose policy requires approval: its sequence version is not
+    approved, or it changed after approval (its hash differs). The API maps it to 409."""
+
+    def __init__(self, bench_id: str, why: str) -> None:
+        super().__init__(f"bench {bench_id!r} requires approved sequences: {why}")
+        self.bench_id = bench_id
+
+
+class ReviewRefused(StoreError):
+    """A review step that does not apply to the sequence's (or run's) review state: approving a
+    version nobody submitted, submitting an approved one, releasing a run that has not ended,
+    releasing one twice (API: 409). The message names the state and what to do."""
+
+
+class RunReleased(StoreError):
+    """A change to a run whose report was released (API: 409): a released report cannot
+    change, so neither can the results and record it was made of."""
+
+    def __init__(self, run_id: int, what: str, approver: str, released_at: str, sha: str) -> None:
+        super().__init__(
+            f"run {run_id} was released by {approver} at {released_at} (record sha256 "
+            f"{sha[:12]}): {what} refused, a released report and the results it was made of "
+            "cannot change"
+        )
+        self.run_id = run_id
+
+
 class InvalidActionRequest(StoreError):
     """An operator request (pause/abort/stop) that does not apply to the run in its state."""
 

@@ -13,6 +13,7 @@ from service.engine.records import EventRecord, PointRecord, TraceRecord
 from service.jsonsafe import finite_or_none, json_safe
 from service.store.convert import event_row, stored_point, trace_info, trace_row
 from service.store.errors import DuplicatePoint, NotFound
+from service.store.released import refuse_if_released
 from service.store.rows import EventRow, StoredPoint, TraceInfo, TraceRow
 from service.store.tables import EventTable, PointTable, RunTable, TraceTable
 
@@ -38,7 +39,8 @@ def decimate_columns(
 def add_point(s: Session, run_id: int, record: PointRecord) -> StoredPoint:
     """Store one point. A point index stored already (or an unknown run) raises
     ``IntegrityError`` at the flush and fails the caller's transaction; ``explain_point_refusal``
-    says which."""
+    says which. ``RunReleased`` if the run's report was released."""
+    refuse_if_released(s, run_id, f"storing point {record.index}")
     row = PointTable(run_id=run_id, point_index=record.index, record=record.to_json())
     s.add(row)
     s.flush()
@@ -76,7 +78,9 @@ def list_points(
 
 
 def add_trace(s: Session, run_id: int, record: TraceRecord) -> TraceInfo:
-    """Store a trace, decimated to at most ``MAX_TRACE_ROWS`` rows."""
+    """Store a trace, decimated to at most ``MAX_TRACE_ROWS`` rows (``RunReleased`` if the
+    run's report was released)."""
+    refuse_if_released(s, run_id, f"storing trace {record.name!r}")
     row = TraceTable(
         run_id=run_id,
         name=record.name,
@@ -116,6 +120,8 @@ def add_event(
     *,
     t_s: float | None = None,
 ) -> EventRow:
+    """Store an event (``RunReleased`` if the run's report was released)."""
+    refuse_if_released(s, run_id, f"adding a {kind} event")
     row = EventTable(
         run_id=run_id,
         t_s=finite_or_none(t_s),

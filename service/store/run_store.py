@@ -19,6 +19,7 @@ from service.jsonsafe import finite_or_none, json_safe
 from service.runs.states import EXECUTING, RunState
 from service.store.convert import run_row
 from service.store.errors import NotFound
+from service.store.released import refuse_if_released
 from service.store.rows import Page, RunDocuments, RunRow
 from service.store.tables import BenchTable, RunTable, SequenceTable, utcnow
 
@@ -172,7 +173,9 @@ def compare_and_set(
     expected_request: str | None = _ANY,
 ) -> bool:
     """Write ``values`` if the run is still in state ``expected`` (and, when given, still has
-    the pending request ``expected_request``); False if it is not."""
+    the pending request ``expected_request``); False if it is not. ``RunReleased`` if the run's
+    report was released."""
+    refuse_if_released(s, run_id, f"changing the run ({', '.join(sorted(values))})")
     where = [RunTable.id == run_id, RunTable.state == expected.value]
     if expected_request is not _ANY:
         where.append(
@@ -210,6 +213,7 @@ def requested_action(s: Session, run_id: int) -> str | None:
 
 
 def update_progress(s: Session, run_id: int, progress: Progress) -> None:
+    refuse_if_released(s, run_id, "changing the run's progress")
     s.execute(
         update(RunTable)
         .where(RunTable.id == run_id)

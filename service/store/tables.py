@@ -14,6 +14,7 @@ from typing import Any
 
 from sqlalchemy import (
     JSON,
+    Boolean,
     CheckConstraint,
     DateTime,
     Dialect,
@@ -26,15 +27,18 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    false,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 from service.runs.actions import ACTIONS as _ACTIONS
 from service.runs.states import RunState
 
-ROLES: tuple[str, ...] = ("viewer", "operator", "admin")
+ROLES: tuple[str, ...] = ("viewer", "operator", "admin", "engineer")
 ACTIONS: tuple[str, ...] = tuple(_ACTIONS)
 OUTCOMES: tuple[str, ...] = ("allowed", "refused")
+#: a sequence version's review: submitted (awaiting an engineer), approved (frozen), rejected
+APPROVAL_STATES: tuple[str, ...] = ("submitted", "approved", "rejected")
 STATES: tuple[str, ...] = tuple(s.value for s in RunState)
 
 NAMING = {
@@ -103,6 +107,9 @@ class BenchTable(Base):
     stop_requested_at: Mapped[datetime | None]
     stop_requested_by: Mapped[str | None] = mapped_column(String(200))
     stop_request_reason: Mapped[str | None] = mapped_column(Text)
+    #: the bench's policy: a run may start only with a sequence version an engineer approved
+    #: (``service.store.approvals``; migration 0009)
+    approval_required: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
 
 
 class BenchLeaseTable(Base):
@@ -148,6 +155,45 @@ class SequenceTable(Base):
     content_hash: Mapped[str] = mapped_column(String(64), unique=True)  # sha256 of canonical JSON
     body: Mapped[dict[str, Any]]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class SequenceApprovalTable(Base):
+    """The review of one sequence version (``service.store.approvals``; migration 0009).
+
+    ``content_hash`` is the hash of the body that was submitted: once ``approved`` the row is
+    frozen (never changed again), and a run starts on a bench that requires approval only with a
+    body whose hash is this one. A changed body is another sequence version, unreviewed.
+    """
+
+    __tablename__ = "sequence_approvals"
+    __table_args__ = (CheckConstraint(_in("state", APPROVAL_STATES), name="state"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequences.id"), unique=True)
+    content_hash: Mapped[str] = mapped_column(String(64))
+    state: Mapped[str] = mapped_column(String(16))
+    submitted_by: Mapped[str | None] = mapped_column(String(200))
+    submitted_at: Mapped[datetime] = mapped_column(default=utcnow)
+    submit_note: Mapped[str | None] = mapped_column(Text)
+    reviewed_by: Mapped[str | None] = mapped_column(String(200))
+    reviewed_role: Mapped[str | None] = mapped_column(String(16))
+    reviewed_at: Mapped[datetime | None]
+    review_note: Mapped[str | None] = mapped_column(Text)
+
+
+class RunReleaseTable(Base):
+    """A run's released report: who approved it, when, and the SHA-256 of the run's canonical
+    JSON record at that moment (``service.store.releases``; migration 0009). One per run; once
+    it exists the run's results and record cannot change."""
+
+    __tablename__ = "run_releases"
+
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), primary_key=True)
+    approver: Mapped[str] = mapped_column(String(200))
+    role: Mapped[str] = mapped_column(String(16))
+    released_at: Mapped[datetime] = mapped_column(default=utcnow)
+    record_sha256: Mapped[str] = mapped_column(String(64))
+    note: Mapped[str | None] = mapped_column(Text)
 
 
 class RunTable(Base):

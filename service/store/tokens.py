@@ -5,8 +5,10 @@ The secret carries 256 bits from ``secrets`` (so a plain SHA-256, not a slow pas
 the right tool: there is nothing to brute-force). Lookups go by the hash, never by the secret.
 
 Roles are separate duties, not a ladder (``DUTIES``): a ``viewer`` reads; an ``operator`` reads
-and runs benches (starts, pauses, resumes, aborts and stops runs, stores sequences); an ``admin``
-reads and manages tokens, and cannot move a bench.
+and runs benches (starts, pauses, resumes, aborts and stops runs, stores and submits sequences);
+an ``admin`` reads, manages tokens and sets a bench's approval policy, and cannot move a bench; an
+``engineer`` reads and approves (reviews sequence versions, releases run reports), and cannot
+move a bench either.
 """
 
 from __future__ import annotations
@@ -26,14 +28,16 @@ from service.store.errors import NotFound, TokenNameTaken
 from service.store.rows import TokenRow
 from service.store.tables import ApiTokenTable, utcnow
 
-Role = Literal["viewer", "operator", "admin"]
-Duty = Literal["read", "run", "tokens"]
+Role = Literal["viewer", "operator", "admin", "engineer"]
+Duty = Literal["read", "run", "tokens", "policy", "approve"]
 
-#: what each role may do: reading, running benches, managing tokens
+#: what each role may do: reading, running benches, managing tokens, setting a bench's policy,
+#: approving sequences and reports
 DUTIES: dict[str, frozenset[Duty]] = {
     "viewer": frozenset({"read"}),
     "operator": frozenset({"read", "run"}),
-    "admin": frozenset({"read", "tokens"}),
+    "admin": frozenset({"read", "tokens", "policy"}),
+    "engineer": frozenset({"read", "approve"}),
 }
 TOKEN_PREFIX = "dbt_"
 #: the longest lifetime a token may be given (a later expiry is a typo, and past year 9999 a
