@@ -364,7 +364,7 @@ CSV_COLUMNS = (
 
 
 def _pct(value: float | None) -> str:
-    return "" if value is None else f"{100.0 * value:.6g}"
+    return "" if value is None else f"{100.0 * value:.12g}"
 
 
 def comparison_csv(c: Comparison) -> str:
