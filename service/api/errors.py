@@ -94,6 +94,10 @@ def install_error_handlers(app: FastAPI) -> None:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
+    async def conflict(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
+        return JSONResponse(status_code=409, content={"detail": str(exc)})
+
     async def unknown_bench(request: Request, exc: Exception) -> Response:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=404, content={"detail": str(exc)})
@@ -115,9 +119,9 @@ def install_error_handlers(app: FastAPI) -> None:
         InvalidTransition: transition,
         NotFound: not_found,
         BenchBusy: busy,
-        ApprovalRequired: busy,
-        ReviewRefused: busy,
-        RunReleased: busy,
+        ApprovalRequired: conflict,
+        ReviewRefused: conflict,
+        RunReleased: conflict,
         UnknownBench: unknown_bench,
         DatabaseUnavailable: unavailable,
         StarletteHTTPException: http_error,

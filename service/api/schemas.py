@@ -95,8 +95,8 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     that can answer 401 can answer 429 too (too many failed authentications from the client)."""
     text = {
         401: "missing, unknown, revoked or expired bearer token",
-        403: "the token's role does not have this duty (admin manages tokens, operator runs "
-        "benches)",
+        403: "the token's role does not have this duty (admin manages tokens and bench policy, "
+        "operator runs benches, engineer approves sequences and reports)",
         404: "no such resource",
         409: "the run's state (or a busy bench) does not allow this",
         413: "request body too large",

@@ -39,7 +39,7 @@ HEADERS = {
 
 class WhoAmI(BaseModel):
     name: str = Field(examples=["alice"])
-    role: str = Field(description="viewer, operator or admin", examples=["operator"])
+    role: str = Field(description="viewer, operator, admin or engineer", examples=["operator"])
 
 
 router = APIRouter(tags=["tokens"])
