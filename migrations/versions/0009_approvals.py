@@ -9,7 +9,8 @@
   JSON record), append-only; triggers refuse any INSERT, UPDATE or DELETE of a released run's
   points, traces and events and any UPDATE or DELETE of its run row (``service.store.released``
   refuses the same in Python first, with the run's release in the message);
-* ``api_tokens.role`` may be ``engineer`` (approves sequences and releases reports).
+* ``api_tokens.role`` may be ``engineer`` (approves sequences and releases reports); a downgrade
+  deletes the engineer tokens (the old CHECK constraint has no room for them).
 
 Revision ID: 0009
 Revises: 0006
