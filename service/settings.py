@@ -49,6 +49,12 @@ class Settings(BaseSettings):
         default=Path("drivebench-data"),
         description="where run artefacts are written (raw CAN logs: runs/<id>/can*.blf)",
     )
+    lab_name: str | None = Field(
+        default=None,
+        description="the laboratory named in test reports (ISO/IEC 17025 7.8.2.1 b); unset: the "
+        "report says 'not declared'",
+    )
+    lab_address: str | None = Field(default=None, description="its address, in test reports")
     max_body_bytes: int = Field(
         default=1_000_000, gt=0, description="largest accepted request body; larger bodies get 413"
     )

@@ -16,13 +16,17 @@ import dataclasses
 import io
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from service.bench.port import CHANNELS
 from service.engine.records import PointRecord
 from service.store.rows import TraceRow
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 #: channels whose window mean is a CSV column, in this order ...
 CSV_CHANNELS: tuple[str, ...] = tuple(
@@ -152,12 +156,23 @@ def efficiency_map_png(points: Sequence[PointRecord], *, title: str = "Efficienc
     measured points marked. Fewer than three usable points: the points alone, and a note."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 6.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    draw_efficiency_map(fig, fig.add_subplot(), points, title=title)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def draw_efficiency_map(
+    fig: Figure, ax: Axes, points: Sequence[PointRecord], *, title: str = "Efficiency map"
+) -> None:
+    """The efficiency map of ``efficiency_map_png`` drawn on ``ax`` of ``fig`` (the test report
+    draws the same map): iso-efficiency lines labelled every 5 percentage points."""
     from matplotlib.tri import Triangulation
 
     speed, torque, eff = _axis_values(points)
-    fig = Figure(figsize=(8.0, 6.0), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
     usable = np.isfinite(speed) & np.isfinite(torque) & np.isfinite(eff)
     power = speed * torque
     motoring = usable & (power > 0)
@@ -233,6 +248,3 @@ def efficiency_map_png(points: Sequence[PointRecord], *, title: str = "Efficienc
     ax.set_title(title)
     if len(points):
         ax.legend(loc="best", fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
