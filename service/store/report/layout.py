@@ -273,9 +273,7 @@ def bench_and_sensors(data: ReportData) -> list[Block]:
         for s in data.sensors:
             due = parse_date(sensor_field(s, "due"))
             status = NOT_DECLARED if due is None else ("in date" if due >= test_day else "PAST DUE")
-            rows_s.append(
-                (*(sensor_field(s, k) or NOT_DECLARED for k in SENSOR_FIELDS), status)
-            )
+            rows_s.append((*(sensor_field(s, k) or NOT_DECLARED for k in SENSOR_FIELDS), status))
         out.append(Table((*SENSOR_FIELDS, "on the test date"), tuple(rows_s)))
     out.append(Heading("Identified parameters", 2))
     if data.identified is None:
