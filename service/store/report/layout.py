@@ -140,8 +140,7 @@ def item_tested(data: ReportData) -> str:
             f"{snap.get('seed')}, noise {'on' if snap.get('noise') else 'off'}); serial number "
             f"{NOT_DECLARED}"
         )
-    profile = snap.get("profile")
-    name = profile.get("name") if isinstance(profile, Mapping) else None
+    name = snap.get("name")
     return (
         f"drive on bench {data.run.bench_id} ({kind or 'kind unknown'}"
         + (f", profile {name}" if name else "")
@@ -176,7 +175,7 @@ def identification(data: ReportData) -> list[Block]:
                 ("Title", data.title),
                 ("Laboratory", data.lab.name or NOT_DECLARED),
                 ("Laboratory address", data.lab.address or NOT_DECLARED),
-                ("Report id", f"{data.report_id} (on every page, with page n of N)"),
+                ("Report id", f"{data.report_id} (on every page of the PDF, with page n of N)"),
                 ("Customer", NOT_DECLARED),
                 (
                     "Method",
@@ -243,7 +242,7 @@ def method(data: ReportData) -> list[Block]:
 def bench_and_sensors(data: ReportData) -> list[Block]:
     snap = data.documents.bench_snapshot
     rows = [("Bench", data.run.bench_id), ("Kind", str(snap.get("kind", "n/a")))]
-    for key in ("name", "seed", "noise", "dt_s", "pace"):
+    for key in ("name", "seed", "noise", "dt_s", "pace", "interface", "channel"):
         if key in snap:
             rows.append((key, _plain(snap[key])))
     rows.append(("Ratings", _plain(snap.get("ratings", {}))))

@@ -115,6 +115,39 @@ def _table(
     pdf.ln(2)
 
 
+def _grid(pdf: Any, columns: tuple[str, ...], rows: Any, *, size: float) -> None:
+    """A table of short cells (the points): one line per row, each column as wide as its
+    widest cell, the heading repeated on every page. Ten times faster than ``pdf.table``,
+    which wraps every cell: a map has thousands."""
+    pdf.set_font(FONT, "", size)
+    widths = [
+        max(pdf.get_string_width(str(c)) for c in (heading, *(r[i] for r in rows))) + 2.0
+        for i, heading in enumerate(columns)
+    ]
+    scale = min(1.0, pdf.epw / sum(widths))
+    widths = [w * scale for w in widths]
+    line = size * 0.5
+
+    def heading() -> None:
+        pdf.set_font(FONT, "B", size)
+        pdf.set_fill_color(235, 235, 235)
+        for w, c in zip(widths, columns, strict=True):
+            pdf.cell(w, line, c, border=1, fill=True)
+        pdf.ln(line)
+        pdf.set_font(FONT, "", size)
+        pdf.set_fill_color(255, 255, 255)
+
+    heading()
+    for row in rows:
+        if pdf.get_y() + line > pdf.h - pdf.b_margin:
+            pdf.add_page()
+            heading()
+        for w, c in zip(widths, row, strict=True):
+            pdf.cell(w, line, c, border=1, align="R")
+        pdf.ln(line)
+    pdf.ln(2)
+
+
 def _block(pdf: Any, block: Block) -> None:
     if isinstance(block, Heading):
         _heading(pdf, block)
@@ -122,8 +155,13 @@ def _block(pdf: Any, block: Block) -> None:
         _paragraph(pdf, block)
     elif isinstance(block, KeyValues):
         _table(pdf, None, block.rows, size=8.5, widths=(1, 4))
+    elif isinstance(block, Table) and block.small:
+        _grid(pdf, block.columns, block.rows, size=6.5)
+        if block.note:
+            pdf.set_font(FONT, "", 7)
+            pdf.multi_cell(0, 4, block.note, new_x="LMARGIN", new_y="NEXT")
     elif isinstance(block, Table):
-        _table(pdf, block.columns, block.rows, size=6.5 if block.small else 8)
+        _table(pdf, block.columns, block.rows, size=8)
         if block.note:
             pdf.set_font(FONT, "", 7)
             pdf.multi_cell(0, 4, block.note, new_x="LMARGIN", new_y="NEXT")
