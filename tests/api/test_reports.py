@@ -24,6 +24,7 @@ ISO_ITEMS = (
     "Laboratory",
     "Laboratory address",
     "Report id",
+    "Place of test",
     "Customer",
     "Method",
     "Item tested",
@@ -128,7 +129,9 @@ def check_pdf(pdf: bytes, report_id: str, *expected: str) -> list[str]:
         assert f"page {i} of {n}" in flat, f"page {i}: no 'page {i} of {n}'"
         body = grey[int(0.08 * grey.shape[0]) :]  # below the running header
         inked = float((body < 200).mean())
-        assert inked > 0.003, f"page {i} is blank below its header ({inked:.4f} inked)"
+        # a page with only its running header has none; the sparsest real page (the report's
+        # last lines alone) about 0.002
+        assert inked > 0.0005, f"page {i} is blank below its header ({inked:.4f} inked)"
     assert f"End of report {report_id}" in " ".join(texts[-1].split())
     everything = " ".join(" ".join(texts).split())
     for item in expected:
@@ -157,6 +160,7 @@ def test_the_report_of_the_shipped_map(make_api: Callable[..., Api], tmp_path: P
     (report_id,) = set(re.findall(r"DB-R\d{6}-[0-9A-F]{8}", page.row("Report id")[1]))
     assert page.row("Laboratory")[1] == LAB["lab_name"]
     assert page.row("Laboratory address")[1] == LAB["lab_address"]
+    assert page.row("Place of test")[1] == f"bench sim-1, {LAB['lab_address']}"
     assert page.row("Test started")[1] == utc(run["started_at"])
     assert page.row("Test ended")[1] == utc(run["ended_at"])
     assert "efficiency_map version 1" in page.row("Method")[1]

@@ -176,6 +176,11 @@ def identification(data: ReportData) -> list[Block]:
                 ("Laboratory", data.lab.name or NOT_DECLARED),
                 ("Laboratory address", data.lab.address or NOT_DECLARED),
                 ("Report id", f"{data.report_id} (on every page of the PDF, with page n of N)"),
+                (
+                    "Place of test",
+                    f"bench {run.bench_id}"
+                    + (f", {data.lab.address}" if data.lab.address else ", address not declared"),
+                ),
                 ("Customer", NOT_DECLARED),
                 (
                     "Method",
