@@ -18,7 +18,7 @@ from sequences import compile_sequence, plan_to_json
 from sequences.models import Sequence
 from service.bench.simulated import SimulatedBench
 from service.engine.execute import execute
-from service.engine.records import MemorySink, PointRecord
+from service.engine.records import EventRecord, MemorySink, PointRecord
 from service.store import Repository, connect
 from service.store.mdf4 import stored_run_mdf4
 from service.store.report import Lab, collect_report, report_html, report_pdf
@@ -199,9 +199,14 @@ def test_a_report_with_no_point_still_renders(tmp_path: Path) -> None:
         repo = Repository(sessions)
         repo.upsert_bench("sim-1", "sim", SimulatedBench("sim-1").snapshot())
         run_id = queued_run(repo, document=SMALL_MAP, points_total=9)
+        alarm = "over_torque: torque_nm 58.1 N m above 57.2 N m"
+        repo.add_event(run_id, EventRecord(12.5, "limit_alarm", alarm, {"limit": "over_torque"}))
         data = collect_report(repo, run_id)
         page = parse(report_html(data))
-        assert "No point was measured." in " ".join(page.text)
+        text = " ".join(page.text)
+        assert "No point was measured." in text and "1 alarm(s) or fault(s)." in text
+        assert page.row("12.5")[2:] == ["limit_alarm", alarm]  # the events table
+        assert page.row("limit alarm")[1] == f"t = 12.5 s: {alarm}"  # and a deviation
         assert page.row("points without a result")[1] == "9 of 9 planned points were not measured"
         assert page.row("run queued")
         texts = check_pdf(report_pdf(data), data.report_id)
