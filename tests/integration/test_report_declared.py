@@ -49,13 +49,15 @@ SENSORS = [
         "calibrated_on": "2026-03-01",
         "due_on": "2027-03-01",
     },
-    {
+    {  # a certificate as a record of its own
         "id": "current-1",
         "channel": "dc_current_a",
         "serial": "IT-605-77",
-        "certificate": "CAL-2024-881",
-        "calibrated_on": "2024-01-10",
-        "due_on": "2025-01-10",
+        "certificate": {
+            "ref": "CAL-2024-881",
+            "calibrated_on": "2024-01-10",
+            "due_on": "2025-01-10",
+        },
     },
 ]
 IDENTIFIED = {"j_m": {"value": 0.0421, "u95": 0.0008, "unit": "kg m²"}, "b_m": 0.0031}
@@ -150,7 +152,14 @@ def test_declared_uncertainties_sensors_parameters_and_release_are_shown(stored:
         "2027-03-01",
         "in date" if datetime.now(UTC).date().isoformat() <= "2027-03-01" else "PAST DUE",
     ]
-    assert page.row("current-1")[-1] == "PAST DUE"
+    assert page.row("current-1")[1:] == [
+        "dc_current_a",
+        "IT-605-77",
+        "CAL-2024-881",
+        "2024-01-10",
+        "2025-01-10",
+        "PAST DUE",
+    ]
     assert page.row("calibration past due")[1].startswith("sensor current-1: due 2025-01-10")
     # identified parameters (the plant parameters' table has a j_m of its own, in four columns)
     assert ["j_m", "0.0421 ± 0.0008 kg m²"] in page.rows

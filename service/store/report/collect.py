@@ -286,9 +286,27 @@ SENSOR_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
+def _flat(sensor: Mapping[str, Any]) -> dict[str, Any]:
+    """The sensor's fields with those of a nested mapping (``certificate: {ref, due_on}``,
+    ``calibration: {...}``) one level up; its own fields win. A nested certificate stands for
+    its reference."""
+    flat: dict[str, Any] = {}
+    for value in sensor.values():
+        if isinstance(value, Mapping):
+            flat.update({k: v for k, v in value.items() if not isinstance(v, Mapping)})
+    flat.update({k: v for k, v in sensor.items() if not isinstance(v, Mapping)})
+    cert = sensor.get("certificate")
+    if isinstance(cert, Mapping):
+        flat["certificate"] = next(
+            (cert[k] for k in ("ref", "reference", "number", "id") if cert.get(k)), None
+        )
+    return flat
+
+
 def sensor_field(sensor: Mapping[str, Any], what: str) -> str | None:
+    flat = _flat(sensor)
     for key in SENSOR_FIELDS[what]:
-        value = sensor.get(key)
+        value = flat.get(key)
         if value not in (None, ""):
             if isinstance(value, list | tuple):
                 return ", ".join(map(str, value))
