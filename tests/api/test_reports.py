@@ -192,7 +192,10 @@ def test_the_report_of_the_shipped_map(make_api: Callable[..., Api], tmp_path: P
     assert pdf.status_code == 200 and pdf.headers["content-type"] == "application/pdf"
     check_pdf(pdf.content, report_id, *ISO_ITEMS, *SECTIONS, LAB["lab_name"], "not approved")
 
-    # the command line writes the same report from the database
+    # the command line writes the same report from the database (once: the command reads the
+    # database through the same repository on either backend)
+    if not api.services.settings.database_url.startswith("sqlite"):
+        return
     out = tmp_path / "report.pdf"
     args = ["report", str(run_id), "--format", "pdf", "-o", str(out)]
     assert main([*args, "--database-url", api.services.settings.database_url]) == 0
