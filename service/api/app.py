@@ -135,6 +135,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
         compare,
         health,
         library,
+        reports,
         runs,
         sequences,
         tokens,
@@ -194,7 +195,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     app.add_exception_handler(RequestValidationError, json_invalid_handler)
 
     # compare before runs: /runs/compare is not a /runs/{run_id}
-    for module in (benches, sequences, library, approvals, compare, runs, tokens, health):
+    for module in (benches, sequences, library, approvals, compare, runs, reports, tokens, health):
         app.include_router(module.router)
     declare_bench_ids(app, [*services.benches, *(b.id for b in repo.list_benches())])
 

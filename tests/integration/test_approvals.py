@@ -268,3 +268,21 @@ def test_only_an_ended_run_is_released(store: tuple[Repository, Engine]) -> None
     run_id = queued_run(repo, document=DOC)
     with pytest.raises(ReviewRefused, match="it is queued"), repo.transaction() as s:
         releases.release(s, run_id, ERIK)
+
+
+def test_the_report_shows_its_release_as_stored(store: tuple[Repository, Engine]) -> None:
+    """The report reads the release from the store (no caller passes it): a draft before, the
+    engineer, the record's hash and the note after; the report id does not move on release."""
+    from service.store.report import collect_report, report_html
+
+    repo, _engine = store
+    run_id = finished_run(repo)
+    draft = collect_report(repo, run_id)
+    assert not draft.released and "not approved" in report_html(draft)
+    with repo.transaction() as s:
+        found = releases.release(s, run_id, ERIK, "limits and points checked")
+    issued = collect_report(repo, run_id)
+    assert issued.released and issued.report_id == draft.report_id
+    page = report_html(issued)
+    assert "erik" in page and found["record_sha256"] in page
+    assert "limits and points checked" in page
