@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 from service.bench.port import ChannelResolution
+from service.bench.sensors import SensorSpec
 
 
 @runtime_checkable
@@ -98,3 +99,13 @@ class Resolution(Protocol):
 
     @property
     def resolution(self) -> Mapping[str, ChannelResolution]: ...
+
+
+@runtime_checkable
+class DeclaredSensors(Protocol):
+    """The error bounds of the bench's sensors (``service.bench.sensors``), channel -> spec:
+    the engine states each point's uncertainty from them. A bench without this feature, or
+    with a channel missing, gets a budget without those terms and a warning in the evidence."""
+
+    @property
+    def sensor_specs(self) -> Mapping[str, SensorSpec]: ...

@@ -21,6 +21,7 @@ import numpy as np
 from service.bench.base import BenchBase
 from service.bench.commands import AT_REST, KEEP, CommandUpdate, Setpoint
 from service.bench.port import CHANNELS, ChannelResolution, Ratings, SampleBlock
+from service.bench.sensors import CALIBRATION_POLICIES, CalibrationPolicy, SensorSpec
 from sim import SimParams, Simulator
 from sim.noise import channel_noise
 
@@ -70,6 +71,63 @@ def resolution_settings(
     return SimParams.from_mapping(steps, base=params), periods
 
 
+#: the error bounds the simulated bench declares by default (a data sheet's, not the plant's
+#: actual errors, which ``SimParams`` may set anywhere within them, or outside: then the bench
+#: warns): a class-0.05 torque transducer over 100 N m (offset and gain parts), an encoder,
+#: a power analyser's DC voltage and current channels
+DEFAULT_SIM_SENSORS: dict[str, SensorSpec] = {
+    "torque_nm": SensorSpec(offset=0.02, gain_error=5e-4, drift_per_h=0.01),
+    "speed_rpm": SensorSpec(gain_error=1e-4),
+    "dc_voltage_v": SensorSpec(offset=0.2, gain_error=5e-4),
+    "dc_current_a": SensorSpec(offset=0.02, gain_error=1e-3, drift_per_h=0.01),
+}
+
+#: SimParams fields of the plant's actual sensor errors (when the simulator has them) -> the
+#: channel and the declared bound they must lie within
+_ERROR_FIELDS: dict[str, tuple[str, str]] = {
+    "torque_offset_nm": ("torque_nm", "offset"),
+    "torque_gain_error": ("torque_nm", "gain_error"),
+    "torque_drift_nm_per_h": ("torque_nm", "drift_per_h"),
+    "dc_voltage_offset_v": ("dc_voltage_v", "offset"),
+    "dc_voltage_gain_error": ("dc_voltage_v", "gain_error"),
+    "dc_current_offset_a": ("dc_current_a", "offset"),
+    "dc_current_gain_error": ("dc_current_a", "gain_error"),
+    "dc_current_drift_a_per_h": ("dc_current_a", "drift_per_h"),
+}
+
+
+def declared_sensors(
+    params: SimParams, bounds: Mapping[str, SensorSpec] | None = None, *, noise: bool = True
+) -> dict[str, SensorSpec]:
+    """What a simulated bench declares: ``bounds`` (default ``DEFAULT_SIM_SENSORS``) with the
+    simulator's specified noise and its quantisation step as the sensor's resolution (both
+    zero without noise: the simulator then neither adds noise nor quantises)."""
+    spec = channel_noise(params)
+    chosen = DEFAULT_SIM_SENSORS if bounds is None else bounds
+    return {
+        ch: s.model_copy(
+            update={
+                "noise_std": spec[ch][0] if noise else 0.0,
+                "resolution": spec[ch][1] if noise else 0.0,
+            }
+        )
+        for ch, s in chosen.items()
+    }
+
+
+def sensors_outside(params: SimParams, sensors: Mapping[str, SensorSpec]) -> list[str]:
+    """The plant's actual sensor errors (``SimParams``) that exceed the declared bounds."""
+    out: list[str] = []
+    for name, (ch, term) in _ERROR_FIELDS.items():
+        actual = getattr(params, name, None)
+        if actual is None:
+            continue
+        bound = float(getattr(sensors[ch], term)) if ch in sensors else 0.0
+        if abs(float(actual)) > bound:
+            out.append(f"{name} = {actual:g} exceeds the declared {ch}.{term} = {bound:g}")
+    return out
+
+
 def _ramp_arg(sp: Setpoint) -> float:
     """The simulator's ramp argument for a set point: a step is an infinite rate (the
     simulator's own ``None`` would keep the previous ramp, which is not what a step means)."""
@@ -93,6 +151,8 @@ class SimulatedBench(BenchBase):
         dt_s: float = 1e-3,
         pace: float | None = None,
         sensor_period_s: Mapping[str, float] | None = None,
+        sensors: Mapping[str, SensorSpec] | None = None,
+        calibration_policy: CalibrationPolicy = "refuse",
     ) -> None:
         if pace is not None and not pace > 0:
             raise ValueError(f"pace must be > 0 (a multiple of real time) or None, not {pace}")
@@ -108,8 +168,18 @@ class SimulatedBench(BenchBase):
                     f"sensor_period_s.{ch} = {period!r}: must be a finite number of seconds "
                     f">= the sample interval dt_s = {dt_s:g}"
                 )
+        if calibration_policy not in CALIBRATION_POLICIES:
+            raise ValueError(
+                f"calibration_policy = {calibration_policy!r}: must be one of "
+                f"{', '.join(CALIBRATION_POLICIES)}"
+            )
         params = params or SimParams()
         super().__init__(name, ratings or Ratings(max_torque_nm=params.t_max_nm))
+        #: the declared error bounds of the sensors (``features.DeclaredSensors``)
+        self._sensors = declared_sensors(params, sensors, noise=noise)
+        self.calibration_policy: CalibrationPolicy = calibration_policy
+        for text in sensors_outside(params, self._sensors):
+            log.warning("%s: %s: its points' u95 will not cover that error", name, text)
         self.params = params
         self._seed = seed
         self._noise = noise
@@ -157,6 +227,12 @@ class SimulatedBench(BenchBase):
             )
             for ch in SENSOR_CHANNELS
         }
+
+    @property
+    def sensor_specs(self) -> dict[str, SensorSpec]:
+        """The declared bounds of the sensors (``features.DeclaredSensors``), not the plant's
+        actual errors."""
+        return dict(self._sensors)
 
     @property
     def last_sample(self) -> dict[str, float]:
@@ -237,6 +313,8 @@ class SimulatedBench(BenchBase):
             "dt_s": self._dt_s,
             "pace": self.pace,
             "sensor_period_s": dict(self.sensor_period_s),
+            "sensors": {ch: spec.model_dump() for ch, spec in self._sensors.items()},
+            "calibration_policy": self.calibration_policy,
         }
 
     # --- test and demo hooks ------------------------------------------------------------------

@@ -69,14 +69,31 @@ def quantity(
     csv_scale: float = 1.0,
     default: Any = dataclasses.MISSING,
     default_factory: Any = dataclasses.MISSING,
+    kw_only: bool = False,
 ) -> Any:
     """A field of :class:`PointRecord` with what every output derives from it: ``doc`` (API
     schema description), ``unit``, and its CSV column (``""``: the field's own name, ``None``:
-    not in the CSV) with a scale (``efficiency`` -> ``efficiency_pct``, x 100)."""
+    not in the CSV) with a scale (``efficiency`` -> ``efficiency_pct``, x 100). ``kw_only``: a
+    field with a default placed among fields without one (beside the value it belongs to:
+    the order of the fields is the order of the CSV columns)."""
     meta = {"doc": doc, "unit": unit, "csv": csv, "csv_scale": csv_scale}
     if default_factory is not dataclasses.MISSING:
-        return field(default_factory=default_factory, metadata=meta)
-    return field(default=default, metadata=meta)
+        return field(default_factory=default_factory, metadata=meta, kw_only=kw_only)
+    return field(default=default, metadata=meta, kw_only=kw_only)
+
+
+def u95(of: str, *, unit: str = "", csv: str | None = "", csv_scale: float = 1.0) -> Any:
+    """The expanded uncertainty (k = 2) of the field ``of``, beside it (NaN in points stored
+    before uncertainties were computed); its budget is in ``evidence["uncertainty"]``."""
+    return quantity(
+        f"expanded uncertainty (k = 2, about 95 %) of {of}; the budget (each contribution) is "
+        f"in evidence.uncertainty.{of}",
+        unit=unit,
+        csv=csv,
+        csv_scale=csv_scale,
+        default=math.nan,
+        kw_only=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -102,13 +119,23 @@ class PointRecord:
         csv=None,
     )
     p_mech_w: float = quantity("mean shaft power torque_nm x omega", unit="W")
+    p_mech_w_u95: float = u95("p_mech_w", unit="W")
     p_elec_w: float = quantity("mean DC power dc_voltage_v x dc_current_a", unit="W")
+    p_elec_w_u95: float = u95("p_elec_w", unit="W")
+    loss_w: float = quantity(
+        "losses of motor and inverter, p_elec_w - p_mech_w (both quadrants)",
+        unit="W",
+        default=math.nan,
+        kw_only=True,
+    )
+    loss_w_u95: float = u95("loss_w", unit="W")
     efficiency: float = quantity(
         "motoring p_mech/p_elec, generating p_elec/p_mech; null where undefined "
         "(below the power floor or when the losses exceed the converted power)",
         csv="efficiency_pct",
         csv_scale=100.0,
     )
+    efficiency_u95: float = u95("efficiency", csv="efficiency_u95_pct", csv_scale=100.0)
     steady: bool = quantity("steady state was detected before measuring")
     settle_s: float = quantity("bench time from the point's start to the steady decision", unit="s")
     measure_s: float = quantity("length of the measuring window", unit="s")
@@ -116,7 +143,8 @@ class PointRecord:
     t_end_s: float = quantity("bench time at the end of the measuring window", unit="s")
     evidence: dict[str, Any] = quantity(
         "which steady criterion passed, window statistics; resolution: each channel's step and "
-        "period with the bounds on the bias of the means (half a step)",
+        "period with the bounds on the bias of the means (half a step); uncertainty: per "
+        "quantity {value, u95, k, budget} and the window statistics behind it",
         csv=None,
         default_factory=dict,
     )

@@ -28,7 +28,12 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from service.bench.features import HoldBlocks, Resolution, unavailable_channels
+from service.bench.features import (
+    DeclaredSensors,
+    HoldBlocks,
+    Resolution,
+    unavailable_channels,
+)
 from service.bench.port import (
     KEEP,
     Bench,
@@ -54,6 +59,7 @@ from service.engine.resolution import resolution_evidence
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
 from service.engine.thermal import ThermalEquilibrium, ThermalProgress
+from service.engine.uncertainty import point_uncertainty
 
 log = logging.getLogger(__name__)
 
@@ -488,13 +494,24 @@ class Runner:
         p_mech, p_elec, eta = powers(block)
         if self._efficiency_note is not None:  # said in every point, not only in the docs
             evidence = {**evidence, "efficiency": self._efficiency_note}
-        if isinstance(self._bench, Resolution):
+        resolution = self._bench.resolution if isinstance(self._bench, Resolution) else None
+        if resolution is not None:
             evidence = {
                 **evidence,
                 "resolution": resolution_evidence(
-                    self._bench.resolution, block, p_mech_w=p_mech, p_elec_w=p_elec, efficiency=eta
+                    resolution, block, p_mech_w=p_mech, p_elec_w=p_elec, efficiency=eta
                 ),
             }
+        u = point_uncertainty(
+            block,
+            sensors=self._bench.sensor_specs if isinstance(self._bench, DeclaredSensors) else None,
+            resolution=resolution,
+            p_mech_w=p_mech,
+            p_elec_w=p_elec,
+            efficiency=eta,
+            t_h=self._bench.time_s / 3600.0,
+        )
+        evidence = {**evidence, "uncertainty": u}
         begin = point.begin
         self._sink.point(
             PointRecord(
@@ -506,8 +523,13 @@ class Runner:
                 quadrant=begin.quadrant,
                 stats=channel_stats(block, channels),
                 p_mech_w=p_mech,
+                p_mech_w_u95=_u95(u, "p_mech_w"),
                 p_elec_w=p_elec,
+                p_elec_w_u95=_u95(u, "p_elec_w"),
+                loss_w=p_elec - p_mech,
+                loss_w_u95=_u95(u, "loss_w"),
                 efficiency=eta,
+                efficiency_u95=_u95(u, "efficiency"),
                 steady=bool(point.steady),
                 settle_s=settle_s,
                 measure_s=measure_s,
@@ -695,3 +717,9 @@ def _capture_columns(trace: SampleBlock, t0: float) -> dict[str, list[float]]:
         if name in trace.channels:
             columns[name] = trace.channels[name].tolist()
     return columns
+
+
+def _u95(uncertainty: dict[str, Any], quantity: str) -> float:
+    """A quantity's expanded uncertainty from ``evidence["uncertainty"]`` (NaN: undefined)."""
+    value = uncertainty[quantity]["u95"]
+    return math.nan if value is None else float(value)
