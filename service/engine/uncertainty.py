@@ -232,14 +232,15 @@ def point_uncertainty(
             "service/engine/uncertainty.py eq. (1)-(5)"
         ),
     }
-    missing = [ch for ch in SENSOR_CHANNELS if ch not in specs]
+    # a channel the bench does not measure (NaN throughout) needs no sensor
+    missing = [ch for ch in SENSOR_CHANNELS if ch not in specs and math.isfinite(means[ch])]
     if missing:
         out["warnings"] = [
             (
                 "no sensors declared for this bench: the u95 covers the signal resolution and the "
                 "window scatter only, not the sensors' offset, gain, drift or class"
             )
-            if len(missing) == len(SENSOR_CHANNELS)
+            if not specs
             else (
                 f"no sensor declared for {', '.join(missing)}: the u95 lacks its offset, gain, "
                 "drift and class terms"

@@ -49,6 +49,7 @@ from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
 from service.bench.canbus.transmit import Mode, Ramps, Transmitter
 from service.bench.commands import AT_REST, Commands, CommandUpdate
 from service.bench.port import CHANNELS, BenchError, BenchFault, ChannelResolution, SampleBlock
+from service.bench.sensors import SensorSpec
 
 if TYPE_CHECKING:
     from service.bench.canbus.emulator import Emulator
@@ -349,6 +350,11 @@ class CanBench(BenchBase):
         with self._lock:
             self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
         self._start_up()
+
+    @property
+    def sensor_specs(self) -> dict[str, SensorSpec]:
+        """The profile's declared sensor error bounds (``features.DeclaredSensors``)."""
+        return dict(self.profile.model.sensors)
 
     def snapshot(self) -> dict[str, Any]:
         return {

@@ -42,6 +42,7 @@ from service.bench.canbus.protocol import (
     resolve_protocol,
 )
 from service.bench.port import BenchError, Ratings
+from service.bench.sensors import CalibrationPolicy, SensorSpec, parse_sensor_specs
 
 __all__ = ["ProfileError", "load_profile", "signal_range"]
 
@@ -273,6 +274,18 @@ class ProfileModel(_Model):
     protocol: ProtocolModel | None = None
     #: P21's parameters (``full`` decoupling over CAN, with ``measurements.dyno_regulator_nm``)
     decoupling: Decoupling | None = None
+    #: the declared error bounds of the sensors, per channel (``service.bench.sensors``): the
+    #: points' uncertainty takes them up; without them it lacks the sensor terms (a warning)
+    sensors: dict[str, SensorSpec] = Field(default_factory=dict)
+    #: a run on the bench while a registered sensor is past its calibration due date: refused,
+    #: or allowed with a recorded deviation
+    calibration_policy: CalibrationPolicy = "refuse"
+
+    @field_validator("sensors")
+    @classmethod
+    def _sensor_channels(cls, v: dict[str, SensorSpec]) -> dict[str, SensorSpec]:
+        parse_sensor_specs(v, where="sensors")  # the channels: ValueError names the bad one
+        return v
 
     @field_validator("dbc", mode="before")
     @classmethod
@@ -711,6 +724,12 @@ class _Resolver:
                 self.check_value(f"{key}.{fld}", msg, e.signal, getattr(e, fld))
             enables.append(EnableSignal(msg, sig, e.on_value, e.off_value))
         measurements, fault_words = self.measurements()
+        if not m.sensors:
+            self.warnings.append(
+                f"{self.path}: sensors: none declared: the points' uncertainty covers the signal "
+                "resolution and the window scatter only (declare the sensors' offset, gain, "
+                "drift or accuracy class per channel)"
+            )
         if not fault_words:
             self.warnings.append(
                 f"{self.path}: measurements.fault_code: no fault word mapped: a fault the drive "

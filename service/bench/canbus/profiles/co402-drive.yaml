@@ -75,3 +75,12 @@ safe_stop:
 emulator:
   command_timeout_s: 0.1
   tick_s: 0.002
+
+# The sensors' declared error bounds (data sheet / calibration certificate, not actual errors):
+# each point's u95 combines them with the signal resolution and the window's standard error
+# (docs/results.md "Measurement uncertainty"). The drive measures no DC current: no sensor.
+sensors:
+  torque_nm: {offset: 0.02, gain_error: 0.0005, drift_per_h: 0.01}   # class-0.05 transducer, 100 N m
+  speed_rpm: {gain_error: 0.0001}                                      # encoder, time base
+  dc_voltage_v: {accuracy_class_pct: 0.5, full_scale: 800.0}          # the drive's own DC-link reading
+calibration_policy: refuse

@@ -58,3 +58,13 @@ safe_stop:
 emulator:
   command_timeout_s: 0.1
   tick_s: 0.002                    # simulator steps of 2 ms between frame checks
+
+# The sensors' declared error bounds (data sheet / calibration certificate, not actual errors):
+# each point's u95 combines them with the signal resolution and the window's standard error
+# (docs/results.md "Measurement uncertainty"). Units: the channel's; gain_error relative.
+sensors:
+  torque_nm: {offset: 0.02, gain_error: 0.0005, drift_per_h: 0.01}   # class-0.05 transducer, 100 N m
+  speed_rpm: {gain_error: 0.0001}                                      # encoder, time base
+  dc_voltage_v: {offset: 0.2, gain_error: 0.0005}                      # power analyser, DC channel
+  dc_current_a: {offset: 0.02, gain_error: 0.001, drift_per_h: 0.01}
+calibration_policy: refuse
