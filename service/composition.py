@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from service.bench.port import Bench, ChannelResolution, Ratings
+from service.bench.sensors import CalibrationPolicy
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -45,14 +46,21 @@ class BenchSlot:
     resolution: dict[str, ChannelResolution] = field(default_factory=dict)
 
 
-def _sim_slot(bench_id: str, seed: int, pace: float | None) -> BenchSlot:
+def _sim_slot(
+    bench_id: str, seed: int, pace: float | None, policy: CalibrationPolicy = "refuse"
+) -> BenchSlot:
     from service.bench.simulated import SimulatedBench
     from sim.params import SimParams
 
-    def open_bench() -> Bench:
-        return SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace)
+    def make() -> SimulatedBench:
+        return SimulatedBench(
+            name=bench_id, params=SimParams(), seed=seed, pace=pace, calibration_policy=policy
+        )
 
-    with SimulatedBench(name=bench_id, params=SimParams(), seed=seed, pace=pace) as probe:
+    def open_bench() -> Bench:
+        return make()
+
+    with make() as probe:
         return BenchSlot(
             bench_id,
             "sim",
@@ -142,7 +150,14 @@ def build_benches(settings: Settings) -> list[BenchSlot]:
                     f"bench {entry!r}: name a simulated bench 'sim:NAME' with a NAME of letters, "
                     "digits, '.', '_' or '-' that no other bench has"
                 )
-            slots.append(_sim_slot(name, seed=n_sim - 1, pace=settings.pace))
+            slots.append(
+                _sim_slot(
+                    name,
+                    seed=n_sim - 1,
+                    pace=settings.pace,
+                    policy=settings.sim_calibration_policy,
+                )
+            )
         else:
             slots.append(_can_slot(entry, settings, taken))
     log.info("benches: %s", ", ".join(f"{s.id} ({s.kind})" for s in slots))

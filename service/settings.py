@@ -7,6 +7,7 @@ Nothing here is read at import time: the app factory and the commands receive a 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -36,6 +37,12 @@ class Settings(BaseSettings):
         gt=0,
         description="simulated benches run at this multiple of real time; None: as fast as "
         "possible",
+    )
+    sim_calibration_policy: Literal["refuse", "deviation"] = Field(
+        default="refuse",
+        description="simulated benches: a run while a registered sensor is past its calibration "
+        "due date is refused, or allowed with a recorded deviation (CAN benches: their "
+        "profile's calibration_policy)",
     )
     emulate: bool = Field(
         default=False, description="CAN benches talk to the in-process emulator on a virtual bus"

@@ -82,6 +82,7 @@ AUDITED: dict[tuple[str, str], str] = {
     ("POST", "/runs/{run_id}/abort"): "abort",
     ("POST", "/runs/{run_id}/stop"): "stop",
     ("POST", "/benches/{bench_id}/stop"): "bench_stop",
+    ("POST", "/benches/{bench_id}/sensors"): "register_sensor",
     ("POST", "/sequences"): "store_sequence",
     ("POST", "/tokens"): "create_token",
     ("POST", "/tokens/{name}/revoke"): "revoke_token",

@@ -7,6 +7,8 @@ Every error body has the same shape as FastAPI's validation errors: ``{"detail":
 * ``InvalidTransition`` (a run state change the table refuses) -> 409
 * ``NotFound`` (store), ``UnknownBench`` -> 404; ``BenchBusy`` (``start: "now"`` on a busy bench)
   -> 409
+* ``CalibrationExpired`` (a start on a bench whose sensor is past due, policy ``refuse``) -> 409;
+  ``InvalidSensor`` (a sensor registration with a value it cannot have) -> 422
 * ``DatabaseUnavailable`` while serving -> 503
 * a body over the limit -> 413 (``BodyLimitMiddleware``), NaN/Infinity in JSON -> 422
 * text that is not text (a NUL, a lone surrogate, bytes that are not UTF-8) anywhere in a JSON
@@ -40,6 +42,7 @@ from service.jsonsafe import json_safe
 from service.runs.operations import BenchBusy
 from service.runs.states import InvalidTransition
 from service.store.errors import DatabaseUnavailable, NotFound
+from service.store.sensors import CalibrationExpired, InvalidSensor
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +88,10 @@ def install_error_handlers(app: FastAPI) -> None:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
+    async def invalid_sensor(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
+        return JSONResponse(status_code=422, content={"detail": str(exc)})
+
     async def unknown_bench(request: Request, exc: Exception) -> Response:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=404, content={"detail": str(exc)})
@@ -106,6 +113,8 @@ def install_error_handlers(app: FastAPI) -> None:
         InvalidTransition: transition,
         NotFound: not_found,
         BenchBusy: busy,
+        CalibrationExpired: busy,  # 409: the bench cannot run it now (a sensor is past due)
+        InvalidSensor: invalid_sensor,
         UnknownBench: unknown_bench,
         DatabaseUnavailable: unavailable,
         StarletteHTTPException: http_error,

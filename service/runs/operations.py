@@ -26,7 +26,7 @@ from service.engine.records import Ending
 from service.runs import transitions
 from service.runs.actions import TARGET, Action, default_reason, replaces
 from service.runs.states import ACTIVE, EXECUTING, TERMINAL, InvalidTransition, RunState
-from service.store import audit, bench_stops, catalog, results, run_store
+from service.store import audit, bench_stops, catalog, results, run_store, sensors
 from service.store.bench_stops import StopRequest
 from service.store.errors import is_unique_violation
 from service.store.repository import Repository
@@ -222,6 +222,7 @@ def start(
             created_by=actor.name,
             points_total=points_total,
         )
+        sensors.admit_run(s, run.id)  # a sensor past its due date: refused, or a deviation
         results.add_event(
             s,
             run.id,

@@ -9,12 +9,13 @@ double precision; JSON columns never hold NaN or Infinity (the repository stores
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from typing import Any
 
 from sqlalchemy import (
     JSON,
     CheckConstraint,
+    Date,
     DateTime,
     Dialect,
     Double,
@@ -29,6 +30,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from service.bench.sensors import SENSOR_CHANNELS
 from service.runs.actions import ACTIONS as _ACTIONS
 from service.runs.states import RunState
 
@@ -280,3 +282,30 @@ class ApiTokenTable(Base):
     last_used_at: Mapped[datetime | None]
     revoked_at: Mapped[datetime | None]
     expires_at: Mapped[datetime | None]  # None: never (the default)
+
+
+class SensorTable(Base):
+    """A sensor of one channel of a bench with its calibration certificate (migration 0008):
+    ``service.store.sensors``. A newer registration for the channel retires this one
+    (``retired_at``); retired rows stay, for the runs that used them."""
+
+    __tablename__ = "sensors"
+    __table_args__ = (
+        CheckConstraint(_in("channel", SENSOR_CHANNELS), name="channel"),
+        CheckConstraint("due_on > calibrated_on", name="due_after_calibration"),
+        Index(None, "bench_id", "channel"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"))
+    channel: Mapped[str] = mapped_column(String(32))
+    model: Mapped[str] = mapped_column(String(200), default="")
+    serial: Mapped[str] = mapped_column(String(200))
+    certificate: Mapped[str] = mapped_column(String(300))  # the certificate's reference
+    calibrated_on: Mapped[date] = mapped_column(Date)
+    due_on: Mapped[date] = mapped_column(Date)
+    #: the error bounds the certificate states (``service.bench.sensors.SensorSpec``)
+    terms: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str | None] = mapped_column(String(200))
+    retired_at: Mapped[datetime | None]
