@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 __all__ = [
     "CALIBRATION_POLICIES",
@@ -103,6 +103,11 @@ def parse_sensor_specs(data: Mapping[str, Any] | None, *, where: str) -> dict[st
             raise ValueError(f"{where}.{channel}: must be a mapping of error bounds, got {raw!r}")
         try:
             out[channel] = SensorSpec.model_validate(dict(raw))
-        except Exception as exc:
-            raise ValueError(f"{where}.{channel}: {exc}") from exc
+        except ValidationError as exc:
+            problems = "; ".join(
+                f"{where}.{channel}.{'.'.join(str(k) for k in e['loc'])} = {e.get('input')!r}: "
+                f"{e['msg']}"
+                for e in exc.errors()
+            )
+            raise ValueError(problems) from exc
     return out

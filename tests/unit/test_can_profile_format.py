@@ -324,3 +324,31 @@ def test_an_included_file_may_include_another(tmp_path: Path) -> None:
     assert [d.name for d in p.dbc_paths] == ["inv.dbc", "dyno.dbc"]
     assert p.dbc_paths[1] == (sub / "dyno.dbc").resolve()
     assert p.measurements["torque_nm"].message.name == "DYN_XDCR"
+
+
+# ------------------------------------------------------------------ declared sensors
+
+
+def test_declared_sensors_reach_the_bench_and_their_absence_is_a_warning(tmp_path: Path) -> None:
+    p = _lab(tmp_path)
+    assert not p.model.sensors and p.model.calibration_policy == "refuse"
+    assert any("sensors: none declared" in w for w in p.warnings)
+    lab = {
+        **LAB,
+        "sensors": {"torque_nm": {"accuracy_class_pct": 0.05, "full_scale": 100.0}},
+        "calibration_policy": "deviation",
+    }
+    p = _lab(tmp_path, lab=lab)
+    assert p.model.sensors["torque_nm"].class_bound() == pytest.approx(0.05)
+    assert p.model.calibration_policy == "deviation"
+    assert not any("sensors: none declared" in w for w in p.warnings)
+    assert p.snapshot()["profile"]["sensors"]["torque_nm"]["full_scale"] == 100.0  # type: ignore[index]
+
+
+def test_a_sensor_on_a_channel_without_one_is_an_error_naming_it(tmp_path: Path) -> None:
+    err = _error(tmp_path, lab={**LAB, "sensors": {"winding_temp_c": {"offset": 0.5}}})
+    assert err.key.startswith("sensors") and "winding_temp_c" in str(err)
+    err = _error(tmp_path, lab={**LAB, "sensors": {"torque_nm": {"offset": -0.5}}})
+    assert "sensors.torque_nm.offset" in err.key and "-0.5" in str(err)
+    err = _error(tmp_path, lab={**LAB, "calibration_policy": "ignore"})
+    assert err.key == "calibration_policy"
