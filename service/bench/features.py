@@ -109,3 +109,12 @@ class DeclaredSensors(Protocol):
 
     @property
     def sensor_specs(self) -> Mapping[str, SensorSpec]: ...
+
+
+@runtime_checkable
+class CertifiedSensors(Protocol):
+    """A bench whose declared sensor bounds a run's calibration certificates replace: the
+    worker hands it the bounds of the sensors registered for the run (``service.store.sensors``)
+    before the run, channel by channel; the channels without one keep the declared bounds."""
+
+    def certify_sensors(self, specs: Mapping[str, SensorSpec]) -> None: ...

@@ -234,6 +234,13 @@ class SimulatedBench(BenchBase):
         actual errors."""
         return dict(self._sensors)
 
+    def certify_sensors(self, specs: Mapping[str, SensorSpec]) -> None:
+        """The bounds of the run's calibration certificates replace the declared ones, per
+        channel (``features.CertifiedSensors``)."""
+        self._sensors.update(specs)
+        for text in sensors_outside(self.params, self._sensors):
+            log.warning("%s: %s: its points' u95 will not cover that error", self.name, text)
+
     @property
     def last_sample(self) -> dict[str, float]:
         """The newest sample of every channel (``features.LastSample``)."""

@@ -36,6 +36,7 @@ __all__ = [
     "SensorRow",
     "admit_run",
     "calibration_policy",
+    "certified_terms",
     "list_sensors",
     "register_sensor",
 ]
@@ -188,6 +189,20 @@ def calibration_policy(snapshot: Mapping[str, Any]) -> str:
         if isinstance(model, Mapping):
             policy = model.get("calibration_policy")
     return str(policy) if policy in CALIBRATION_POLICIES else "refuse"
+
+
+def certified_terms(snapshot: Mapping[str, Any]) -> dict[str, SensorSpec]:
+    """Channel -> the bounds of the sensor a run recorded (``calibration.sensors`` of its bench
+    snapshot), for the sensors whose certificate states any (a record without bounds leaves the
+    bench's declared ones)."""
+    calibration = snapshot.get("calibration")
+    records = calibration.get("sensors") if isinstance(calibration, Mapping) else None
+    out: dict[str, SensorSpec] = {}
+    for record in records if isinstance(records, list) else []:
+        spec = SensorSpec.model_validate(record.get("terms") or {})
+        if spec != SensorSpec():
+            out[str(record["channel"])] = spec
+    return out
 
 
 def admit_run(s: Session, run_id: int, *, today: date | None = None) -> list[SensorRow]:

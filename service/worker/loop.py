@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from sequences import Plan, SequenceError, plan_from_json
-from service.bench.features import RawLogging
+from service.bench.features import CertifiedSensors, RawLogging
 from service.bench.port import Bench, SampleBlock
 from service.composition import BenchSlot
 from service.engine.execute import execute
@@ -39,6 +39,7 @@ from service.store import leases as lease_rows
 from service.store.artifacts import next_can_log_path
 from service.store.bench_stops import StopRequest
 from service.store.rows import RunDocuments, RunRow
+from service.store.sensors import certified_terms
 from service.wakeup import Listener
 from service.worker.control import DbRunControl
 from service.worker.sink import RunSink
@@ -231,9 +232,13 @@ class Worker:
         sink = RunSink(self._repo, run.id, broker=self._broker)
         try:
             try:
-                plan = _plan_of(run, self._repo.get_run_documents(run.id))
+                documents = self._repo.get_run_documents(run.id)
+                plan = _plan_of(run, documents)
                 skip = self._repo.committed_point_indices(run.id)
+                certified = certified_terms(documents.bench_snapshot)
                 bench = self.slot.open()
+                if certified and isinstance(bench, CertifiedSensors):  # the run's certificates
+                    bench.certify_sensors(certified)
             except Exception as exc:
                 log.exception("run %d: could not start", run.id)
                 return self._finish(run, RunState.FAILED, f"could not start: {exc}")

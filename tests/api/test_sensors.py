@@ -11,6 +11,8 @@ from collections.abc import Callable
 from datetime import timedelta
 from typing import Any
 
+import pytest
+
 from service.store.tables import utcnow
 from tests.api.conftest import Api
 
@@ -123,6 +125,23 @@ def test_points_show_value_and_u95_side_by_side(api: Api) -> None:
         p = by_index[int(row["point_index"])]
         assert float(row["efficiency_u95_pct"]) == 100 * p["efficiency_u95"]
         assert float(row["loss_w_u95"]) == p["loss_w_u95"]
+
+
+def test_the_certificates_bounds_are_what_the_points_budget_uses(api: Api) -> None:
+    """A registered sensor's bounds replace the bench's declared ones for its channel; a
+    channel without a certificate keeps the declared bounds."""
+    current = _sensor("dc_current_a", terms={"offset": 0.5, "gain_error": 0.002})
+    assert api.post("/benches/sim-1/sensors", role="admin", json=current).status_code == 201
+    run = api.start(_tiny())
+    assert api.run_next()
+    for p in api.get(f"/runs/{run['id']}/points").json():
+        u = p["evidence"]["uncertainty"]
+        assert u["sensors"]["dc_current_a"]["offset"] == 0.5
+        assert u["sensors"]["torque_nm"]["offset"] == 0.02  # declared (DEFAULT_SIM_SENSORS)
+        volt = p["stats"]["dc_voltage_v"]["mean"]
+        assert u["p_elec_w"]["budget"]["dc_current_a.offset"] == pytest.approx(
+            volt * 0.5 / math.sqrt(3), rel=1e-9
+        )
 
 
 def _tiny() -> dict[str, Any]:

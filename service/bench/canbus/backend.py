@@ -28,7 +28,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -90,6 +90,8 @@ class CanBench(BenchBase):
         #: the in-process emulator when opened with ``open_can_bench(..., emulate=True)``
         self.emulator: Emulator | None = None
         self.codec = ProfileCodec(profile)
+        #: the bounds of the run's calibration certificates, per channel (``certify_sensors``)
+        self._certified: dict[str, SensorSpec] = {}
         #: counters (``context.STATS``), updated by the bench's threads
         self.stats: dict[str, int] = dict.fromkeys(STATS, 0)
         self._dt_s = profile.model.sample_period_s
@@ -353,8 +355,14 @@ class CanBench(BenchBase):
 
     @property
     def sensor_specs(self) -> dict[str, SensorSpec]:
-        """The profile's declared sensor error bounds (``features.DeclaredSensors``)."""
-        return dict(self.profile.model.sensors)
+        """The profile's declared sensor error bounds (``features.DeclaredSensors``), with those
+        of the run's calibration certificates in their place (``certify_sensors``)."""
+        return {**self.profile.model.sensors, **self._certified}
+
+    def certify_sensors(self, specs: Mapping[str, SensorSpec]) -> None:
+        """The bounds of the run's calibration certificates replace the profile's, per channel
+        (``features.CertifiedSensors``)."""
+        self._certified = dict(specs)
 
     def snapshot(self) -> dict[str, Any]:
         return {
