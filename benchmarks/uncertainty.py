@@ -13,7 +13,8 @@ Printed per seed and over all: the coverage (the share of points with ``|error| 
 median u95, the median ``|error|`` and their ratio. Goals (issue 13): coverage >= 95 %, median
 ratio <= 3.
 
-    .venv/bin/python benchmarks/uncertainty.py [--seeds 0 1 2 3 4 5 6 7 8 9]
+    .venv/bin/python benchmarks/uncertainty.py [--seeds 0 1 2 3 4 5 6 7 8 9] [--sequence NAME]
+        [--param ripple_amp_nm=0.5]
 """
 
 from __future__ import annotations
@@ -84,15 +85,18 @@ class TruthRecorder:
         return float(efficiency(pm, pe))
 
 
-def one_seed(seed: int) -> list[tuple[float, float]]:
-    """(u95, |error|) of every point with a defined efficiency."""
+def one_seed(
+    seed: int, sequence: str = SEQUENCE, extra: dict[str, float] | None = None
+) -> list[tuple[float, float]]:
+    """(u95, |error|) of every point with a defined efficiency; ``extra``: more ``SimParams``
+    (a torque ripple, say), the same for every seed."""
     errors = drawn_errors(seed)
-    params = SimParams.from_mapping(errors)
+    params = SimParams.from_mapping({**errors, **(extra or {})})
     recorder = TruthRecorder()
     sink = MemorySink()
     with SimulatedBench(params=params, seed=seed) as bench:
-        compiled = sequencing.compile_document(sequencing.library_document(SEQUENCE), bench.ratings)
-        outcome = execute(bench, compiled.plan, sink, on_block=recorder, label=SEQUENCE)
+        compiled = sequencing.compile_document(sequencing.library_document(sequence), bench.ratings)
+        outcome = execute(bench, compiled.plan, sink, on_block=recorder, label=sequence)
     if outcome.state != "completed":
         raise SystemExit(f"seed {seed}: the run ended {outcome.state}: {outcome.reason}")
     out: list[tuple[float, float]] = []
@@ -106,14 +110,27 @@ def one_seed(seed: int) -> list[tuple[float, float]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
+    ap.add_argument(
+        "--sequence",
+        default=SEQUENCE,
+        help="a shipped sequence (efficiency_map_4q: both quadrants)",
+    )
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="another simulator parameter for every seed, e.g. ripple_amp_nm=0.5",
+    )
     args = ap.parse_args(argv)
+    extra = {k: float(v) for k, v in (p.split("=", 1) for p in args.param)}
     rows: list[tuple[float, float]] = []
     print(
         f"{'seed':>4} {'points':>6} {'coverage':>9} {'med u95 pp':>10} {'med |err| pp':>12} ratio"
     )
     started = time.perf_counter()
     for seed in args.seeds:
-        got = one_seed(seed)
+        got = one_seed(seed, args.sequence, extra)
         rows += got
         u, e = [r[0] for r in got], [r[1] for r in got]
         cov = sum(ei <= ui for ui, ei in got) / len(got)
