@@ -78,7 +78,8 @@ def test_a_run_is_refused_while_a_sensor_is_past_due(api: Api) -> None:
     # a new certificate: the bench runs again, and the run records what it used
     api.post("/benches/sim-1/sensors", role="admin", json=_sensor(serial="SN-new"))
     run = api.start(_tiny())
-    calibration = api.repo.get_run_documents(run["id"]).bench_snapshot["calibration"]
+    calibration = api.get(f"/runs/{run['id']}/calibration").json()
+    assert calibration == api.repo.get_run_documents(run["id"]).bench_snapshot["calibration"]
     assert calibration["policy"] == "refuse" and calibration["past_due"] == []
     used = {s["channel"]: s for s in calibration["sensors"]}
     assert used["torque_nm"]["serial"] == "SN-new"

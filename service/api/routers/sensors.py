@@ -1,4 +1,5 @@
-"""``/benches/{bench_id}/sensors``: a bench's calibration records (``service.store.sensors``).
+"""``/benches/{bench_id}/sensors``: a bench's calibration records (``service.store.sensors``),
+and ``/runs/{run_id}/calibration``: the sensors and certificates a run was queued with.
 
 Reading them is a viewer's; registering a sensor (a new certificate) is an admin's, audited in
 the same transaction. ``drivebench sensor add|list`` does the same from a shell.
@@ -7,21 +8,27 @@ the same transaction. ``drivebench sensor add|list`` does the same from a shell.
 from __future__ import annotations
 
 from datetime import date, datetime
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Path, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.api.deps import Admin, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute
-from service.api.schemas import BENCH_ID_PATTERN, Public, error_responses, example_response
+from service.api.schemas import (
+    BENCH_ID_PATTERN,
+    MAX_ID,
+    Public,
+    error_responses,
+    example_response,
+)
 from service.bench.sensors import SensorSpec
 from service.store import audit
 from service.store import sensors as store
 from service.store.sensors import SensorRow
 from service.store.tables import utcnow
 
-router = APIRouter(prefix="/benches", tags=["benches"], route_class=StrictJSONRoute)
+router = APIRouter(tags=["benches"], route_class=StrictJSONRoute)
 
 Channel = Literal["torque_nm", "speed_rpm", "dc_voltage_v", "dc_current_a"]
 Text = Annotated[
@@ -80,7 +87,7 @@ BenchId = Annotated[str, Path(pattern=BENCH_ID_PATTERN, examples=["sim-1"])]
 
 
 @router.get(
-    "/{bench_id}/sensors",
+    "/benches/{bench_id}/sensors",
     summary="List a bench's sensors and their calibration certificates",
     response_model=list[SensorPublic],
     responses={
@@ -102,7 +109,7 @@ def list_sensors(
 
 
 @router.post(
-    "/{bench_id}/sensors",
+    "/benches/{bench_id}/sensors",
     summary="Register a sensor (a calibration certificate) for a channel of the bench",
     status_code=status.HTTP_201_CREATED,
     response_model=SensorPublic,
@@ -141,3 +148,39 @@ def register_sensor(
             request_id=caller.request_id,
         )
     return sensor_public(row, utcnow().date())
+
+
+class RunCalibrationPublic(BaseModel):
+    """What a run recorded of its bench's sensors when it was queued."""
+
+    checked_on: date | None = Field(description="the date the due dates were checked against")
+    policy: str | None = Field(description="the bench's calibration_policy: refuse or deviation")
+    sensors: list[dict[str, Any]] = Field(
+        description="each registered sensor: id, channel, model, serial, certificate, "
+        "calibrated_on, due_on, terms"
+    )
+    past_due: list[int] = Field(description="ids of the sensors past due (policy deviation)")
+    unregistered: list[str] = Field(description="measured channels without a registered sensor")
+
+
+@router.get(
+    "/runs/{run_id}/calibration",
+    tags=["runs"],
+    summary="The sensors and calibration certificates a run was queued with",
+    response_model=RunCalibrationPublic,
+    responses={**error_responses(401, 403, 404, 422)},
+)
+def run_calibration(
+    run_id: Annotated[int, Path(ge=1, le=MAX_ID, description="run id", examples=[1])],
+    services: ServicesDep,
+    _caller: Viewer,
+) -> RunCalibrationPublic:
+    found = services.repo.get_run_documents(run_id).bench_snapshot.get("calibration")
+    recorded: dict[str, Any] = found if isinstance(found, dict) else {}
+    return RunCalibrationPublic(
+        checked_on=recorded.get("checked_on"),
+        policy=recorded.get("policy"),
+        sensors=list(recorded.get("sensors") or []),
+        past_due=list(recorded.get("past_due") or []),
+        unregistered=list(recorded.get("unregistered") or []),
+    )
