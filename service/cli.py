@@ -24,6 +24,7 @@ COMMANDS: tuple[str, ...] = (
     "token",
     "report",
     "mdf",
+    "sensor",
     "emulate",
     "can",
 )

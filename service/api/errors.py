@@ -10,6 +10,8 @@ Every error body has the same shape as FastAPI's validation errors: ``{"detail":
 * ``ApprovalRequired`` (an unapproved or changed sequence on a bench that requires approval),
   ``ReviewRefused`` (a review step the state does not allow), ``RunReleased`` (a change to a
   released run) -> 409
+* ``CalibrationExpired`` (a start on a bench whose sensor is past due, policy ``refuse``) -> 409;
+  ``InvalidSensor`` (a sensor registration with a value it cannot have) -> 422
 * ``DatabaseUnavailable`` while serving -> 503
 * a body over the limit -> 413 (``BodyLimitMiddleware``), NaN/Infinity in JSON -> 422
 * text that is not text (a NUL, a lone surrogate, bytes that are not UTF-8) anywhere in a JSON
@@ -49,6 +51,7 @@ from service.store.errors import (
     ReviewRefused,
     RunReleased,
 )
+from service.store.sensors import CalibrationExpired, InvalidSensor
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +101,10 @@ def install_error_handlers(app: FastAPI) -> None:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=409, content={"detail": str(exc)})
 
+    async def invalid_sensor(request: Request, exc: Exception) -> Response:
+        note_refusal(request, str(exc))
+        return JSONResponse(status_code=422, content={"detail": str(exc)})
+
     async def unknown_bench(request: Request, exc: Exception) -> Response:
         note_refusal(request, str(exc))
         return JSONResponse(status_code=404, content={"detail": str(exc)})
@@ -122,6 +129,8 @@ def install_error_handlers(app: FastAPI) -> None:
         ApprovalRequired: conflict,
         ReviewRefused: conflict,
         RunReleased: conflict,
+        CalibrationExpired: busy,  # 409: the bench cannot run it now (a sensor is past due)
+        InvalidSensor: invalid_sensor,
         UnknownBench: unknown_bench,
         DatabaseUnavailable: unavailable,
         StarletteHTTPException: http_error,

@@ -28,7 +28,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -49,6 +49,7 @@ from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
 from service.bench.canbus.transmit import Mode, Ramps, Transmitter
 from service.bench.commands import AT_REST, Commands, CommandUpdate
 from service.bench.port import CHANNELS, BenchError, BenchFault, ChannelResolution, SampleBlock
+from service.bench.sensors import SensorSpec
 
 if TYPE_CHECKING:
     from service.bench.canbus.emulator import Emulator
@@ -89,6 +90,8 @@ class CanBench(BenchBase):
         #: the in-process emulator when opened with ``open_can_bench(..., emulate=True)``
         self.emulator: Emulator | None = None
         self.codec = ProfileCodec(profile)
+        #: the bounds of the run's calibration certificates, per channel (``certify_sensors``)
+        self._certified: dict[str, SensorSpec] = {}
         #: counters (``context.STATS``), updated by the bench's threads
         self.stats: dict[str, int] = dict.fromkeys(STATS, 0)
         self._dt_s = profile.model.sample_period_s
@@ -349,6 +352,17 @@ class CanBench(BenchBase):
         with self._lock:
             self._t_read_s = max(self._t_read_s, self._grid_at(self.bench_now_s()))
         self._start_up()
+
+    @property
+    def sensor_specs(self) -> dict[str, SensorSpec]:
+        """The profile's declared sensor error bounds (``features.DeclaredSensors``), with those
+        of the run's calibration certificates in their place (``certify_sensors``)."""
+        return {**self.profile.model.sensors, **self._certified}
+
+    def certify_sensors(self, specs: Mapping[str, SensorSpec]) -> None:
+        """The bounds of the run's calibration certificates replace the profile's, per channel
+        (``features.CertifiedSensors``)."""
+        self._certified = dict(specs)
 
     def snapshot(self) -> dict[str, Any]:
         return {
