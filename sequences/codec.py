@@ -37,12 +37,14 @@ from sequences.steps import (
     Cooldown,
     DecouplingMode,
     Hold,
+    Identify,
     Measure,
     SetDecoupling,
     SetPoint,
     Step,
     StepResponse,
     ThermalHold,
+    TuneDecoupler,
     WaitSteady,
 )
 
@@ -60,6 +62,8 @@ STEP_TYPES: dict[str, type[Step]] = {
     "thermal_hold": ThermalHold,
     "cooldown": Cooldown,
     "step_response": StepResponse,
+    "identify": Identify,
+    "tune_decoupler": TuneDecoupler,
 }
 _TYPE_OF: dict[type, str] = {cls: name for name, cls in STEP_TYPES.items()}
 _ADAPTERS: dict[type, TypeAdapter[Any]] = {cls: TypeAdapter(cls) for cls in STEP_TYPES.values()}

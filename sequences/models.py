@@ -13,7 +13,7 @@ bench ratings.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -429,6 +429,77 @@ class StepResponseStep(_Step):
         return _f(self.speed_to_rpm), _f(self.torque_nm)
 
 
+def _identify_speeds() -> list[float]:
+    return [500.0, 1000.0, 1500.0]
+
+
+def _both_directions() -> list[Direction]:
+    return ["forward", "reverse"]
+
+
+class IdentifyStep(_Step):
+    """Identify the bench's mechanics (``docs/identification.md``): an excitation designed within
+    the ratings (speed triangles at each of ``speeds_rpm`` in each direction, drive torque steps
+    of +-``torque_step_nm``), then a least-squares fit of J_M, J_DN, B_M, B_D and the Coulomb
+    friction with 95 % intervals, and of the shaft's stiffness and damping where it rings.
+    Runs without decoupling; a point of kind ``identify``, its result under ``identified``."""
+
+    type: Literal["identify"]
+    speeds_rpm: list[Positive] = Field(
+        default_factory=_identify_speeds, min_length=1, max_length=20,
+        description="operating speed magnitudes, rpm",
+    )  # fmt: skip
+    directions: list[Direction] = Field(default_factory=_both_directions, min_length=1)
+    speed_swing_rpm: Positive = Field(200.0, description="amplitude of the speed triangles")
+    speed_ramp_rpm_per_s: Positive = Field(
+        2000.0, description="acceleration of the speed triangles, rpm/s"
+    )
+    approach_ramp_rpm_per_s: Positive = Field(1000.0, description="ramp between speeds, rpm/s")
+    cycles: Annotated[int, Field(ge=1, le=50)] = Field(3, description="triangles per speed")
+    torque_step_nm: NonNegative = Field(10.0, description="drive torque square wave amplitude")
+    torque_period_s: Annotated[float, Field(gt=0.01, le=10.0)] = Field(
+        0.6, description="period of the drive torque square wave, s"
+    )
+    settle_s: Annotated[float, Field(ge=0, le=60.0)] = 0.5
+    block_s: Annotated[float, Field(ge=0.002, le=1.0)] = Field(
+        0.02, description="the fit's averaging block, s"
+    )
+    ringing_span_s: Annotated[float, Field(ge=0.01, le=1.0)] = Field(
+        0.08, description="span after each torque step whose shaft ringing is fitted, s"
+    )
+    guard_s: Annotated[float, Field(ge=0, le=1.0)] = Field(
+        0.1, description="span after each torque step left out of the inertia fit, s"
+    )
+
+    @field_validator("speeds_rpm", "directions")
+    @classmethod
+    def _no_repeats(cls, v: list[Any]) -> list[Any]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"listed twice in {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _swing_below_speeds(self) -> Self:
+        if 2.0 * self.guard_s >= self.torque_period_s:
+            raise ValueError(
+                f"guard_s = {self.guard_s:g} s leaves nothing of the torque half-period "
+                f"{self.torque_period_s / 2:g} s to fit (must be below half of it)"
+            )
+        low = min(self.speeds_rpm)
+        if self.speed_swing_rpm >= low:
+            raise ValueError(
+                f"speed_swing_rpm = {self.speed_swing_rpm:g} rpm must be below the lowest "
+                f"speed {low:g} rpm (the speed must not cross zero within a triangle)"
+            )
+        return self
+
+
+class TuneDecouplerStep(_Step):
+    """Set the decoupler's estimates (P21, eq. 12) from the last ``identify`` of the run."""
+
+    type: Literal["tune_decoupler"]
+
+
 def _f(v: float | None) -> float:
     assert v is not None  # guaranteed by _fields_of_kind
     return float(v)
@@ -442,7 +513,9 @@ StepModel = Annotated[
     | HoldStep
     | ThermalHoldStep
     | EfficiencyMapStep
-    | StepResponseStep,
+    | StepResponseStep
+    | IdentifyStep
+    | TuneDecouplerStep,
     Field(discriminator="type"),
 ]
 

@@ -37,15 +37,18 @@ from sequences.efficiency_map import expand_map, point_label
 from sequences.envelope import Envelope, Quantity, RatingsLike
 from sequences.errors import ErrorDetail
 from sequences.grid import ClippedPoint
+from sequences.identification import corners, design, duration_s
 from sequences.models import (
     EfficiencyMapStep,
     HoldStep,
+    IdentifyStep,
     MeasureStep,
     Sequence,
     SetDecouplingStep,
     SetPointStep,
     StepResponseStep,
     ThermalHoldStep,
+    TuneDecouplerStep,
     WaitSteadyStep,
 )
 from sequences.plan import PlannedPoint
@@ -53,6 +56,7 @@ from sequences.steps import (
     BeginPoint,
     DecouplingMode,
     Hold,
+    Identify,
     PointKind,
     Quadrant,
     SetDecoupling,
@@ -61,6 +65,7 @@ from sequences.steps import (
     StepResponse,
     ThermalCriteria,
     ThermalHold,
+    TuneDecoupler,
 )
 
 
@@ -130,6 +135,8 @@ class _Planner:
             ThermalHoldStep: self._thermal_hold,
             EfficiencyMapStep: self._efficiency_map,
             StepResponseStep: self._step_response,
+            IdentifyStep: self._identify,
+            TuneDecouplerStep: self._tune_decoupler,
         }
 
     # --- points --------------------------------------------------------------------------------
@@ -329,6 +336,54 @@ class _Planner:
         # the step itself is a step (no ramp); a later point that keeps a value reuses the ramp
         self._command(n1, t1, s.speed_ramp_rpm_per_s, s.torque_ramp_nm_per_s)
         self._close()
+
+    def _identify(self, i: int, s: IdentifyStep) -> None:
+        """A point of its own, without decoupling (the dynamometer's torque is then its speed
+        regulator's output); the next point sets the sequence's mode again."""
+        for speed, torque, speed_field, torque_field in corners(s):
+            self._check_point(
+                i,
+                s.type,
+                {"speed": speed_field, "torque": torque_field, "power": torque_field},
+                point=(speed, torque),
+            )
+        segments = design(s, self.state.speed_rpm)
+        label = s.label or "identify J, B" + (
+            f" at +-{', '.join(f'{n:g}' for n in s.speeds_rpm)} rpm"
+        )
+        d = self._open("identify", label, i)
+        d.steps.append(SetDecoupling("none"))
+        d.end_mode = "none"
+        d.steps.append(
+            Identify(
+                name=label,
+                segments=segments,
+                duration_s=duration_s(segments, float(s.settle_s)),
+                block_s=float(s.block_s),
+                ringing_span_s=float(s.ringing_span_s),
+                guard_s=float(s.guard_s),
+            )
+        )
+        last = next(g.speed_rpm for g in reversed(segments) if g.speed_rpm is not None)
+        self._command(last, 0.0, s.approach_ramp_rpm_per_s, None)
+        self._close()
+
+    def _tune_decoupler(self, i: int, s: TuneDecouplerStep) -> None:
+        """At the end of the point before it (an ``identify``'s, typically): the decoupler is
+        tuned from there on. Needs an ``identify`` earlier in the sequence."""
+        if not any(isinstance(st, Identify) for d in self.drafts for st in d.steps):
+            self.errors.append(
+                ErrorDetail(
+                    type="no_identify",
+                    msg=f"steps[{i}] ({s.type}): no identify step before it to take the "
+                    "estimates from",
+                    loc=("steps", i),
+                    step=i,
+                )
+            )
+            return
+        assert self.current is not None
+        self.current.steps.append(TuneDecoupler())
 
     def _efficiency_map(self, i: int, s: EfficiencyMapStep) -> None:
         self._close()

@@ -13,7 +13,8 @@ The estimate walks the expanded steps in order, keeping the commanded speed and 
 * ``ThermalHold``: the step's ``estimate_s`` if given, else the least the IEC criterion can take,
   ``max(min_s, 2 * interval_s)``; the estimate is then a lower bound (``estimate_is_lower_bound``);
 * ``Cooldown``: 0 s (a cooldown only runs when the machine is hot, which the preview cannot know);
-* ``StepResponse``: ``pre_s + capture_s``.
+* ``StepResponse``: ``pre_s + capture_s``;
+* ``Identify``: its excitation's ``duration_s`` (``TuneDecoupler``: 0 s).
 
 ``worst_case_s`` replaces every wait by its maximum (``WaitSteady.max_s``, ``ThermalHold.max_s``,
 ``Cooldown.max_s``). Neither includes the final safe stop (the bench's own ramps to rest).
@@ -38,6 +39,7 @@ from sequences.steps import (
     Cooldown,
     DecouplingMode,
     Hold,
+    Identify,
     Measure,
     PointKind,
     Quadrant,
@@ -45,6 +47,7 @@ from sequences.steps import (
     SetPoint,
     StepResponse,
     ThermalHold,
+    TuneDecoupler,
     WaitSteady,
 )
 
@@ -143,6 +146,14 @@ def _step_response(c: _Clock, s: StepResponse) -> tuple[str, float, float]:
     return "step_s", t, t
 
 
+def _identify(c: _Clock, s: Identify) -> tuple[str, float, float]:
+    speeds = [g.speed_rpm for g in s.segments if g.speed_rpm is not None]
+    if speeds:
+        c.speed_rpm = speeds[-1]
+    c.torque_nm = 0.0
+    return "step_s", s.duration_s, s.duration_s
+
+
 def _nothing(c: _Clock, s: Any) -> tuple[str, float, float]:
     return "ramp_s", 0.0, 0.0
 
@@ -154,6 +165,8 @@ _ESTIMATORS: dict[type, Callable[[_Clock, Any], tuple[str, float, float]]] = {
     Hold: _hold,
     Cooldown: _cooldown,
     StepResponse: _step_response,
+    Identify: _identify,
+    TuneDecoupler: _nothing,
     SetDecoupling: _nothing,
     BeginPoint: _nothing,
 }

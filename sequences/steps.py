@@ -14,7 +14,7 @@ from typing import Literal
 
 DecouplingMode = Literal["none", "p12", "full"]
 SteadyMethod = Literal["r_test", "slope", "combined"]
-PointKind = Literal["map", "reference", "setpoint", "thermal", "step"]
+PointKind = Literal["map", "reference", "setpoint", "thermal", "step", "identify"]
 Quadrant = Literal["motoring", "generating"]
 OnTimeout = Literal["fail", "record"]
 
@@ -173,6 +173,39 @@ class StepResponse:
     band: float = 2.0
 
 
+@dataclass(frozen=True)
+class ExcitationSegment:
+    """One command of an identification's excitation, ``at_s`` after the step's start: the
+    speed (a ramp at ``speed_ramp_rpm_per_s``) and/or the drive torque (a step); ``None`` keeps
+    it. ``ringing``: this torque step's shaft ringing is fitted (``sequences.identification``)."""
+
+    at_s: float
+    speed_rpm: float | None
+    speed_ramp_rpm_per_s: float | None
+    torque_nm: float | None
+    ringing: bool = False
+
+
+@dataclass(frozen=True)
+class Identify:
+    """Run ``segments`` (the excitation) without decoupling, then fit J_M, J_DN, B_M, B_D, the
+    Coulomb friction and, where the shaft rings, its stiffness and damping
+    (``service.engine.identify``). ``block_s``: the fit's averaging block; ``duration_s``: the
+    excitation's bench time. The result is the point's ``identified`` record."""
+
+    name: str
+    segments: tuple[ExcitationSegment, ...]
+    duration_s: float
+    block_s: float = 0.02
+    ringing_span_s: float = 0.08
+    guard_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class TuneDecoupler:
+    """Set the decoupler's estimates (eq. 12) from the run's last ``identify`` result."""
+
+
 Step = (
     BeginPoint
     | SetDecoupling
@@ -183,4 +216,6 @@ Step = (
     | ThermalHold
     | Cooldown
     | StepResponse
+    | Identify
+    | TuneDecoupler
 )

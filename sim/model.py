@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -403,6 +403,15 @@ class Simulator:
             self._torque_now = self._torque_target
         if not math.isfinite(self._speed_ramp):
             self._speed_now = self._speed_target
+
+    def set_decoupler_estimates(self, j_m: float, b_m: float, j_dn: float, b_d: float) -> None:
+        """The decoupler's estimates of eq. (12) (``SimParams.dec_*``) from now on; P21's state
+        restarts bumplessly at the new estimates if full decoupling runs."""
+        self.params = replace(self.params, dec_j_m=j_m, dec_b_m=b_m, dec_j_dn=j_dn, dec_b_d=b_d)
+        self._modals.clear()  # the modes' matrices hold the old estimates
+        self._at_rest = None
+        if self._decoupling == "full":
+            self._start_p21()
 
     @property
     def regulator_output_nm(self) -> float:

@@ -98,3 +98,36 @@ class Resolution(Protocol):
 
     @property
     def resolution(self) -> Mapping[str, ChannelResolution]: ...
+
+
+@runtime_checkable
+class DecouplerTuning(Protocol):
+    """The decoupler's estimates of the mechanics, P21 = (J_M s + B_M) / (J_DN s + B_D) (eq. 12),
+    can be set while the bench runs (an identification's result applied): the simulator's
+    ``dec_*``, a CAN bench's host-side P21. Full decoupling continues bumplessly."""
+
+    @property
+    def decoupler_estimates(self) -> tuple[float, float, float, float]:
+        """(J_M, B_M, J_DN, B_D) in use, kg m^2 and N m s/rad."""
+        ...
+
+    def set_decoupler_estimates(self, j_m: float, b_m: float, j_dn: float, b_d: float) -> None:
+        """Use these estimates from the next command sample on (ValueError if J_M, J_DN or B_D
+        is not > 0 or B_M < 0)."""
+        ...
+
+
+def check_decoupler_estimates(j_m: float, b_m: float, j_dn: float, b_d: float) -> None:
+    """ValueError naming the estimate that P21 cannot use (eq. 12)."""
+    for name, value, positive in (
+        ("j_m", j_m, True),
+        ("b_m", b_m, False),
+        ("j_dn", j_dn, True),
+        ("b_d", b_d, True),
+    ):
+        ok = value > 0 if positive else value >= 0
+        if not (isinstance(value, int | float) and ok and value < float("inf")):
+            raise ValueError(
+                f"decoupler estimate {name} = {value!r} is invalid: must be "
+                f"{'> 0' if positive else '>= 0'} and finite"
+            )

@@ -20,6 +20,7 @@ import numpy as np
 
 from service.bench.base import BenchBase
 from service.bench.commands import AT_REST, KEEP, CommandUpdate, Setpoint
+from service.bench.features import check_decoupler_estimates
 from service.bench.port import CHANNELS, ChannelResolution, Ratings, SampleBlock
 from sim import SimParams, Simulator
 from sim.noise import channel_noise
@@ -238,6 +239,17 @@ class SimulatedBench(BenchBase):
             "pace": self.pace,
             "sensor_period_s": dict(self.sensor_period_s),
         }
+
+    @property
+    def decoupler_estimates(self) -> tuple[float, float, float, float]:
+        """(J_M, B_M, J_DN, B_D) the simulator's P21 uses (``features.DecouplerTuning``)."""
+        return self.sim.params.decoupler_estimates()
+
+    def set_decoupler_estimates(self, j_m: float, b_m: float, j_dn: float, b_d: float) -> None:
+        """P21's estimates from the next sample on (``features.DecouplerTuning``)."""
+        check_decoupler_estimates(j_m, b_m, j_dn, b_d)
+        self.sim.set_decoupler_estimates(float(j_m), float(b_m), float(j_dn), float(b_d))
+        self.params = self.sim.params
 
     # --- test and demo hooks ------------------------------------------------------------------
 

@@ -195,6 +195,10 @@ def main(args: argparse.Namespace) -> int:
             "points": [p.to_json() for p in sink.points],
             "traces": [json_safe(t) for t in sink.traces],
             "events": [json_safe(e) for e in sink.events],
+            # the last identify point's result (docs/identification.md)
+            "identified": next(
+                (p.identified for p in reversed(sink.points) if p.identified is not None), None
+            ),
         }
         args.json.write_text(json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
     if sink.progress_updates and sink._enabled:

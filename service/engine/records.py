@@ -92,7 +92,7 @@ class PointRecord:
 
     index: int = quantity("the point's index in the expansion", csv="point_index")
     label: str = quantity("shown in records and plots")
-    kind: str = quantity("map, reference, setpoint, thermal or step")
+    kind: str = quantity("map, reference, setpoint, thermal, step or identify")
     quadrant: str | None = quantity("motoring or generating (none at zero power)")
     speed_target_rpm: float | None = quantity("commanded speed", unit="rpm")
     torque_target_nm: float | None = quantity("commanded drive torque", unit="N m")
@@ -119,6 +119,13 @@ class PointRecord:
         "period with the bounds on the bias of the means (half a step)",
         csv=None,
         default_factory=dict,
+    )
+    identified: dict[str, Any] | None = quantity(
+        "an identify point's result: j_m, j_dn, b_m, b_d, coulomb_m_nm, coulomb_d_nm (each with "
+        "its 95 % interval as <key>_ci95 = [lo, hi]), residual_nm and, where the shaft rings, "
+        "resonance_hz, shaft_stiffness_nm_per_rad, shaft_damping_nm_s_per_rad (SI units)",
+        csv=None,
+        default=None,
     )
 
     def mean(self, channel: str) -> float:

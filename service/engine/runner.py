@@ -20,12 +20,14 @@ from sequences.steps import (
     BeginPoint,
     Cooldown,
     Hold,
+    Identify,
     Measure,
     SetDecoupling,
     SetPoint,
     Step,
     StepResponse,
     ThermalHold,
+    TuneDecoupler,
     WaitSteady,
 )
 from service.bench.features import HoldBlocks, Resolution, unavailable_channels
@@ -38,6 +40,7 @@ from service.bench.port import (
     SampleBlock,
     Setpoint,
 )
+from service.engine import identification
 from service.engine.channels import efficiency_note
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
@@ -168,7 +171,11 @@ class Runner:
             ThermalHold: self._thermal_hold,
             Cooldown: self._cooldown,
             StepResponse: self._step_response,
+            Identify: self._identify,
+            TuneDecoupler: self._tune_decoupler,
         }
+        #: the last ``identify`` result of this run (what ``tune_decoupler`` applies)
+        self.identified: dict[str, Any] | None = None
 
     @property
     def points_total(self) -> int:
@@ -483,6 +490,7 @@ class Runner:
         settle_s: float,
         measure_s: float,
         evidence: dict[str, Any],
+        identified: dict[str, Any] | None = None,
     ) -> None:
         """One point record from the samples of its measuring window (or capture)."""
         p_mech, p_elec, eta = powers(block)
@@ -514,6 +522,7 @@ class Runner:
                 t_start_s=point.t_start_s,
                 t_end_s=self._bench.time_s,
                 evidence=evidence,
+                identified=identified,
             )
         )
 
@@ -685,6 +694,46 @@ class Runner:
             settle_s=settle,
             measure_s=self._bench.time_s - t_start,
             evidence={"step_response": metrics, **point.evidence},
+        )
+
+    def _identify(self, step: Identify) -> None:
+        """Run the excitation (``sequences.identification``) on the bench's clock, then fit
+        (``service.engine.identify``); the point's record carries the result."""
+        point = self._require_point(step)
+        t0 = self._bench.time_s
+        run = identification.run_excitation(step, self._bench, self._blocks, self._block_s)
+        try:
+            identified = identification.fit(step, run)
+        except identification.IdentificationError as exc:
+            raise StepFailed(f"{point.begin.label}: {exc}") from exc
+        self.identified = identified
+        self._sink.trace(
+            TraceRecord(step.name, point.begin.index, identification.trace_columns(run), identified)
+        )
+        self._event("info", identification.summary(identified), {"identified": identified})
+        self._emit_point(
+            point,
+            run.block,
+            ("speed_rpm", "torque_nm"),
+            settle_s=0.0,
+            measure_s=self._bench.time_s - t0,
+            evidence={"identify": {"duration_s": step.duration_s, "block_s": step.block_s}},
+            identified=identified,
+        )
+
+    def _tune_decoupler(self, step: TuneDecoupler) -> None:
+        """The decoupler's estimates (eq. 12) from this run's last identification."""
+        if self.identified is None:
+            raise StepFailed("tune_decoupler: no identify step has run before it in this run")
+        try:
+            applied = identification.apply_to_decoupler(self._bench, self.identified)
+        except identification.IdentificationError as exc:
+            raise StepFailed(f"tune_decoupler: {exc}") from exc
+        self._event(
+            "info",
+            "decoupler tuned from the identification: "
+            + ", ".join(f"{k} = {v:.5g}" for k, v in applied.items()),
+            {"decoupler_estimates": applied},
         )
 
 

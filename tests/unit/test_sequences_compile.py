@@ -78,6 +78,8 @@ steps:
   - {type: thermal_hold, interval_s: 60, max_s: 600}
   - {type: set_decoupling, mode: p12}
   - {type: step_response, kind: torque, speed_rpm: 1000, torque_from_nm: 0, torque_to_nm: 30}
+  - {type: identify, speeds_rpm: [600, 1200], cycles: 1}
+  - {type: tune_decoupler}
   - type: efficiency_map
     label: map
     speeds_rpm: {start: 500, stop: 2000, step: 500}
