@@ -15,7 +15,12 @@ from sequences.steps import (
     SteadyCriteria,
     WaitSteady,
 )
-from service.bench.features import Resolution, unavailable_channels
+from service.bench.features import (
+    DecouplerTuning,
+    Resolution,
+    decoupling_missing,
+    unavailable_channels,
+)
 from service.bench.port import (
     AT_REST,
     CHANNELS,
@@ -236,3 +241,27 @@ def test_a_decoupling_change_leaves_the_torque_command_where_it_was(bench: Bench
     block = bench.read(0.3)
     assert np.all(np.abs(block["drive_torque_cmd_nm"] - 12.0) <= 0.05)
     assert bench.commands.drive_torque_nm == Setpoint.ramp(12.0, 100.0)
+
+
+def test_decoupler_estimates_are_set_while_full_decoupling_runs(bench: Bench) -> None:
+    """``features.DecouplerTuning``: the estimates read back as set, an invalid one is refused
+    naming it, and a retune in full decoupling is bumpless (the shaft torque does not jump)."""
+    assert isinstance(bench, DecouplerTuning)
+    with pytest.raises(ValueError, match="b_d"):
+        bench.set_decoupler_estimates(0.04, 0.003, 0.05, 0.0)
+    full = not decoupling_missing(bench, "full")
+    bench.command(
+        CommandUpdate(
+            speed_rpm=Setpoint.step(500.0),
+            drive_torque_nm=Setpoint.step(10.0),
+            decoupling="full" if full else "p12",
+            enabled=True,
+        )
+    )
+    before = SampleBlock.concat([bench.read(0.1) for _ in range(15)])
+    bench.set_decoupler_estimates(0.05, 0.002, 0.045, 0.004)
+    assert bench.decoupler_estimates == (0.05, 0.002, 0.045, 0.004)
+    after = SampleBlock.concat([bench.read(0.1) for _ in range(5)])
+    settled = float(np.mean(before["torque_nm"][-200:]))
+    assert np.all(np.abs(after["torque_nm"] - settled) < 2.0)  # no kick: within 2 N m
+    assert abs(float(np.mean(after["speed_rpm"][-200:])) - 500.0) < 10.0

@@ -38,6 +38,7 @@ import numpy as np
 from service.bench.base import BenchBase
 from service.bench.canbus.codec import ProfileCodec
 from service.bench.canbus.context import STATS, BenchClock, BenchContext
+from service.bench.canbus.decoupler import P21Params
 from service.bench.canbus.history import HISTORY_S, History
 from service.bench.canbus.profile import Profile, watched
 from service.bench.canbus.protocol import Step, run_sequence
@@ -48,6 +49,7 @@ from service.bench.canbus.resolution import profile_resolution
 from service.bench.canbus.supervision import FaultLatch, Liveness, Supervisor
 from service.bench.canbus.transmit import Mode, Ramps, Transmitter
 from service.bench.commands import AT_REST, Commands, CommandUpdate
+from service.bench.features import check_decoupler_estimates
 from service.bench.port import CHANNELS, BenchError, BenchFault, ChannelResolution, SampleBlock
 
 if TYPE_CHECKING:
@@ -157,6 +159,20 @@ class CanBench(BenchBase):
     def decoupling_missing(self, mode: str) -> list[str]:
         """What the profile lacks for decoupling ``mode`` (``features.PartialDecoupling``)."""
         return self.profile.decoupling_missing(mode)
+
+    @property
+    def decoupler_estimates(self) -> tuple[float, float, float, float]:
+        """(J_M, B_M, J_DN, B_D) the host's P21 uses (``features.DecouplerTuning``); NaN where
+        the profile gives no ``decoupling:`` estimates and none were set."""
+        with self._lock:
+            p = self._tx.p21_params
+        return (math.nan,) * 4 if p is None else (p.j_m, p.b_m, p.j_dn, p.b_d)
+
+    def set_decoupler_estimates(self, j_m: float, b_m: float, j_dn: float, b_d: float) -> None:
+        """P21's estimates from the next transmit pass on (``features.DecouplerTuning``)."""
+        check_decoupler_estimates(j_m, b_m, j_dn, b_d)
+        with self._lock:
+            self._tx.retune_p21(P21Params(float(j_m), float(b_m), float(j_dn), float(b_d)))
 
     @property
     def command_period_s(self) -> float:

@@ -84,6 +84,14 @@ class P21:
         self.output_nm = p.feedthrough * mu_c2 + p.state_gain * self._x
         return self.output_nm
 
+    def retune(self, params: P21Params) -> None:
+        """New estimates (an identification applied). A running P21 restarts bumplessly at the
+        steady state of the regulator output it holds (``x = mu_c2 / B_D``, as at a start): its
+        state means ``mu_c2 / (J_DN s + B_D)`` of the estimates in use."""
+        self.params = params
+        if self._x is not None:
+            self._x = self._u / params.b_d
+
     def fade(self, now: float, ramp_nm_per_s: float) -> float:
         """Safe stop: P21 stops (its state is reset) and its last output ramps to zero at the
         safe-stop torque ramp, as the torque command does."""

@@ -28,7 +28,7 @@ import can
 
 from service.bench.canbus.codec import MessageCodec
 from service.bench.canbus.context import BenchContext
-from service.bench.canbus.decoupler import P21
+from service.bench.canbus.decoupler import P21, P21Params
 from service.bench.canbus.history import History
 from service.bench.canbus.profile import SafeStop
 from service.bench.canbus.realtime import promote_current_thread
@@ -197,6 +197,18 @@ class Transmitter:
         self._p21_message = ctx.profile.commands["drive_torque_nm"].message.name
         self._p21_due = False
         self.thread: threading.Thread | None = None
+
+    @property
+    def p21_params(self) -> P21Params | None:
+        """The estimates P21 uses (None: the profile gives none)."""
+        return None if self._p21 is None else self._p21.params
+
+    def retune_p21(self, params: P21Params) -> None:
+        """New P21 estimates (the caller holds the bench's lock)."""
+        if self._p21 is None:
+            self._p21 = P21(params)
+        else:
+            self._p21.retune(params)
 
     def start(self) -> None:
         self.thread = threading.Thread(
