@@ -32,6 +32,9 @@ __all__ = [
 
 #: bench time left out of the ringing fit after a torque step: the torque loops' own response
 RINGING_SKIP_S = 0.006
+#: the span over which the fit's residuals are taken as correlated (Newey-West bandwidth): one
+#: period of the default excitation (torque square wave 0.6 s; speed triangle 0.4 s)
+CORRELATION_SPAN_S = 0.6
 #: trace columns are means over this many samples
 TRACE_DECIMATION = 10
 
@@ -103,6 +106,7 @@ def fit(step: Identify, run: ExcitationRun) -> dict[str, Any]:
         block=max(2, round(step.block_s / dt)),
         ringing_span_s=step.ringing_span_s,
         ringing_skip_s=RINGING_SKIP_S,
+        correlation_span_s=CORRELATION_SPAN_S,
     )
     out["duration_s"] = step.duration_s
     return out

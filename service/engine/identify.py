@@ -35,6 +35,7 @@ and with the identified inertias the stiffness and damping of the shaft::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -262,19 +263,65 @@ def _entry(value: float, half: float) -> tuple[float, list[float]]:
     return value, [value - half, value + half]
 
 
-def identify(
-    ex: Excitation, *, block: int = 20, ringing_span_s: float = 0.08, ringing_skip_s: float = 0.006
-) -> dict[str, Any]:
-    """Fit both sides (module doc) and, where the shaft rings, its stiffness and damping: the
-    ``identified`` record (values with ``_ci95`` intervals [lo, hi], SI units)."""
+def _every_other(ex: Excitation) -> Excitation:
+    def half(v: Array) -> Array:
+        return v[::2]
+
+    return dataclasses.replace(
+        ex,
+        t_s=half(ex.t_s),
+        speed_rpm=half(ex.speed_rpm),
+        shaft_torque_nm=half(ex.shaft_torque_nm),
+        drive_torque_nm=half(ex.drive_torque_nm),
+        dyno_torque_nm=None if ex.dyno_torque_nm is None else half(ex.dyno_torque_nm),
+        segment=ex.segment[::2],
+    )
+
+
+def _fit_sides(ex: Excitation, block: int, lags: int | None) -> dict[str, LinearFit]:
+    """Both torque balances: ``m`` (eq. 1, drive side) and, with a dyno torque, ``d`` (eq. 2)."""
     omega = ex.speed_rpm * RPM_TO_RAD_S
-    out: dict[str, Any] = {"method": "least squares, Newey-West 95 % intervals (eqs. (1), (2))"}
     x, y = side_rows(ex.t_s, omega, ex.drive_torque_nm - ex.shaft_torque_nm, block, ex.segment)
-    drive = hac_fit(x, y, ("j", "b", "c", "d"))
-    fits: dict[str, LinearFit] = {"m": drive}
+    fits = {"m": hac_fit(x, y, ("j", "b", "c", "d"), lags)}
     if ex.dyno_torque_nm is not None:
         x, y = side_rows(ex.t_s, omega, ex.shaft_torque_nm + ex.dyno_torque_nm, block, ex.segment)
-        fits["d"] = hac_fit(x, y, ("j", "b", "c", "d"))
+        fits["d"] = hac_fit(x, y, ("j", "b", "c", "d"), lags)
+    return fits
+
+
+def identify(
+    ex: Excitation,
+    *,
+    block: int = 20,
+    ringing_span_s: float = 0.08,
+    ringing_skip_s: float = 0.006,
+    correlation_span_s: float | None = None,
+) -> dict[str, Any]:
+    """Fit both sides (module doc) and, where the shaft rings, its stiffness and damping: the
+    ``identified`` record (values with ``_ci95`` intervals [lo, hi], SI units).
+
+    ``correlation_span_s``: the Newey-West bandwidth in bench time (at least the usual one):
+    residuals locked to the excitation (its period) are correlated that far."""
+    dt = float(np.median(np.diff(ex.t_s)))
+    lags = None
+    if correlation_span_s is not None:
+        n_rows = ex.t_s.shape[0] // block
+        lags = max(newey_west_lags(n_rows), math.ceil(correlation_span_s / (block * dt)))
+    out: dict[str, Any] = {
+        "method": "least squares on eqs. (1), (2) in integral form; 95 % intervals: "
+        "Newey-West plus the sampling sensitivity (all samples against every other one)"
+    }
+    fits = _fit_sides(ex, block, lags)
+    # the sampled integrals err where the torques bend within a sample (the torque loops' lags,
+    # inputs held per sample): the same fit on every other sample shows how much the result
+    # depends on the sampling, and that difference joins the interval (it is not subtracted:
+    # the error is not a clean power of the sample interval)
+    if block % 2 == 0 and ex.t_s.shape[0] > 12 * block:
+        coarse = _fit_sides(_every_other(ex), block // 2, lags)
+        for side, fit in fits.items():
+            spread = np.abs(fit.estimate - coarse[side].estimate)
+            fits[side] = dataclasses.replace(fit, ci95=fit.ci95 + spread)
+    drive = fits["m"]
     for side, fit in fits.items():
         j_key = "j_m" if side == "m" else "j_dn"
         for name, key in (("j", j_key), ("b", f"b_{side}"), ("c", f"coulomb_{side}_nm")):
