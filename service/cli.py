@@ -15,7 +15,17 @@ import sys
 from collections.abc import Sequence
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS: tuple[str, ...] = ("sim", "run", "preview", "serve", "worker", "token", "emulate", "can")
+COMMANDS: tuple[str, ...] = (
+    "sim",
+    "run",
+    "preview",
+    "serve",
+    "worker",
+    "token",
+    "calibration",
+    "emulate",
+    "can",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

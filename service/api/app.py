@@ -127,7 +127,15 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     """The app for ``settings``: benches (from their configuration; their workers run in
     processes of their own), routes, docs, and the reconciler of runs whose owner is gone.
     Pass ``repo`` to share one."""
-    from service.api.routers import benches, health, library, runs, sequences, tokens
+    from service.api.routers import (
+        benches,
+        calibrations,
+        health,
+        library,
+        runs,
+        sequences,
+        tokens,
+    )
 
     if repo is None:
         _engine, sessions = connect(settings.database_url, pool_size=API_POOL_SIZE)
@@ -182,7 +190,7 @@ def create_app(settings: Settings, *, repo: Repository | None = None) -> FastAPI
     install_request_audit(app)
     app.add_exception_handler(RequestValidationError, json_invalid_handler)
 
-    for module in (benches, sequences, library, runs, tokens, health):
+    for module in (benches, calibrations, sequences, library, runs, tokens, health):
         app.include_router(module.router)
     declare_bench_ids(app, [*services.benches, *(b.id for b in repo.list_benches())])
 

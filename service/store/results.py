@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from service.engine.records import EventRecord, PointRecord, TraceRecord
 from service.jsonsafe import finite_or_none, json_safe
+from service.store import calibrations
 from service.store.convert import event_row, stored_point, trace_info, trace_row
 from service.store.errors import DuplicatePoint, NotFound
 from service.store.rows import EventRow, StoredPoint, TraceInfo, TraceRow
@@ -42,6 +43,8 @@ def add_point(s: Session, run_id: int, record: PointRecord) -> StoredPoint:
     row = PointTable(run_id=run_id, point_index=record.index, record=record.to_json())
     s.add(row)
     s.flush()
+    if record.identified is not None:  # an identify point is a bench calibration too
+        calibrations.add_for_run(s, run_id, record.index, record.identified)
     return StoredPoint(row.id, run_id, row.created_at, record)
 
 

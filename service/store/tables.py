@@ -280,3 +280,24 @@ class ApiTokenTable(Base):
     last_used_at: Mapped[datetime | None]
     revoked_at: Mapped[datetime | None]
     expires_at: Mapped[datetime | None]  # None: never (the default)
+
+
+class CalibrationTable(Base):
+    """A bench calibration: one ``identify`` result (``PointRecord.identified``), versioned per
+    bench (1, 2, ... in order of identification), with the run and point that produced it.
+    ``applied_at``/``applied_by``: when an operator last applied it to the decoupler; the bench's
+    worker sets the estimates of the most recently applied calibration before every run
+    (migration 0007)."""
+
+    __tablename__ = "calibrations"
+    __table_args__ = (UniqueConstraint("bench_id", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    bench_id: Mapped[str] = mapped_column(ForeignKey("benches.id"))
+    version: Mapped[int] = mapped_column(Integer)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
+    point_index: Mapped[int | None] = mapped_column(Integer)
+    identified: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    applied_at: Mapped[datetime | None]
+    applied_by: Mapped[str | None] = mapped_column(String(200))

@@ -28,13 +28,14 @@ from service.bench.features import RawLogging
 from service.bench.port import Bench, SampleBlock
 from service.composition import BenchSlot
 from service.engine.execute import execute
+from service.engine.identification import IdentificationError, apply_to_decoupler
 from service.engine.records import EventRecord
 from service.jsonsafe import finite_or_none
 from service.live import Broker
 from service.ownership import Lease, LeaseError, LeaseLost
 from service.runs import operations
 from service.runs.states import RunState
-from service.store import Repository, bench_stops
+from service.store import Repository, bench_stops, calibrations
 from service.store import leases as lease_rows
 from service.store.artifacts import next_can_log_path
 from service.store.bench_stops import StopRequest
@@ -248,6 +249,7 @@ class Worker:
                                 {"skipped": sorted(skip)},
                             )
                         )
+                    self._apply_calibration(bench, sink)
                     outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
                     stop = self._stop_to_serve()
                     self._record_stop(
@@ -425,6 +427,29 @@ class Worker:
                             {"can_log": raw_log.name, "error": str(bench.raw_log_error)},
                         )
                     )
+
+    def _apply_calibration(self, bench: Bench, sink: RunSink) -> None:
+        """The decoupler's estimates of the bench's calibration in force (the one an operator
+        applied last, ``service.store.calibrations``), set before the run, said in an event."""
+        with self._repo.reading() as s:
+            cal = calibrations.in_force(s, self.slot.id)
+        if cal is None:
+            return
+        try:
+            applied = apply_to_decoupler(bench, cal.identified)
+        except IdentificationError as exc:
+            message = f"calibration v{cal.version} not applied: {exc}"
+            sink.event(EventRecord(bench.time_s, "info", message, {"calibration": cal.version}))
+            return
+        sink.event(
+            EventRecord(
+                bench.time_s,
+                "info",
+                f"decoupler estimates from calibration v{cal.version} (run {cal.run_id}): "
+                + ", ".join(f"{k} = {v:.5g}" for k, v in applied.items()),
+                {"calibration": cal.version, "decoupler_estimates": applied},
+            )
+        )
 
     def _start_raw_log(self, bench: Bench, run_id: int) -> Path | None:
         """A bench that records its raw frames (CAN) records each run to its own file."""
