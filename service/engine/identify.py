@@ -143,11 +143,21 @@ def _running_integral(v: Array, dt_s: float) -> Array:
 
 
 def side_rows(
-    t_s: Array, omega: Array, y: Array, block: int, segment: Array | None = None
+    t_s: Array,
+    omega: Array,
+    y: Array,
+    block: int,
+    segment: Array | None = None,
+    twist_of: Array | None = None,
 ) -> tuple[Array, Array]:
     """Regression rows of ``y = J omega' + B omega + C sign(omega) + d`` (module doc): columns
     ``[J, B, C, d]``, in N m. ``segment`` labels contiguous stretches (rows never straddle
-    two; label -1: left out)."""
+    two; label -1: left out).
+
+    ``twist_of`` (the shaft torque): the speed is measured on the other side of a compliant
+    shaft, ``omega_own = omega + dtheta/dt`` with the twist ``theta = T_sh / k``, so
+    ``J omega_own' = J omega' + (J / k) T_sh''``: a fifth column (its coefficient ``J / k``),
+    in the integral form the block means of ``T_sh'``."""
     if segment is None:
         segment = np.zeros(t_s.shape[0], dtype=np.int64)
     xs: list[Array] = []
@@ -158,12 +168,14 @@ def side_rows(
             continue
         t, w, yy = t_s[idx], omega[idx], y[idx]
         dt = float(np.median(np.diff(t)))
-        cols = (
+        cols = [
             _block_means(w, block),
             _block_means(_running_integral(w, dt), block),
             _block_means(_running_integral(np.sign(w), dt), block),
             _block_means(t, block),
-        )
+        ]
+        if twist_of is not None:
+            cols.append(_block_means(np.gradient(twist_of[idx], dt), block))
         target = _block_means(_running_integral(yy, dt), block)
         length = block * dt
         xs.append(np.column_stack([np.diff(c) for c in cols]) / length)
@@ -281,8 +293,16 @@ def _every_other(ex: Excitation) -> Excitation:
 def _fit_sides(ex: Excitation, block: int, lags: int | None) -> dict[str, LinearFit]:
     """Both torque balances: ``m`` (eq. 1, drive side) and, with a dyno torque, ``d`` (eq. 2)."""
     omega = ex.speed_rpm * RPM_TO_RAD_S
-    x, y = side_rows(ex.t_s, omega, ex.drive_torque_nm - ex.shaft_torque_nm, block, ex.segment)
-    fits = {"m": hac_fit(x, y, ("j", "b", "c", "d"), lags)}
+    # the speed is the dynamometer side's: the drive side's balance allows for the shaft's twist
+    x, y = side_rows(
+        ex.t_s,
+        omega,
+        ex.drive_torque_nm - ex.shaft_torque_nm,
+        block,
+        ex.segment,
+        twist_of=ex.shaft_torque_nm,
+    )
+    fits = {"m": hac_fit(x, y, ("j", "b", "c", "d", "j_over_k"), lags)}
     if ex.dyno_torque_nm is not None:
         x, y = side_rows(ex.t_s, omega, ex.shaft_torque_nm + ex.dyno_torque_nm, block, ex.segment)
         fits["d"] = hac_fit(x, y, ("j", "b", "c", "d"), lags)
