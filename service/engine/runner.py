@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sequences.resolution import resolution_warnings
 from sequences.steps import (
     BeginPoint,
@@ -675,8 +677,13 @@ class Runner:
             raise
         trace = SampleBlock.concat(blocks)
         metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band, unit)
+        after = trace.t_s > t_step
         metrics.update(
             {
+                # the shaft torque's swing after the step (identify_and_tune compares it)
+                "shaft_torque_p2p_nm": float(np.ptp(trace.channels["torque_nm"][after]))
+                if after.any()
+                else math.nan,
                 "watched": watched,
                 "kind": step.kind,
                 f"from_{'nm' if step.kind == 'torque' else 'rpm'}": step.from_value,

@@ -8,10 +8,17 @@ from sequences.steps import BeginPoint, SetDecoupling, StepResponse, ThermalHold
 from service.bench import port
 from service.bench.port import Ratings
 
-EXPECTED = {"efficiency_map", "efficiency_map_4q", "step_speed", "step_torque", "temperature_rise"}
+EXPECTED = {
+    "efficiency_map",
+    "efficiency_map_4q",
+    "identify_and_tune",
+    "step_speed",
+    "step_torque",
+    "temperature_rise",
+}
 
 
-def test_the_library_lists_the_five_standard_sequences() -> None:
+def test_the_library_lists_the_standard_sequences() -> None:
     assert set(library_names()) == EXPECTED
     assert "efficiency_map" in library_text("efficiency_map")
 
