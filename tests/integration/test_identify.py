@@ -5,14 +5,19 @@ the bench's decoupler."""
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from sequences import compile_sequence, load_sequence
+from sequences.steps import Identify
 from service.bench.features import DecouplerTuning
+from service.bench.port import CommandUpdate, SampleBlock
 from service.bench.simulated import SimulatedBench
 from service.cli import main
+from service.engine import identification
 from service.engine.execute import execute
 from service.engine.records import MemorySink
 from sim import SimParams
@@ -76,3 +81,30 @@ def test_drivebench_run_json_shows_the_identified_values(tmp_path: Path) -> None
     assert ident == report["points"][0]["identified"]
     assert ident["j_m"] == pytest.approx(PARAMS["j_m"], rel=0.03)
     assert len(ident["j_dn_ci95"]) == 2
+
+
+def test_a_transducer_offset_goes_into_the_constants_not_into_j_and_b() -> None:
+    """The same recorded excitation with 0.7 N m added to the shaft torque: J and B unchanged,
+    the drive side's constant -0.7 N m and the dynamometer side's +0.7 N m (T_sh enters eq. (1)
+    with a minus sign and eq. (2) with a plus)."""
+    bench = SimulatedBench("sim-1", SimParams.from_mapping(PARAMS), seed=2)
+    plan = compile_sequence(load_sequence(SEQ), bench.ratings)
+    step = next(s for s in plan.steps if isinstance(s, Identify))
+    bench.command(CommandUpdate(enabled=True, decoupling="none"))
+
+    def blocks(total_s: float, block_s: float) -> Iterator[SampleBlock]:
+        end = bench.time_s + total_s
+        while end - bench.time_s > 1e-9:
+            yield bench.read(min(block_s, end - bench.time_s))
+
+    with bench:
+        run = identification.run_excitation(step, bench, blocks, 0.1)
+    plain = identification.fit(step, run)
+    shifted_block = replace(
+        run.block, channels={**run.block.channels, "torque_nm": run.block["torque_nm"] + 0.7}
+    )
+    shifted = identification.fit(step, replace(run, block=shifted_block))
+    for key in ("j_m", "j_dn", "b_m", "b_d"):
+        assert shifted[key] == pytest.approx(plain[key], rel=1e-6), key
+    assert shifted["offset_m_nm"] - plain["offset_m_nm"] == pytest.approx(-0.7, abs=1e-6)
+    assert shifted["offset_d_nm"] - plain["offset_d_nm"] == pytest.approx(0.7, abs=1e-6)
