@@ -18,6 +18,7 @@ from service.bench.commands import DECOUPLING_MODES
 from service.bench.features import decoupling_missing, unavailable_channels
 from service.bench.port import Bench, SampleBlock
 from service.engine.control import RunControl
+from service.engine.plausibility import Plausibility
 from service.engine.records import EventRecord, Sink
 from service.engine.runner import Runner, RunOutcome
 from service.engine.supervisor import Limits
@@ -71,8 +72,10 @@ def execute(
     on_block: Callable[[SampleBlock], None] | None = None,
     label: str = "run",
     block_s: float = 0.1,
+    plausibility: Plausibility | None = None,
 ) -> RunOutcome:
-    """Execute ``plan`` on ``bench`` to its end (the bench ends in ``safe_stop()``)."""
+    """Execute ``plan`` on ``bench`` to its end (the bench ends in ``safe_stop()``); with
+    ``plausibility``, every measured point is judged against the bench's calibration."""
     check_ratings(plan, bench)
     check_decoupling(plan, bench)
     steps, notes = check_channels(plan, bench)
@@ -88,5 +91,6 @@ def execute(
         block_s=block_s,
         run_label=label,
         on_block=on_block,
+        plausibility=plausibility,
     )
     return runner.run()

@@ -109,6 +109,7 @@ def fit(step: Identify, run: ExcitationRun) -> dict[str, Any]:
         correlation_span_s=CORRELATION_SPAN_S,
     )
     out["duration_s"] = step.duration_s
+    out["block_s"] = step.block_s  # the residuals' averaging block (engine.plausibility)
     return out
 
 

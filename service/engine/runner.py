@@ -46,6 +46,7 @@ from service.engine import identification
 from service.engine.channels import efficiency_note
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
+from service.engine.plausibility import Plausibility
 from service.engine.records import (
     Ending,
     EventRecord,
@@ -133,6 +134,7 @@ class Runner:
         hold_block_s: float | None = None,
         run_label: str = "run",
         on_block: Callable[[SampleBlock], None] | None = None,
+        plausibility: Plausibility | None = None,
     ) -> None:
         if hold_block_s is None:
             # holds read longer blocks: abort latency is one block of bench time, so a bench that
@@ -158,6 +160,8 @@ class Runner:
         self._hold_block_s = hold_block_s
         self._label = run_label
         self._on_block = on_block
+        #: judges every measured point against the bench's calibration (``engine.plausibility``)
+        self._plausibility = plausibility
         self._point: _PointState | None = None
         self._last_block: SampleBlock | None = None
         self._points_done = 0
@@ -527,6 +531,36 @@ class Runner:
                 identified=identified,
             )
         )
+        self._judge_plausibility(point, block, p_mech)
+
+    def _judge_plausibility(self, point: _PointState, block: SampleBlock, p_mech: float) -> None:
+        """A warning event when the point disagrees with the calibration in force."""
+        if self._plausibility is None:
+            return
+        begin = point.begin
+        record = PointRecord(
+            index=begin.index,
+            kind=begin.kind,
+            label=begin.label,
+            speed_target_rpm=begin.speed_rpm,
+            torque_target_nm=begin.torque_nm,
+            quadrant=begin.quadrant,
+            stats=channel_stats(block, ("speed_rpm", "torque_nm")),
+            p_mech_w=p_mech,
+            p_elec_w=math.nan,
+            efficiency=math.nan,
+            steady=bool(point.steady),
+            settle_s=math.nan,
+            measure_s=float(block.t_s[-1] - block.t_s[0]) if len(block) > 1 else math.nan,
+            t_start_s=point.t_start_s,
+            t_end_s=self._bench.time_s,
+        )
+        verdict = self._plausibility.judge(record, self._bench.commands.decoupling)
+        if verdict is not None and verdict.drifted:
+            data = {"point": begin.index, "calibration": self._plausibility.calibration}
+            self._event(
+                "info", verdict.message(begin.label), {**data, "plausibility": verdict.data()}
+            )
 
     def _hold(self, step: Hold) -> None:
         for _ in self._blocks(step.duration_s, self._hold_block_s):

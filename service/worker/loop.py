@@ -29,6 +29,7 @@ from service.bench.port import Bench, SampleBlock
 from service.composition import BenchSlot
 from service.engine.execute import execute
 from service.engine.identification import IdentificationError, apply_to_decoupler
+from service.engine.plausibility import Plausibility
 from service.engine.records import EventRecord
 from service.jsonsafe import finite_or_none
 from service.live import Broker
@@ -39,6 +40,7 @@ from service.store import Repository, bench_stops, calibrations
 from service.store import leases as lease_rows
 from service.store.artifacts import next_can_log_path
 from service.store.bench_stops import StopRequest
+from service.store.calibrations import CalibrationRow
 from service.store.rows import RunDocuments, RunRow
 from service.wakeup import Listener
 from service.worker.control import DbRunControl
@@ -249,8 +251,11 @@ class Worker:
                                 {"skipped": sorted(skip)},
                             )
                         )
-                    self._apply_calibration(bench, sink)
-                    outcome = self._execute_logged(bench, plan, sink, control, skip, run.id)
+                    cal = self._apply_calibration(bench, sink)
+                    judge = None if cal is None else Plausibility(cal.identified, cal.version)
+                    outcome = self._execute_logged(
+                        bench, plan, sink, control, skip, run.id, plausibility=judge
+                    )
                     stop = self._stop_to_serve()
                     self._record_stop(
                         bench,
@@ -399,6 +404,8 @@ class Worker:
         control: DbRunControl,
         skip: frozenset[int],
         run_id: int,
+        *,
+        plausibility: Plausibility | None = None,
     ) -> Any:
         """``execute``, with the bench's raw log of the run when it keeps one."""
         raw_log = self._start_raw_log(bench, run_id)
@@ -414,6 +421,7 @@ class Worker:
                 skip_points=skip,
                 on_block=self._observe,
                 label=f"run {run_id}",
+                plausibility=plausibility,
             )
         finally:
             if raw_log is not None and isinstance(bench, RawLogging):
@@ -428,19 +436,20 @@ class Worker:
                         )
                     )
 
-    def _apply_calibration(self, bench: Bench, sink: RunSink) -> None:
+    def _apply_calibration(self, bench: Bench, sink: RunSink) -> CalibrationRow | None:
         """The decoupler's estimates of the bench's calibration in force (the one an operator
-        applied last, ``service.store.calibrations``), set before the run, said in an event."""
+        applied last, ``service.store.calibrations``), set before the run, said in an event;
+        the calibration (the run's points are judged against it: ``engine.plausibility``)."""
         with self._repo.reading() as s:
             cal = calibrations.in_force(s, self.slot.id)
         if cal is None:
-            return
+            return None
         try:
             applied = apply_to_decoupler(bench, cal.identified)
         except IdentificationError as exc:
             message = f"calibration v{cal.version} not applied: {exc}"
             sink.event(EventRecord(bench.time_s, "info", message, {"calibration": cal.version}))
-            return
+            return cal
         sink.event(
             EventRecord(
                 bench.time_s,
@@ -450,6 +459,7 @@ class Worker:
                 {"calibration": cal.version, "decoupler_estimates": applied},
             )
         )
+        return cal
 
     def _start_raw_log(self, bench: Bench, run_id: int) -> Path | None:
         """A bench that records its raw frames (CAN) records each run to its own file."""
