@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import Operator, ServicesDep, Viewer
 from service.api.errors import StrictJSONRoute, UnknownBench
-from service.api.schemas import BENCH_ID_PATTERN, error_responses
+from service.api.schemas import BENCH_ID_PATTERN, MAX_ID, error_responses
 from service.api.services import Services
 from service.store import calibrations
 from service.store.calibrations import CalibrationRow
@@ -20,7 +20,7 @@ from service.store.calibrations import CalibrationRow
 router = APIRouter(prefix="/benches", tags=["benches"], route_class=StrictJSONRoute)
 
 BenchIdPath = Annotated[str, Path(pattern=BENCH_ID_PATTERN, examples=["sim-1"])]
-VersionPath = Annotated[int, Path(ge=1, examples=[1])]
+VersionPath = Annotated[int, Path(ge=1, le=MAX_ID, description="calibration version", examples=[1])]
 
 
 class CalibrationPublic(BaseModel):
