@@ -12,7 +12,7 @@ whether the truth lies inside the stated 95 % interval; then the goals:
 * J_M, J_DN, B_M, B_D within 5 % in every seed, the resonance within 5 % where the shaft rings;
 * the truth inside the 95 % interval in at least 19 of 20 seeds, per parameter.
 
-    .venv/bin/python benchmarks/identification.py [--seeds 20] [--rigid]
+    .venv/bin/python benchmarks/identification.py [--seeds 20] [--rigid] [--stiffness 2500]
 """
 
 from __future__ import annotations
@@ -56,10 +56,13 @@ SEQ = "name: identify\nversion: 1\nsteps:\n  - {type: identify}\n"
 KEYS = ("j_m", "j_dn", "b_m", "b_d")
 
 
-def plant(rigid: bool) -> tuple[SimParams, list[str], list[str]]:
+def plant(rigid: bool, stiffness: float | None = None) -> tuple[SimParams, list[str], list[str]]:
     """The benchmark's plant, and which realism parameters were applied / are unknown."""
     known = {f.name for f in dataclasses.fields(SimParams)}
-    wanted = {**REALISM, **({} if rigid else SHAFT)}
+    shaft = dict(SHAFT)
+    if stiffness is not None:
+        shaft["shaft_stiffness_nm_per_rad"] = stiffness
+    wanted = {**REALISM, **({} if rigid else shaft)}
     applied = {k: v for k, v in wanted.items() if k in known}
     missing = sorted(set(wanted) - set(applied))
     return SimParams.from_mapping({**UNSEEN, **applied}), sorted(applied), missing
@@ -90,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--rigid", action="store_true", help="no compliant shaft")
+    ap.add_argument("--stiffness", type=float, help="shaft stiffness, N m/rad (default 3600)")
     args = ap.parse_args(argv)
-    p, applied, missing = plant(args.rigid)
+    p, applied, missing = plant(args.rigid, args.stiffness)
     true = truth(p)
     print(f"plant: {UNSEEN}; realism applied: {applied or 'none'}")
     if missing:
