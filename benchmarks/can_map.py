@@ -194,8 +194,9 @@ def compare(
         # no efficiency over CAN (the profile has no DC current or voltage): what the bench does
         # measure, the mechanical power, against the same-resolution simulation
         d_mech = [100 * (_p_mech(can, i) / _p_mech(same, i) - 1) for i in sorted(labels)]
+        missing = ", ".join(sorted(prof.unavailable))
         print(
-            f"   efficiency not measured over CAN (unavailable: {', '.join(sorted(prof.unavailable))}); "
+            f"   efficiency not measured over CAN (unavailable: {missing}); "
             + _summary("p_mech CAN / same - 1", np.asarray(d_mech)).replace(" pp", " %")
         )
     print(f"   all points steady (same, CAN): {'yes' if steady_all else 'NO'}")

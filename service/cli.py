@@ -25,6 +25,7 @@ COMMANDS: tuple[str, ...] = (
     "report",
     "mdf",
     "sensor",
+    "calibration",
     "emulate",
     "can",
 )

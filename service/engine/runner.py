@@ -15,17 +15,21 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sequences.resolution import resolution_warnings
 from sequences.steps import (
     BeginPoint,
     Cooldown,
     Hold,
+    Identify,
     Measure,
     SetDecoupling,
     SetPoint,
     Step,
     StepResponse,
     ThermalHold,
+    TuneDecoupler,
     WaitSteady,
 )
 from service.bench.features import (
@@ -43,9 +47,11 @@ from service.bench.port import (
     SampleBlock,
     Setpoint,
 )
+from service.engine import identification
 from service.engine.channels import efficiency_note
 from service.engine.control import RunControl
 from service.engine.measure import channel_stats, powers, step_metrics
+from service.engine.plausibility import Plausibility
 from service.engine.records import (
     Ending,
     EventRecord,
@@ -134,6 +140,7 @@ class Runner:
         hold_block_s: float | None = None,
         run_label: str = "run",
         on_block: Callable[[SampleBlock], None] | None = None,
+        plausibility: Plausibility | None = None,
     ) -> None:
         if hold_block_s is None:
             # holds read longer blocks: abort latency is one block of bench time, so a bench that
@@ -159,6 +166,8 @@ class Runner:
         self._hold_block_s = hold_block_s
         self._label = run_label
         self._on_block = on_block
+        #: judges every measured point against the bench's calibration (``engine.plausibility``)
+        self._plausibility = plausibility
         self._point: _PointState | None = None
         self._last_block: SampleBlock | None = None
         self._points_done = 0
@@ -174,7 +183,11 @@ class Runner:
             ThermalHold: self._thermal_hold,
             Cooldown: self._cooldown,
             StepResponse: self._step_response,
+            Identify: self._identify,
+            TuneDecoupler: self._tune_decoupler,
         }
+        #: the last ``identify`` result of this run (what ``tune_decoupler`` applies)
+        self.identified: dict[str, Any] | None = None
 
     @property
     def points_total(self) -> int:
@@ -489,6 +502,7 @@ class Runner:
         settle_s: float,
         measure_s: float,
         evidence: dict[str, Any],
+        identified: dict[str, Any] | None = None,
     ) -> None:
         """One point record from the samples of its measuring window (or capture)."""
         p_mech, p_elec, eta = powers(block)
@@ -536,8 +550,39 @@ class Runner:
                 t_start_s=point.t_start_s,
                 t_end_s=self._bench.time_s,
                 evidence=evidence,
+                identified=identified,
             )
         )
+        self._judge_plausibility(point, block, p_mech)
+
+    def _judge_plausibility(self, point: _PointState, block: SampleBlock, p_mech: float) -> None:
+        """A warning event when the point disagrees with the calibration in force."""
+        if self._plausibility is None:
+            return
+        begin = point.begin
+        record = PointRecord(
+            index=begin.index,
+            kind=begin.kind,
+            label=begin.label,
+            speed_target_rpm=begin.speed_rpm,
+            torque_target_nm=begin.torque_nm,
+            quadrant=begin.quadrant,
+            stats=channel_stats(block, ("speed_rpm", "torque_nm")),
+            p_mech_w=p_mech,
+            p_elec_w=math.nan,
+            efficiency=math.nan,
+            steady=bool(point.steady),
+            settle_s=math.nan,
+            measure_s=float(block.t_s[-1] - block.t_s[0]) if len(block) > 1 else math.nan,
+            t_start_s=point.t_start_s,
+            t_end_s=self._bench.time_s,
+        )
+        verdict = self._plausibility.judge(record, self._bench.commands.decoupling)
+        if verdict is not None and verdict.drifted:
+            data = {"point": begin.index, "calibration": self._plausibility.calibration}
+            self._event(
+                "info", verdict.message(begin.label), {**data, "plausibility": verdict.data()}
+            )
 
     def _hold(self, step: Hold) -> None:
         for _ in self._blocks(step.duration_s, self._hold_block_s):
@@ -688,8 +733,13 @@ class Runner:
             raise
         trace = SampleBlock.concat(blocks)
         metrics = step_metrics(trace.t_s, trace.channels[watched], t_step, step.band, unit)
+        after = trace.t_s > t_step
         metrics.update(
             {
+                # the shaft torque's swing after the step (identify_and_tune compares it)
+                "shaft_torque_p2p_nm": float(np.ptp(trace.channels["torque_nm"][after]))
+                if after.any()
+                else math.nan,
                 "watched": watched,
                 "kind": step.kind,
                 f"from_{'nm' if step.kind == 'torque' else 'rpm'}": step.from_value,
@@ -707,6 +757,46 @@ class Runner:
             settle_s=settle,
             measure_s=self._bench.time_s - t_start,
             evidence={"step_response": metrics, **point.evidence},
+        )
+
+    def _identify(self, step: Identify) -> None:
+        """Run the excitation (``sequences.identification``) on the bench's clock, then fit
+        (``service.engine.identify``); the point's record carries the result."""
+        point = self._require_point(step)
+        t0 = self._bench.time_s
+        run = identification.run_excitation(step, self._bench, self._blocks, self._block_s)
+        try:
+            identified = identification.fit(step, run)
+        except identification.IdentificationError as exc:
+            raise StepFailed(f"{point.begin.label}: {exc}") from exc
+        self.identified = identified
+        self._sink.trace(
+            TraceRecord(step.name, point.begin.index, identification.trace_columns(run), identified)
+        )
+        self._event("info", identification.summary(identified), {"identified": identified})
+        self._emit_point(
+            point,
+            run.block,
+            ("speed_rpm", "torque_nm"),
+            settle_s=0.0,
+            measure_s=self._bench.time_s - t0,
+            evidence={"identify": {"duration_s": step.duration_s, "block_s": step.block_s}},
+            identified=identified,
+        )
+
+    def _tune_decoupler(self, step: TuneDecoupler) -> None:
+        """The decoupler's estimates (eq. 12) from this run's last identification."""
+        if self.identified is None:
+            raise StepFailed("tune_decoupler: no identify step has run before it in this run")
+        try:
+            applied = identification.apply_to_decoupler(self._bench, self.identified)
+        except identification.IdentificationError as exc:
+            raise StepFailed(f"tune_decoupler: {exc}") from exc
+        self._event(
+            "info",
+            "decoupler tuned from the identification: "
+            + ", ".join(f"{k} = {v:.5g}" for k, v in applied.items()),
+            {"decoupler_estimates": applied},
         )
 
 

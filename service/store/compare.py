@@ -4,8 +4,8 @@ Two maps are comparable when they measured the same grid (each map point of one 
 the other in the same quadrant with speed and torque set points within ``GridTolerance``), at the
 same DC voltage (the median of the points' mean DC voltage, within ``dc_voltage_rel``), with the
 same decoupling mode (the plan's ``set_decoupling`` steps), and, where the runs recorded their
-sensors (``bench_snapshot["sensors"]``: ``id`` and ``due_date``), with every sensor in date on the
-day the run started. Each check says what it found; an incomparable pair gets no differences, only
+sensors (``service.store.sensors.recorded_sensors``: ``id`` and ``due_on``), with every sensor
+in date on the day the run started. Each check says what it found; an incomparable pair gets no differences, only
 the reasons.
 
 For each matched point the difference is ``d = eta_b - eta_a`` and it is *significant* when
@@ -32,6 +32,7 @@ from sqlalchemy.orm import Session
 
 from service.store import results, run_store
 from service.store.errors import NotFound
+from service.store.sensors import recorded_sensors
 
 NOT_STATED = "uncertainty not stated"
 
@@ -218,7 +219,7 @@ def _decoupling_check(a: Side, b: Side) -> Check:
 
 
 def _due(sensor: Mapping[str, Any]) -> date | None:
-    raw = sensor.get("due_date", sensor.get("due"))
+    raw = sensor.get("due_on", sensor.get("due_date", sensor.get("due")))
     try:
         return date.fromisoformat(str(raw)[:10]) if raw is not None else None
     except ValueError:
@@ -323,13 +324,13 @@ def side_of(s: Session, run_id: int) -> Side:
     """What the comparison needs of a stored run (``NotFound`` if there is none)."""
     run = run_store.get_run(s, run_id)
     docs = run_store.get_documents(s, run_id)
-    sensors = (docs.bench_snapshot or {}).get("sensors")
+    sensors = recorded_sensors(docs.bench_snapshot)
     started: datetime | None = run.started_at or run.created_at
     return Side(
         run_id=run_id,
         points=[p.record.to_json() for p in results.list_points(s, run_id)],
         decoupling=_decoupling(docs.plan),
-        sensors=list(sensors) if isinstance(sensors, list) else None,
+        sensors=sensors,
         run_date=started.date() if started is not None else None,
     )
 

@@ -153,6 +153,9 @@ def run_schemathesis(
     return failures, tested
 
 
+# every route and its probes: about 2 min on a quiet 2-core machine, growing with the routes;
+# the suite's 300 s per test would fail it on a loaded one, which says nothing about the API
+@pytest.mark.timeout(1200)
 def test_api_conforms_to_its_schema(served: tuple[Any, dict[str, str]]) -> None:
     app, secrets = served
     statuses: Counter[int] = Counter()

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 from service.engine.records import PointRecord
 from service.jsonsafe import json_safe
 from service.store.rows import EventRow, RunDocuments, RunRow, TraceRow
+from service.store.sensors import recorded_sensors
 
 if TYPE_CHECKING:
     from service.store.repository import Repository
@@ -377,7 +378,9 @@ def collect_report(
     sequence_hash = None
     if run.sequence_id is not None:
         sequence_hash = repo.get_sequence(run.sequence_id).content_hash
-    sensors = _sensors(declared("sensors", run, documents))
+    sensors = _sensors(
+        declared("sensors", run, documents) or recorded_sensors(documents.bench_snapshot)
+    )
     identified = declared("identified", run, documents)
     digest = results_digest(run, documents, records, traces, events)
     issued = _release_time(release) or issued_at or datetime.now(UTC)
