@@ -5,8 +5,8 @@ the other in the same quadrant with speed and torque set points within ``GridTol
 same DC voltage (the median of the points' mean DC voltage, within ``dc_voltage_rel``), with the
 same decoupling mode (the plan's ``set_decoupling`` steps), and, where the runs recorded their
 sensors (``service.store.sensors.recorded_sensors``: ``id`` and ``due_on``), with every sensor
-in date on the day the run started. Each check says what it found; an incomparable pair gets no differences, only
-the reasons.
+in date on the day the run started. Each check says what it found; an incomparable pair gets no
+differences, only the reasons.
 
 For each matched point the difference is ``d = eta_b - eta_a`` and it is *significant* when
 ``|d| > sqrt(U_a^2 + U_b^2)``, ``U`` being each point's expanded uncertainty of efficiency (k = 2,
