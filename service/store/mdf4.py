@@ -65,21 +65,30 @@ def point_channels(points: Sequence[PointRecord]) -> list[tuple[str, str, str, n
             out.append((name, "", _column_comment(name), np.asarray(values, dtype=np.uint8)))
             continue
         out.append((name, unit_of(name), _column_comment(name), _floats(values)))
-    out.append(
+    derived = [
         (
             "loss_w",
             "W",
             "p_elec_w - p_mech_w: the power lost in the drive",
             _floats([loss_w(p) for p in points]),
         )
-    )
+    ]
     for q in UNCERTAIN_QUANTITIES:
         u = [_u95(p, q) for p in points]
         if any(v is not None for v in u):
             scale, name = (100.0, "efficiency_u95_pct") if q == "efficiency" else (1.0, f"{q}_u95")
             values = [None if v is None else scale * v for v in u]
             unit = "%" if q == "efficiency" else unit_of(q)
-            out.append((name, unit, f"expanded uncertainty of {q} (k = 2)", _floats(values)))
+            derived.append((name, unit, f"expanded uncertainty of {q} (k = 2)", _floats(values)))
+    # a point field of the same name (PointRecord.loss_w, *_u95) is the same quantity: one
+    # channel, the field's values where it has any, else the ones derived from the evidence
+    index = {name: i for i, (name, *_rest) in enumerate(out)}
+    for channel in derived:
+        i = index.get(channel[0])
+        if i is None:
+            out.append(channel)
+        elif not np.isfinite(out[i][3]).any():
+            out[i] = channel
     return out
 
 

@@ -245,9 +245,11 @@ def admit_run(s: Session, run_id: int, *, today: date | None = None) -> list[Sen
 
 def recorded_sensors(snapshot: Mapping[str, Any] | None) -> list[dict[str, Any]] | None:
     """The sensors a run's bench snapshot records (``admit_run``: ``calibration.sensors``, each
-    ``SensorRow.to_dict``), or ``None`` if it records none (a run queued before any check)."""
+    ``SensorRow.to_dict``), or ``None`` if it records none (no sensor registered for the bench,
+    or a run queued before any check)."""
     calibration = (snapshot or {}).get("calibration")
     found = calibration.get("sensors") if isinstance(calibration, Mapping) else None
     if not isinstance(found, list):
         found = (snapshot or {}).get("sensors")  # a snapshot that lists them itself
-    return [dict(x) for x in found if isinstance(x, Mapping)] if isinstance(found, list) else None
+    listed = [dict(x) for x in found if isinstance(x, Mapping)] if isinstance(found, list) else []
+    return listed or None

@@ -165,11 +165,16 @@ def test_the_report_of_the_shipped_map(make_api: Callable[..., Api], tmp_path: P
     assert page.row("Test ended")[1] == utc(run["ended_at"])
     assert "efficiency_map version 1" in page.row("Method")[1]
     assert page.row("Authorised by")[1] == "not approved (draft)"
-    assert "uncertainty not declared" in page.row("Results")[1]
+    # the simulated bench declares its sensors: every point states its U95
+    assert "expanded uncertainty U95 (k = 2) per point" in page.row("Results")[1]
     text = " ".join(page.text)
     for section in SECTIONS:
         assert section in text, section
-    assert "Sensors: not declared" in text and "Identified parameters: not declared" in text
+    # the simulated bench declares its sensors' error bounds but no certificate is registered:
+    # the channels are listed, none claimed in date or past due
+    assert "Sensors and calibration certificates" in text and "torque_nm" in text
+    assert "in date" not in text and "PAST DUE" not in text
+    assert "Identified parameters: not declared" in text
     assert "DRAFT, not approved" in text
     # three figures, each a PNG: efficiency map, loss map, envelope
     assert len(page.images) == 3
@@ -184,7 +189,7 @@ def test_the_report_of_the_shipped_map(make_api: Callable[..., Api], tmp_path: P
         assert row["η (%)"] == f"{100 * p['efficiency']:.2f}"
         assert row["P mech (W)"] == f"{p['p_mech_w']:.1f}"
         assert row["loss (W)"] == f"{p['p_elec_w'] - p['p_mech_w']:.1f}"
-        assert row["U95 (%)"] == "n.d."
+        assert row["U95 (%)"] == f"{100 * p['efficiency_u95']:.2f}"  # as the API gives it
         assert row["steady"] == ("yes" if p["steady"] else "NO")
     assert "None: the run completed every planned point in steady state." in text
 

@@ -133,7 +133,12 @@ def test_the_difference_map_of_a_changed_plant(repo: Repository) -> None:
         measured = 1 / p.efficiency_b - 1 / p.efficiency_a
         assert measured == pytest.approx(added, rel=0.10), key  # measured: <= 4.6 %
         assert p.difference < 0
-        assert p.significant is None and p.note == NOT_STATED  # no u95 stated: none invented
+        # the simulated bench states each point's u95 (service.engine.uncertainty): the
+        # significance against the combined uncertainty, recomputed from the CSV exports
+        ua = ea.loc[key, "efficiency_u95_pct"] / 100.0
+        ub = eb.loc[key, "efficiency_u95_pct"] / 100.0
+        assert p.u95_combined == pytest.approx(math.hypot(ua, ub), rel=1e-9)
+        assert p.significant == (abs(expected) > math.hypot(ua, ub))
     csv = pd.read_csv(io.StringIO(comparison_csv(c)))
     assert len(csv) == 9
     assert csv["difference_pct"].to_numpy() == pytest.approx(

@@ -91,7 +91,11 @@ def with_uncertainty(point: PointRecord) -> PointRecord:
         q: {"value": values[q], "u95": u, "k": 2.0, "budget": {"noise": u / 2}}
         for q, u in u95_of(point).items()
     }
-    return dataclasses.replace(point, evidence={**point.evidence, "uncertainty": declared})
+    # the point's fields say the same as its evidence, as the engine writes them
+    fields = {f"{q}_u95": u for q, u in u95_of(point).items()}
+    return dataclasses.replace(
+        point, evidence={**point.evidence, "uncertainty": declared}, **fields
+    )
 
 
 @pytest.fixture(

@@ -378,8 +378,10 @@ def collect_report(
     sequence_hash = None
     if run.sequence_id is not None:
         sequence_hash = repo.get_sequence(run.sequence_id).content_hash
+    # the certificates the run was admitted with (``service.store.sensors.admit_run``), else
+    # what the bench declares of its sensors (error bounds per channel, no certificate)
     sensors = _sensors(
-        declared("sensors", run, documents) or recorded_sensors(documents.bench_snapshot)
+        recorded_sensors(documents.bench_snapshot) or declared("sensors", run, documents)
     )
     identified = declared("identified", run, documents)
     digest = results_digest(run, documents, records, traces, events)

@@ -22,7 +22,9 @@ _BY_LENGTH = sorted(SUFFIX_UNITS.items(), key=lambda item: -len(item[0]))
 
 def unit_of(name: str) -> str:
     """``speed_rpm`` -> ``rpm``, ``winding_temp_c`` -> ``°C``, ``t_s`` -> ``s``; ``""`` for a
-    name that carries no unit (``efficiency``, ``steady``)."""
+    name that carries no unit (``efficiency``, ``steady``). An uncertainty has its quantity's
+    unit: ``loss_w_u95`` -> ``W``."""
+    name = name.removesuffix("_u95")
     for suffix, unit in _BY_LENGTH:
         if name.endswith(suffix) or name == suffix[1:]:
             return unit
