@@ -159,8 +159,11 @@ def test_compare_is_not_shadowed_by_a_run_id(make_api: Callable[..., Api]) -> No
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["comparable"] is True and len(body["points"]) == 4
-    assert all(p["note"] == "uncertainty not stated" for p in body["points"])
-    assert all(p["significant"] is None for p in body["points"])
+    # the simulated bench states every point's u95: each difference is judged against it
+    assert all(p["note"] is None and p["u95_combined"] > 0 for p in body["points"])
+    assert all(
+        p["significant"] == (abs(p["difference"]) > p["u95_combined"]) for p in body["points"]
+    )
     r = api.get(f"/runs/compare.csv?a={a['id']}&b={b['id']}")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     assert len(r.text.strip().splitlines()) == 5
