@@ -98,6 +98,8 @@ class _PointState:
     settle_s: float = math.nan
     steady: bool | None = None
     evidence: dict[str, Any] = field(default_factory=dict)
+    #: its record was stored (and counted done): the loop does not count it again
+    recorded: bool = False
 
 
 def _split(steps: Sequence[Step]) -> tuple[list[Step], list[tuple[BeginPoint, list[Step]]]]:
@@ -198,14 +200,12 @@ class Runner:
                 for kind in (SetDecoupling, SetPoint):
                     if kind in pending:
                         self._execute(pending.pop(kind))
-                t0 = self._bench.time_s
                 self._execute(begin)
                 for step in steps:
                     self._execute(step)
-                self._points_done += 1
-                self._executed_points += 1
-                self._executed_bench_s += self._bench.time_s - t0
-                self._report_progress(None)
+                if self._point is not None and not self._point.recorded:
+                    self._count_done(self._point)
+                    self._report_progress(None)
         except _Stopped:
             reason = self._control.reason or "stopped by operator"
             reason = f"{reason} after {self._points_done} of {self.points_total} points"
@@ -334,24 +334,36 @@ class Runner:
     def _event(self, kind: Any, message: str, data: dict[str, Any] | None = None) -> None:
         self._sink.event(EventRecord(self._bench.time_s, kind, message, data or {}))
 
-    def _report_progress(self, label: str | None, *, thermal: dict[str, Any] | None = None) -> None:
-        """Progress: points done, bench time, ETA (from the points executed so far; during a
-        thermal hold, its own estimate to equilibrium plus the other points' if known)."""
-        remaining = self.points_total - self._points_done
-        eta = (
-            self._executed_bench_s / self._executed_points * remaining
-            if self._executed_points
-            else None
+    def _count_done(self, point: _PointState) -> None:
+        self._points_done += 1
+        self._executed_points += 1
+        self._executed_bench_s += self._bench.time_s - point.t_start_s
+
+    def _report_progress(
+        self,
+        label: str | None,
+        *,
+        thermal: dict[str, Any] | None = None,
+        finishing: _PointState | None = None,
+    ) -> None:
+        """Progress: points done (with ``finishing``, the point about to be stored, counted),
+        bench time, ETA (from the points executed so far; during a thermal hold, its own
+        estimate to equilibrium plus the other points' if known)."""
+        done, executed_n, executed_s = (
+            self._points_done,
+            self._executed_points,
+            self._executed_bench_s,
         )
+        if finishing is not None:
+            done, executed_n = done + 1, executed_n + 1
+            executed_s += self._bench.time_s - finishing.t_start_s
+        remaining = self.points_total - done
+        eta = executed_s / executed_n * remaining if executed_n else None
         if thermal is not None and thermal.get("eta_equilibrium_s") is not None:
-            others = (
-                self._executed_bench_s / self._executed_points * (remaining - 1)
-                if self._executed_points
-                else 0.0
-            )
+            others = executed_s / executed_n * (remaining - 1) if executed_n else 0.0
             eta = float(thermal["eta_equilibrium_s"]) + others
         self._sink.progress(
-            Progress(self._points_done, self.points_total, self._bench.time_s, eta, label, thermal)
+            Progress(done, self.points_total, self._bench.time_s, eta, label, thermal)
         )
 
     def _require_point(self, step: object) -> _PointState:
@@ -496,26 +508,30 @@ class Runner:
                 ),
             }
         begin = point.begin
-        self._sink.point(
-            PointRecord(
-                index=begin.index,
-                kind=begin.kind,
-                label=begin.label,
-                speed_target_rpm=begin.speed_rpm,
-                torque_target_nm=begin.torque_nm,
-                quadrant=begin.quadrant,
-                stats=channel_stats(block, channels),
-                p_mech_w=p_mech,
-                p_elec_w=p_elec,
-                efficiency=eta,
-                steady=bool(point.steady),
-                settle_s=settle_s,
-                measure_s=measure_s,
-                t_start_s=point.t_start_s,
-                t_end_s=self._bench.time_s,
-                evidence=evidence,
-            )
+        record = PointRecord(
+            index=begin.index,
+            kind=begin.kind,
+            label=begin.label,
+            speed_target_rpm=begin.speed_rpm,
+            torque_target_nm=begin.torque_nm,
+            quadrant=begin.quadrant,
+            stats=channel_stats(block, channels),
+            p_mech_w=p_mech,
+            p_elec_w=p_elec,
+            efficiency=eta,
+            steady=bool(point.steady),
+            settle_s=settle_s,
+            measure_s=measure_s,
+            t_start_s=point.t_start_s,
+            t_end_s=self._bench.time_s,
+            evidence=evidence,
         )
+        # the progress with this point done comes before the point: a store that holds
+        # progress commits it in the point's transaction (``DbSink(hold=True)``)
+        self._report_progress(None, finishing=point)
+        self._sink.point(record)
+        point.recorded = True
+        self._count_done(point)
 
     def _hold(self, step: Hold) -> None:
         for _ in self._blocks(step.duration_s, self._hold_block_s):

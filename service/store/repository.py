@@ -174,6 +174,34 @@ class Repository:
                 raise
             raise why from exc
 
+    def add_records(
+        self,
+        run_id: int,
+        *,
+        events: Iterable[EventRecord] = (),
+        point: PointRecord | None = None,
+        traces: Iterable[TraceRecord] = (),
+        progress: Progress | None = None,
+    ) -> None:
+        """Commit a point with the events, traces and progress that came with it, in one
+        transaction: all of them or none (``DuplicatePoint`` if the point's index has a
+        result, and then nothing is written)."""
+        try:
+            with self.transaction() as s:
+                for trace in traces:
+                    results.add_trace(s, run_id, trace)
+                results.add_point_records(s, run_id, point, events)
+                if progress is not None:
+                    run_store.update_progress(s, run_id, progress)
+        except IntegrityError as exc:
+            if point is None:
+                raise
+            with self.reading() as s:
+                why = results.explain_point_refusal(s, run_id, point.index)
+            if why is None:
+                raise
+            raise why from exc
+
     def committed_point_indices(self, run_id: int) -> frozenset[int]:
         with self.reading() as s:
             return results.committed_point_indices(s, run_id)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import select
+from sqlalchemy import Table, insert, select
 from sqlalchemy.orm import Session
 
 from service.engine.records import EventRecord, PointRecord, TraceRecord
@@ -43,6 +43,36 @@ def add_point(s: Session, run_id: int, record: PointRecord) -> StoredPoint:
     s.add(row)
     s.flush()
     return StoredPoint(row.id, run_id, row.created_at, record)
+
+
+#: the tables themselves, for Core statements that bypass the ORM
+_EVENTS = cast(Table, EventTable.__table__)
+_POINTS = cast(Table, PointTable.__table__)
+
+
+def add_point_records(
+    s: Session, run_id: int, record: PointRecord | None, events: Iterable[EventRecord] = ()
+) -> None:
+    """Store a point (if any) and events with Core inserts that return nothing: one statement
+    for the events, one for the point (no ORM object, no ``RETURNING``; on PostgreSQL each row
+    the ORM inserts is a round trip of its own). Refusals as ``add_point``."""
+    rows = [
+        {
+            "run_id": run_id,
+            "t_s": finite_or_none(e.t_s),
+            "kind": e.kind,
+            "message": e.message,
+            "data": json_safe(dict(e.data or {})),
+        }
+        for e in events
+    ]
+    if rows:
+        s.execute(insert(_EVENTS), rows)
+    if record is not None:
+        s.execute(
+            insert(_POINTS),
+            {"run_id": run_id, "point_index": record.index, "record": record.to_json()},
+        )
 
 
 def explain_point_refusal(s: Session, run_id: int, index: int) -> Exception | None:

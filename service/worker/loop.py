@@ -257,6 +257,7 @@ class Worker:
                     )
                     if stop is not None:  # the run's events say the bench stop was carried out
                         self._stop_event(sink, stop)
+                        self._flush(sink, run.id)
             except Exception as exc:  # whatever it was, the run ends (the bench is closed)
                 log.exception("run %d: failed outside the engine", run.id)
                 return self._finish(run, RunState.FAILED, f"{type(exc).__name__}: {exc}")
@@ -425,6 +426,7 @@ class Worker:
                             {"can_log": raw_log.name, "error": str(bench.raw_log_error)},
                         )
                     )
+            self._flush(sink, run_id)
 
     def _start_raw_log(self, bench: Bench, run_id: int) -> Path | None:
         """A bench that records its raw frames (CAN) records each run to its own file."""
@@ -433,6 +435,15 @@ class Worker:
         path = next_can_log_path(self._data_dir, run_id)
         path.parent.mkdir(parents=True, exist_ok=True)
         return bench.start_raw_log(path)
+
+    def _flush(self, sink: RunSink, run_id: int) -> None:
+        """The records the sink holds for the run's next point (its ending events, its last
+        progress) are stored as the run ends; a store that is gone loses them, not the run's
+        end (its points are committed, its reason says why it ended)."""
+        try:
+            sink.flush()
+        except Exception as exc:
+            log.warning("run %d: its last events and progress were not recorded: %s", run_id, exc)
 
     def _stop_event(self, sink: RunSink, stop: StopRequest) -> None:
         """A safe-stop event on the run a bench stop aborted, with the sample after the stop."""

@@ -7,8 +7,14 @@ raises ``RecordingLost`` and the runner brings the bench to a safe stop: the run
 a write is retried the runner waits for it: the bench holds its last commands (a steady point),
 its own supervision (CAN: receive timeouts, drive faults) still runs.
 
-In a process that serves the API too (tests), a ``Broker`` hears of each record so an open stream
-reads it at once; across processes streams follow the database.
+A point is committed with the events, traces and progress that came since the last write, in one
+transaction (``DbSink(hold=True)``): one transaction per point on a bench faster than real time.
+What comes ``HOLD_MAX_S`` of wall time or more after the last write is written at once (with what
+was held), so a real bench's progress and a long hold's reports reach the database as they come;
+the worker ``flush()``es what is left when the run ends.
+
+In a process that serves the API too (tests), a ``Broker`` hears of each record when it is
+stored, so an open stream reads it at once; across processes streams follow the database.
 """
 
 from __future__ import annotations
@@ -33,6 +39,9 @@ T = TypeVar("T")
 #: how long a point, event, trace or progress write is retried before the run is stopped
 STORE_RETRY_S = 2.0
 
+#: a record that comes this long (wall time) after the last write is written at once
+HOLD_MAX_S = 1.0
+
 
 def _lost(exc: BaseException) -> bool:
     """The database is unreachable (retry), not refusing the write itself (a bug: raise)."""
@@ -49,39 +58,63 @@ class RunSink:
         *,
         broker: Broker | None = None,
         retry_s: float = STORE_RETRY_S,
+        hold_max_s: float = HOLD_MAX_S,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        self._db = DbSink(repo, run_id)
+        self._db = DbSink(repo, run_id, hold=True)
         self._broker = broker
         self._run_id = run_id
         self._retry_s = retry_s
+        self._hold_max_s = hold_max_s
         self._clock = clock
         self._sleep = sleep
+        self._last_write = clock()
+        #: stream messages of the held records, published when they are stored
+        self._unpublished: list[tuple[str, dict[str, object]]] = []
 
     def point(self, record: PointRecord) -> None:
-        self._store(f"point {record.index}", lambda: self._db.point(record))
-        self._publish("point", {"index": record.index})
+        self._store(
+            f"point {record.index}",
+            lambda: self._db.point(record),
+            then=("point", {"index": record.index}),
+        )
 
     def trace(self, record: TraceRecord) -> None:
-        self._store(f"trace {record.name!r}", lambda: self._db.trace(record))
+        self._db.trace(record)
         message = {"name": record.name, "point_index": record.point_index}
-        self._publish("trace", {**message, "metrics": json_safe(record.metrics)})
+        self._unpublished.append(("trace", {**message, "metrics": json_safe(record.metrics)}))
+        self._store_if_due(f"trace {record.name!r}")
 
     def event(self, record: EventRecord) -> None:
-        self._store(f"{record.kind} event", lambda: self._db.event(record))
-        self._publish("event", {"kind": record.kind})
+        self._db.event(record)
+        self._unpublished.append(("event", {"kind": record.kind}))
+        self._store_if_due(f"{record.kind} event")
 
     def progress(self, progress: Progress) -> None:
-        self._store("progress", lambda: self._db.progress(progress))
-        self._publish("progress", json_safe(progress))
+        self._db.progress(progress)
+        self._unpublished.append(("progress", json_safe(progress)))
+        self._store_if_due("progress")
 
-    def _store(self, what: str, write: Callable[[], T]) -> T:
+    def flush(self) -> None:
+        """Store what is held (the run's ending events, its last progress)."""
+        if self._db.held:
+            self._store("held records", self._db.flush)
+
+    def _store_if_due(self, what: str) -> None:
+        if self._clock() - self._last_write >= self._hold_max_s:
+            self._store(what, self._db.flush)
+
+    def _store(
+        self, what: str, write: Callable[[], T], then: tuple[str, dict[str, object]] | None = None
+    ) -> T:
+        """``write``, retried while the database is away; then the stream hears of what it
+        stored (the held records, and ``then``)."""
         deadline = self._clock() + self._retry_s
         delay_s = 0.05
         while True:
             try:
-                return write()
+                result = write()
             except Exception as exc:
                 if not _lost(exc):
                     raise
@@ -93,6 +126,14 @@ class RunSink:
                 log.warning("run %d: storing the %s failed, retrying: %s", self._run_id, what, exc)
                 self._sleep(delay_s)
                 delay_s = min(2.0 * delay_s, 0.5)
+                continue
+            self._last_write = self._clock()
+            published, self._unpublished = self._unpublished, []
+            if then is not None:
+                published.append(then)
+            for kind, data in published:
+                self._publish(kind, data)
+            return result
 
     def _publish(self, kind: str, data: dict[str, object]) -> None:
         if self._broker is not None:

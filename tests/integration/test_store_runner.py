@@ -15,18 +15,20 @@ from typing import Any
 
 import pandas as pd
 import pytest
-from sqlalchemy import Engine, text
+from sqlalchemy import Engine, event, text
 
 from sequences import compile_sequence, parse_sequence, plan_from_json, plan_to_json
 from service.bench.simulated import SimulatedBench
 from service.engine.control import RunControl
 from service.engine.execute import execute
+from service.engine.records import EventRecord, Progress
 from service.runs import operations as ops
 from service.runs.operations import Actor
 from service.runs.states import RunState
 from service.store import DbSink, Repository, connect
 from service.store.exports import efficiency_map_csv
 from service.store.testing import fresh_database
+from service.worker.sink import RunSink
 
 BACKENDS = [
     pytest.param("sqlite", id="sqlite"),
@@ -168,3 +170,107 @@ def test_crash_then_resume_stores_each_point_exactly_once(
     assert all(after[i] == first_results[i] for i in first_results)  # the first 7 untouched
     states = [e.data["to"] for e in repo.list_events(run_id, kinds=["state"]) if e.data.get("to")]
     assert states[:6] == ["queued", "running", "interrupted", "queued", "running", "completed"]
+
+
+# --- one transaction per point (issue 14) ----------------------------------------------------
+
+
+class CrashAtSteady(RunSink):
+    """The service's sink, dying (as the process would) right after point ``index``'s steady
+    event was handed to it: between the event and the point it belongs to."""
+
+    def __init__(self, repo: Repository, run_id: int, index: int) -> None:
+        super().__init__(repo, run_id)
+        self._index = index
+
+    def event(self, record: EventRecord) -> None:
+        super().event(record)
+        if record.kind == "steady" and record.data.get("point") == self._index:
+            raise Crash
+
+
+def run_through_service_sink(repo: Repository, run_id: int, sink: RunSink) -> Any:
+    plan = plan_from_json(repo.get_run_documents(run_id).plan or {})
+    with SimulatedBench(name="sim-1", seed=0) as bench:
+        return execute(
+            bench,
+            plan,
+            sink,
+            skip_points=repo.committed_point_indices(run_id),
+            label=f"run {run_id}",
+        )
+
+
+def test_through_the_service_sink_each_point_is_one_transaction(
+    store: tuple[Repository, Engine],
+) -> None:
+    """A point, its steady event and its progress (at its start and with it done) commit
+    together: one transaction per point, not four."""
+    repo, engine = store
+    run_id = queue_run(repo)
+    ops.claim_next(repo, "sim-1")
+    commits: list[object] = []
+
+    def count(conn: object) -> None:
+        commits.append(conn)
+
+    event.listen(engine, "commit", count)
+    try:
+        outcome = run_through_service_sink(repo, run_id, RunSink(repo, run_id))
+    finally:
+        event.remove(engine, "commit", count)
+    n_commits = len(commits)
+    assert outcome.state == "completed"
+    assert n_commits == N_POINTS  # nothing was held after the last point: no flush needed
+    run = repo.get_run(run_id)
+    assert (run.points_done, run.points_total, run.current_label) == (N_POINTS, N_POINTS, None)
+    steady = repo.list_events(run_id, kinds=["steady"])
+    assert sorted(e.data["point"] for e in steady) == list(range(N_POINTS))
+
+
+def test_a_crash_between_a_steady_event_and_its_point_stores_neither(
+    store: tuple[Repository, Engine],
+) -> None:
+    """Before, the steady event was committed on its own: a crash before the point left the
+    event of a point without a result, and the resumed run stored a second one."""
+    repo, _ = store
+    run_id = queue_run(repo)
+    ops.claim_next(repo, "sim-1")
+    with pytest.raises(Crash):
+        run_through_service_sink(repo, run_id, CrashAtSteady(repo, run_id, 7))
+    assert repo.committed_point_indices(run_id) == frozenset(range(7))
+    steady = sorted(e.data["point"] for e in repo.list_events(run_id, kinds=["steady"]))
+    assert steady == list(range(7))
+    assert repo.get_run(run_id).points_done == 7  # the progress of the points stored, no more
+
+    ops.mark_interrupted(repo, "service restarted")
+    ops.resume(repo, ALICE, run_id)
+    ops.claim_next(repo, "sim-1")
+    sink = RunSink(repo, run_id)
+    outcome = run_through_service_sink(repo, run_id, sink)
+    sink.flush()  # the resuming event came before any point: it is held until here
+    assert outcome.state == "completed"
+    steady = sorted(e.data["point"] for e in repo.list_events(run_id, kinds=["steady"]))
+    assert steady == list(range(N_POINTS))  # each point's event once
+    assert repo.get_run(run_id).points_done == N_POINTS
+
+
+def test_records_that_come_late_in_wall_time_are_written_at_once(
+    store: tuple[Repository, Engine],
+) -> None:
+    """On a bench in real time a record that comes ``hold_max_s`` after the last write is
+    stored with it (an operator sees a point's progress while it is measured)."""
+    repo, _ = store
+    run_id = queue_run(repo)
+    now = [0.0]
+    sink = RunSink(repo, run_id, hold_max_s=1.0, clock=lambda: now[0])
+    sink.progress(Progress(0, N_POINTS, 0.0, None, "first"))
+    assert repo.get_run(run_id).current_label is None  # held: 0 s since the sink started
+    now[0] = 1.0
+    sink.event(EventRecord(1.0, "info", "one second later"))
+    assert repo.get_run(run_id).current_label == "first"
+    assert [e.message for e in repo.list_events(run_id, kinds=["info"])] == ["one second later"]
+    sink.progress(Progress(0, N_POINTS, 1.5, None, "second"))
+    assert repo.get_run(run_id).current_label == "first"
+    sink.flush()
+    assert repo.get_run(run_id).current_label == "second"
