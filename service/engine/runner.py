@@ -68,6 +68,10 @@ RAMP_MARGIN_S = 2.0
 UNLOAD_RAMP_NM_PER_S = 100.0
 #: block length (bench time) of holds, thermal holds and cool-downs, unless the bench says
 DEFAULT_HOLD_BLOCK_S = 1.0
+#: the longest block of a measuring window on a bench that offers long blocks: 5x fewer blocks
+#: than 0.1 s, each still short enough (500 samples at 1 kHz) for the simulator's prefix scan,
+#: so a map never loads its modal filters (``scipy.signal``, 0.5-1.4 s of import per process)
+WINDOW_BLOCK_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,14 @@ class Runner:
             hold_block_s = (
                 float(bench.hold_block_s) if isinstance(bench, HoldBlocks) else DEFAULT_HOLD_BLOCK_S
             )
+        # a measuring window needs no decision inside it: a bench that computes faster than
+        # real time (``HoldBlocks``) delivers it in longer blocks (every sample is still read
+        # and supervised); a real bench keeps ``block_s``, the supervision's reaction time
+        self._window_block_s = (
+            max(block_s, min(float(bench.hold_block_s), WINDOW_BLOCK_S))
+            if isinstance(bench, HoldBlocks)
+            else block_s
+        )
         if not (block_s > 0 and hold_block_s > 0):
             raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
         self._bench = bench
@@ -475,7 +487,7 @@ class Runner:
     def _measure(self, step: Measure) -> None:
         point = self._require_point(step)
         t0 = self._bench.time_s
-        block = SampleBlock.concat(list(self._blocks(step.window_s, self._block_s)))
+        block = SampleBlock.concat(list(self._blocks(step.window_s, self._window_block_s)))
         settle = point.settle_s if math.isfinite(point.settle_s) else t0 - point.t_start_s
         self._emit_point(
             point,

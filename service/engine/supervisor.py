@@ -20,6 +20,14 @@ from sequences.envelope import RatingsLike
 from service.bench.port import RPM_TO_RAD_S, SampleBlock
 
 
+def _peak(values: NDArray[np.float64]) -> float:
+    """max |values| from two reductions (no array of magnitudes); NaN if any value is NaN,
+    -inf for no values."""
+    if not values.size:
+        return -math.inf
+    return max(float(values.max()), -float(values.min()))
+
+
 class LimitAlarm(Exception):
     """A limit was exceeded: the run must stop safely. Carries what, how much and when."""
 
@@ -171,6 +179,12 @@ class Supervisor:
         self._check_stale(block)
         started: list[LimitWarning] = []
         for name, values, limit in self._quantities(block):
+            peak = _peak(values)
+            if peak <= limit.warn:
+                # the common block: every sample finite and below the warning level, known from
+                # two reductions (a NaN or a sample above it fails the comparison: judged below)
+                self._active_warnings.discard(name)
+                continue
             mags = np.abs(values)
             finite = np.isfinite(mags)
             if not finite.any():
@@ -200,7 +214,13 @@ class Supervisor:
         if "torque_nm" in ch:
             yield "over_torque", ch["torque_nm"], lim.over_torque
         if "speed_rpm" in ch and "torque_nm" in ch:
-            yield "over_power", ch["torque_nm"] * ch["speed_rpm"] * RPM_TO_RAD_S, lim.over_power
+            torque, speed = ch["torque_nm"], ch["speed_rpm"]
+            # |T n| <= max|T| max|n|: a bound below the warning level needs no product array
+            bound = _peak(torque) * _peak(speed) * RPM_TO_RAD_S
+            if bound <= lim.over_power.warn:
+                yield "over_power", torque[:0], lim.over_power
+            else:
+                yield "over_power", torque * speed * RPM_TO_RAD_S, lim.over_power
         if "winding_temp_c" in ch:
             yield "over_temperature_winding", ch["winding_temp_c"], lim.over_temp_winding
         if "housing_temp_c" in ch:
@@ -224,6 +244,9 @@ class Supervisor:
                     message=f"stale_data: the bench delivered no {name!r} channel at bench time "
                     f"{t_end:.3f} s (watched: {', '.join(WATCHED_CHANNELS)})",
                 )
+            if values.size and math.isfinite(values[-1]):  # the common case, without a mask
+                self._last_good_t_s[name] = float(block.t_s[-1])
+                continue
             good = np.flatnonzero(np.isfinite(values))
             if good.size:
                 self._last_good_t_s[name] = float(block.t_s[good[-1]])
@@ -245,7 +268,14 @@ class Supervisor:
         ch = block.channels
         if "speed_rpm" not in ch or "speed_cmd_rpm" not in ch:
             return
-        err = np.abs(ch["speed_rpm"] - ch["speed_cmd_rpm"])
+        speed, cmd = ch["speed_rpm"], ch["speed_cmd_rpm"]
+        # |speed - cmd| <= max(speed) - min(cmd) and max(cmd) - min(speed): no sample over the
+        # limit when both bounds are (a NaN fails the comparison and is judged below)
+        reach = max(float(speed.max()) - float(cmd.min()), float(cmd.max()) - float(speed.min()))
+        if reach <= self.limits.tracking_error.alarm:
+            self._tracking_run_s = 0.0
+            return
+        err = np.abs(speed - cmd)
         over = np.isfinite(err) & (err > self.limits.tracking_error.alarm)
         t = block.t_s
         dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
