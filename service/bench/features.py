@@ -8,11 +8,14 @@ A bench implements the ones it has; the engine and the worker ask::
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from service.bench.port import ChannelResolution
+
+if TYPE_CHECKING:  # the simulator is not imported with the port (a CAN bench has none)
+    from sim.fastpath import HoldMeans
 
 
 @runtime_checkable
@@ -98,3 +101,22 @@ class Resolution(Protocol):
 
     @property
     def resolution(self) -> Mapping[str, ChannelResolution]: ...
+
+
+@runtime_checkable
+class WindowMeans(Protocol):
+    """Means over consecutive windows of a hold, without the samples (the simulator at a steady
+    operating point: ``sim.fastpath``). ``read_means(duration_s, span_s)`` advances the bench
+    like ``read(duration_s)`` and returns the means over each ``span_s``
+    (``sim.fastpath.HoldMeans``: ``t_s``, ``means``, ``truth``, ``peak``, ``t_end_s``,
+    ``n_per_mean``), or ``None`` without advancing when it
+    cannot give them exactly or ``accept(peak)`` refuses the bounds on every sample (then the
+    caller reads the samples). For a step that judges only
+    means and no sample is logged or traced: the engine's thermal hold."""
+
+    def read_means(
+        self,
+        duration_s: float,
+        span_s: float,
+        accept: Callable[[Mapping[str, float]], bool] | None = None,
+    ) -> HoldMeans | None: ...

@@ -22,6 +22,7 @@ from service.bench.base import BenchBase
 from service.bench.commands import AT_REST, KEEP, CommandUpdate, Setpoint
 from service.bench.port import CHANNELS, ChannelResolution, Ratings, SampleBlock
 from sim import SimParams, Simulator
+from sim.fastpath import HoldMeans, hold_means
 from sim.noise import channel_noise
 
 log = logging.getLogger(__name__)
@@ -126,6 +127,10 @@ class SimulatedBench(BenchBase):
         self._last_sample: dict[str, float] = {}
         self._wall_origin: float | None = None
         self._bench_origin = 0.0
+        # ``features.WindowMeans``: the truth of the last block read, while no command came
+        # since (the fixed point it shows still holds), and the means' own noise generator
+        self._last_truth: dict[str, np.ndarray] | None = None
+        self._means_rng = np.random.default_rng([seed, 0x6D65616E])
 
     # --- Bench port -----------------------------------------------------------------------
 
@@ -176,6 +181,7 @@ class SimulatedBench(BenchBase):
             kw["decoupling"] = update.decoupling
         if update.enabled is not KEEP:
             kw["enabled"] = update.enabled
+        self._last_truth = None
         self.sim.set_inputs(**kw)
 
     def _read(self, duration_s: float) -> SampleBlock:
@@ -193,10 +199,35 @@ class SimulatedBench(BenchBase):
                     for k, v in channels.items()
                 }
         block = SampleBlock(blk.t_s, channels, dict(blk.truth), fresh)
+        self._last_truth = blk.truth
         with self._lock:
             self._last_sample = {k: float(v[-1]) for k, v in channels.items()}
         self._pace_to(block.t_end_s)
         return block
+
+    def read_means(
+        self,
+        duration_s: float,
+        span_s: float,
+        accept: Callable[[Mapping[str, float]], bool] | None = None,
+    ) -> HoldMeans | None:
+        """Means over each ``span_s`` (a thermal step) of the next ``duration_s``, without the
+        samples (``features.WindowMeans``, ``sim.fastpath.hold_means``): at a fixed point reached by
+        the last block read, without sensor report periods or injected stale data; else
+        ``None`` and the bench has not moved."""
+        self._check_open()
+        truth = self._last_truth
+        if truth is None or self.sensor_period_s or self._stale_after_s is not None:
+            return None
+        if not self._commands.enabled:
+            return None
+        means = hold_means(self.sim, truth, duration_s, span_s, self._means_rng, accept)
+        if means is None:
+            return None
+        with self._lock:
+            self._last_sample = {k: float(v[-1]) for k, v in means.means.items()}
+        self._pace_to(means.t_end_s)
+        return means
 
     def _safe_stop(self) -> None:
         """Torque ramps to zero, then speed ramps to zero, then the drives are disabled."""

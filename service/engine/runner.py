@@ -13,7 +13,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sequences.resolution import resolution_warnings
 from sequences.steps import (
@@ -28,7 +28,7 @@ from sequences.steps import (
     ThermalHold,
     WaitSteady,
 )
-from service.bench.features import HoldBlocks, Resolution, unavailable_channels
+from service.bench.features import HoldBlocks, Resolution, WindowMeans, unavailable_channels
 from service.bench.port import (
     KEEP,
     Bench,
@@ -53,7 +53,10 @@ from service.engine.records import (
 from service.engine.resolution import resolution_evidence
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
-from service.engine.thermal import ThermalEquilibrium, ThermalProgress
+from service.engine.thermal import ThermalEquilibrium, ThermalProgress, ThermalStatus
+
+if TYPE_CHECKING:
+    from sim.fastpath import HoldMeans
 
 log = logging.getLogger(__name__)
 
@@ -272,6 +275,20 @@ class Runner:
         self._last_block = block
         return block
 
+    def _read_means(self, duration_s: float, span_s: float) -> HoldMeans | None:
+        """``_read`` for a span the bench gives as means over ``span_s`` (``WindowMeans``):
+        taken only if the supervisor can tell from the bounds on its samples that none of them
+        would warn or alarm (``Supervisor.clear_of``); else ``None`` and nothing moved."""
+        assert isinstance(self._bench, WindowMeans)
+        self._control.poll()
+        if self._control.requested == "abort":
+            raise _Aborted
+        means = self._bench.read_means(duration_s, span_s, self._supervisor.clear_of)
+        if means is not None:
+            self._supervisor.passed(means.t_end_s)
+            self._last_block = None  # no sample of the bench's present: the next step reads one
+        return means
+
     def _check_resolution(self, block: SampleBlock) -> None:
         """Once, at the first block (which gives the DC voltage): a warning event per channel
         whose resolution is coarse for the sequence (``sequences.resolution``)."""
@@ -444,9 +461,13 @@ class Runner:
     ) -> bool:
         """Feed blocks to ``done`` until it says so (not before ``min_s`` of bench time) or
         ``max_s`` has passed; True if it said so. Every block is judged, also before ``min_s``."""
+        return self._watch_verdicts(lambda: done(self._read(block_s)), min_s, max_s)
+
+    def _watch_verdicts(self, next_verdict: Callable[[], bool], min_s: float, max_s: float) -> bool:
+        """``_watch`` with the reading in ``next_verdict`` (a block or a span of means)."""
         t0 = self._bench.time_s
         while True:
-            verdict = done(self._read(block_s))
+            verdict = next_verdict()
             elapsed = self._bench.time_s - t0
             if elapsed >= min_s and verdict:
                 return True
@@ -555,14 +576,30 @@ class Runner:
         t0 = self._bench.time_s
         progress = ThermalProgress(step, t0)
 
-        def done(block: SampleBlock) -> bool:
-            status = detector.update(block)
+        # means without samples (``features.WindowMeans``) when nothing else sees the blocks;
+        # until the bench gives them (the shaft still settling), blocks short enough for the
+        # simulator's prefix scan: a hold that reaches its fixed point never loads the modal
+        # filters (``scipy.signal``)
+        fast = isinstance(self._bench, WindowMeans) and self._on_block is None
+        sample_block_s = min(self._hold_block_s, WINDOW_BLOCK_S) if fast else self._hold_block_s
+
+        def judged(status: ThermalStatus) -> bool:
             if progress.due(self._bench.time_s):
                 self._report_progress(point.begin.label, thermal=progress.of(status))
             return status.stop
 
+        def next_verdict() -> bool:
+            if fast and detector.takes_means:
+                means = self._read_means(self._hold_block_s, step.criteria.sample_s)
+                if means is not None:
+                    channel = step.criteria.channel
+                    return judged(
+                        detector.update_means(means.t_s, means.means[channel], means.t_end_s)
+                    )
+            return judged(detector.update(self._read(sample_block_s)))
+
         try:
-            reached = self._watch(done, self._hold_block_s, step.min_s, step.max_s)
+            reached = self._watch_verdicts(next_verdict, step.min_s, step.max_s)
         except Exception as exc:  # aborted, alarm, fault: the curve so far is kept
             self._keep_partial_thermal(point, detector, exc)
             raise

@@ -58,6 +58,11 @@ class BinMeans:
         self._pend_first_s = math.nan
 
     @property
+    def pending(self) -> bool:
+        """Samples of an incomplete bin are held."""
+        return self._pend_n > 0
+
+    @property
     def dt_s(self) -> float:
         """Sample interval estimated from the data (NaN before two samples were seen)."""
         return self._dt_s

@@ -9,7 +9,7 @@ block, never per sample in Python.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -205,6 +205,36 @@ class Supervisor:
                 self._active_warnings.discard(name)
         self._check_tracking(block)
         return started
+
+    def clear_of(self, peak: Mapping[str, float]) -> bool:
+        """True if bounds on every sample of a span (``peak``: the largest ``|value|`` of each
+        channel, and ``speed_error_rpm``) keep every quantity below its warning level and the
+        tracking error below its alarm: then ``check`` on the span's samples would raise
+        nothing and report nothing, whatever they are (``sim.fastpath``). A missing bound is
+        not clear."""
+        lim = self.limits
+        try:
+            bounds = (
+                (peak["speed_rpm"], lim.over_speed.warn),
+                (peak["torque_nm"], lim.over_torque.warn),
+                (peak["torque_nm"] * peak["speed_rpm"] * RPM_TO_RAD_S, lim.over_power.warn),
+                (peak["winding_temp_c"], lim.over_temp_winding.warn),
+                (peak["housing_temp_c"], lim.over_temp_housing.warn),
+                (peak["speed_error_rpm"], lim.tracking_error.alarm),
+            )
+        except KeyError:
+            return False
+        return all(value <= level for value, level in bounds)
+
+    def passed(self, t_end_s: float) -> None:
+        """A span judged ``clear_of`` ended at ``t_end_s``: what ``check`` on its samples would
+        have left behind (no warning active, no tracking error running, every watched channel
+        fresh at its end)."""
+        self._active_warnings.clear()
+        self._tracking_run_s = 0.0
+        for name in WATCHED_CHANNELS:
+            if name not in self.unavailable:
+                self._last_good_t_s[name] = t_end_s
 
     def _quantities(self, block: SampleBlock) -> Iterator[tuple[str, NDArray[np.float64], Limit]]:
         ch = block.channels

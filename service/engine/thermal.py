@@ -30,7 +30,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
-from scipy.optimize import OptimizeWarning, curve_fit
 
 from sequences.steps import ThermalCriteria, ThermalHold
 from service.bench.port import SampleBlock
@@ -170,6 +169,9 @@ def _fit_model(
     if p0 is None:
         return None
     f, jac = (_one_tau, _one_tau_jac) if model == "one_tau" else (_two_tau, _two_tau_jac)
+    # imported on the first fit, not with the engine (0.3-1 s of start-up for every run)
+    from scipy.optimize import OptimizeWarning, curve_fit
+
     try:
         # Trial steps may overflow exp() far from the optimum: harmless, the step is rejected.
         with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
@@ -306,6 +308,24 @@ class ThermalEquilibrium:
         if tm.size:
             self._append(tm, ym[0])
             self._evaluate(float(t[-1]))
+        return self._status
+
+    @property
+    def takes_means(self) -> bool:
+        """``update_means`` may be called now: a block was seen (the sample interval is known)
+        and no incomplete mean is pending (the next mean starts a bin)."""
+        return not math.isnan(self._t_first_s) and not self._bins.pending
+
+    def update_means(self, t_s: FloatArray, y: FloatArray, t_end_s: float) -> ThermalStatus:
+        """Add means over ``criteria.sample_s`` computed without the samples (mean sample times
+        ``t_s``, values ``y``; ``features.WindowMeans``), up to bench time ``t_end_s``, as
+        ``update`` would add the means of their samples (the bins are laid on the bench clock:
+        samples after ``t_end_s`` fall into the bins after these). Only when ``takes_means``."""
+        if not self.takes_means:
+            raise ValueError("update_means: no block seen yet, or a mean is incomplete")
+        if t_s.size:
+            self._append(np.asarray(t_s, dtype=np.float64), np.asarray(y, dtype=np.float64))
+            self._evaluate(float(t_end_s))
         return self._status
 
     def _append(self, t: FloatArray, y: FloatArray) -> None:
