@@ -149,25 +149,21 @@ def hold_means(
     truth["winding_temp_c"] = tw
     truth["housing_temp_c"] = th
     bound = noise_bound()
-    means: dict[str, FloatArray] = {}
-    peak: dict[str, float] = {}
-    k0 = round(sim.time_s / dt)
-    for name, values in truth.items():
-        sigma = spec.get(name, (0.0, 0.0))[0] if sim.noise else 0.0
-        means[name] = (
-            values + rng.standard_normal(steps) * (sigma / math.sqrt(m)) if sigma else values
-        )
-        extreme = values
-        if name in ("winding_temp_c", "housing_temp_c"):
-            extreme = tw_b if name == "winding_temp_c" else th_b
-        elif name == "dc_current_a":
-            extreme = current(tw_b)
-        peak[name] = float(np.max(np.abs(extreme))) + bound * sigma
-    sigma_n = spec["speed_rpm"][0] if sim.noise else 0.0
+    sigmas = {name: spec.get(name, (0.0, 0.0))[0] if sim.noise else 0.0 for name in truth}
+    extremes = {**truth, "winding_temp_c": tw_b, "housing_temp_c": th_b}
+    extremes["dc_current_a"] = current(tw_b)
+    peak = {name: float(np.max(np.abs(extremes[name]))) + bound * sigmas[name] for name in truth}
     error = abs(float(reference["speed_rpm"][-1]) - float(reference["speed_cmd_rpm"][-1]))
-    peak["speed_error_rpm"] = error + bound * sigma_n  # |speed - speed command|, every sample
+    # |speed - speed command| of every sample
+    peak["speed_error_rpm"] = error + bound * sigmas["speed_rpm"]
     if accept is not None and not accept(peak):
         return None
+    noisy = [name for name in truth if sigmas[name] > 0]
+    draws = rng.standard_normal((len(noisy), steps))  # one draw for every mean of the span
+    means = dict(truth)
+    for row, name in zip(draws, noisy, strict=True):
+        means[name] = truth[name] + row * (sigmas[name] / math.sqrt(m))
+    k0 = round(sim.time_s / dt)
     t_s: FloatArray = (k0 + np.arange(steps, dtype=np.float64) * m + (m + 1) / 2.0) * dt
     # the simulator moves on as advance() would: sample counter and temperatures (the
     # mechanics stay at their fixed point)

@@ -20,6 +20,7 @@ from typing import Any
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
+from sqlalchemy import bindparam, select
 
 from sequences import compile_sequence, parse_sequence, plan_from_json, plan_to_json
 from service.bench.port import AT_REST
@@ -31,6 +32,7 @@ from service.runs.operations import Actor
 from service.runs.states import EXECUTING, TERMINAL, InvalidTransition, RunState
 from service.store import Repository, connect
 from service.store.migrations import migrate
+from service.store.tables import RunTable
 from service.worker.control import DbRunControl
 from service.worker.sink import RunSink
 
@@ -67,6 +69,9 @@ DOC: dict[str, Any] = {
 }
 PLAN = plan_to_json(compile_sequence(parse_sequence(DOC), SimulatedBench("plan").ratings))
 ALICE = Actor("alice", "operator")
+_STATES = select(RunTable.id, RunTable.state, RunTable.reason).where(
+    RunTable.bench_id == bindparam("bench_id")
+)
 UNLOAD_S = 24.0 / UNLOAD_RAMP_NM_PER_S  # the largest torque of DOC, ramped down
 
 #: what an operator (or the plant) does during an execution, at a bench time
@@ -207,12 +212,15 @@ class RunControlMachine(RuleBasedStateMachine):
 
     @invariant()
     def one_executing_run_per_bench_and_every_ended_run_says_why(self) -> None:
-        runs = REPO.list_runs(bench_id=self.bench_id, limit=1000).items
-        executing = [r.id for r in runs if r.state in EXECUTING]
+        # every run of the bench, its state and reason: one prepared select (the invariant is
+        # checked after every step of 1,000 examples; a page of whole run rows cost 2 ms each)
+        with _ENGINE.connect() as conn:
+            runs = conn.execute(_STATES, {"bench_id": self.bench_id}).all()
+        executing = [run_id for run_id, state, _ in runs if RunState(state) in EXECUTING]
         assert len(executing) <= 1, executing
-        for run in runs:
-            if run.state in TERMINAL or run.state == RunState.INTERRUPTED:
-                assert run.reason, (run.id, run.state)
+        for run_id, state, reason in runs:
+            if RunState(state) in TERMINAL or RunState(state) == RunState.INTERRUPTED:
+                assert reason, (run_id, state)
 
     @invariant()
     def the_torque_command_is_zero_unless_running(self) -> None:
