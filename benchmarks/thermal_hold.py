@@ -197,7 +197,9 @@ def run(seed: int) -> dict[str, float]:
     begin = next(s for s in steps if isinstance(s, BeginPoint))
     assert sp.speed_rpm is not None and sp.torque_nm is not None
     sink = MemorySink()
-    runner = ShadowedRunner(bench, steps, sink)
+    # the shadows see every sample block: a block observer keeps the hold on samples (without
+    # one the runner takes the bench's window means, which no shadow would see)
+    runner = ShadowedRunner(bench, steps, sink, on_block=lambda block: None)
     t0 = time.perf_counter()
     with bench:
         outcome = runner.run()
