@@ -13,7 +13,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from service.bench.features import (
     DeclaredSensors,
     HoldBlocks,
     Resolution,
+    WindowMeans,
     unavailable_channels,
 )
 from service.bench.port import (
@@ -64,8 +65,11 @@ from service.engine.records import (
 from service.engine.resolution import resolution_evidence
 from service.engine.steady import SteadyDetector
 from service.engine.supervisor import LimitAlarm, Limits, Supervisor
-from service.engine.thermal import ThermalEquilibrium, ThermalProgress
+from service.engine.thermal import ThermalEquilibrium, ThermalProgress, ThermalStatus
 from service.engine.uncertainty import point_uncertainty
+
+if TYPE_CHECKING:
+    from sim.fastpath import HoldMeans
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +84,10 @@ RAMP_MARGIN_S = 2.0
 UNLOAD_RAMP_NM_PER_S = 100.0
 #: block length (bench time) of holds, thermal holds and cool-downs, unless the bench says
 DEFAULT_HOLD_BLOCK_S = 1.0
+#: the longest block of a measuring window on a bench that offers long blocks: 5x fewer blocks
+#: than 0.1 s, each still short enough (500 samples at 1 kHz) for the simulator's prefix scan,
+#: so a map never loads its modal filters (``scipy.signal``, 0.5-1.4 s of import per process)
+WINDOW_BLOCK_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -110,6 +118,8 @@ class _PointState:
     settle_s: float = math.nan
     steady: bool | None = None
     evidence: dict[str, Any] = field(default_factory=dict)
+    #: its record was stored (and counted done): the loop does not count it again
+    recorded: bool = False
 
 
 def _split(steps: Sequence[Step]) -> tuple[list[Step], list[tuple[BeginPoint, list[Step]]]]:
@@ -148,6 +158,14 @@ class Runner:
             hold_block_s = (
                 float(bench.hold_block_s) if isinstance(bench, HoldBlocks) else DEFAULT_HOLD_BLOCK_S
             )
+        # a measuring window needs no decision inside it: a bench that computes faster than
+        # real time (``HoldBlocks``) delivers it in longer blocks (every sample is still read
+        # and supervised); a real bench keeps ``block_s``, the supervision's reaction time
+        self._window_block_s = (
+            max(block_s, min(float(bench.hold_block_s), WINDOW_BLOCK_S))
+            if isinstance(bench, HoldBlocks)
+            else block_s
+        )
         if not (block_s > 0 and hold_block_s > 0):
             raise ValueError(f"block_s ({block_s}) and hold_block_s ({hold_block_s}) must be > 0")
         self._bench = bench
@@ -217,14 +235,12 @@ class Runner:
                 for kind in (SetDecoupling, SetPoint):
                     if kind in pending:
                         self._execute(pending.pop(kind))
-                t0 = self._bench.time_s
                 self._execute(begin)
                 for step in steps:
                     self._execute(step)
-                self._points_done += 1
-                self._executed_points += 1
-                self._executed_bench_s += self._bench.time_s - t0
-                self._report_progress(None)
+                if self._point is not None and not self._point.recorded:
+                    self._count_done(self._point)
+                    self._report_progress(None)
         except _Stopped:
             reason = self._control.reason or "stopped by operator"
             reason = f"{reason} after {self._points_done} of {self.points_total} points"
@@ -278,6 +294,20 @@ class Runner:
             self._event("limit_warning", warning.message(), warning.data())
         self._last_block = block
         return block
+
+    def _read_means(self, duration_s: float, span_s: float) -> HoldMeans | None:
+        """``_read`` for a span the bench gives as means over ``span_s`` (``WindowMeans``):
+        taken only if the supervisor can tell from the bounds on its samples that none of them
+        would warn or alarm (``Supervisor.clear_of``); else ``None`` and nothing moved."""
+        assert isinstance(self._bench, WindowMeans)
+        self._control.poll()
+        if self._control.requested == "abort":
+            raise _Aborted
+        means = self._bench.read_means(duration_s, span_s, self._supervisor.clear_of)
+        if means is not None:
+            self._supervisor.passed(means.t_end_s)
+            self._last_block = None  # no sample of the bench's present: the next step reads one
+        return means
 
     def _check_resolution(self, block: SampleBlock) -> None:
         """Once, at the first block (which gives the DC voltage): a warning event per channel
@@ -353,24 +383,36 @@ class Runner:
     def _event(self, kind: Any, message: str, data: dict[str, Any] | None = None) -> None:
         self._sink.event(EventRecord(self._bench.time_s, kind, message, data or {}))
 
-    def _report_progress(self, label: str | None, *, thermal: dict[str, Any] | None = None) -> None:
-        """Progress: points done, bench time, ETA (from the points executed so far; during a
-        thermal hold, its own estimate to equilibrium plus the other points' if known)."""
-        remaining = self.points_total - self._points_done
-        eta = (
-            self._executed_bench_s / self._executed_points * remaining
-            if self._executed_points
-            else None
+    def _count_done(self, point: _PointState) -> None:
+        self._points_done += 1
+        self._executed_points += 1
+        self._executed_bench_s += self._bench.time_s - point.t_start_s
+
+    def _report_progress(
+        self,
+        label: str | None,
+        *,
+        thermal: dict[str, Any] | None = None,
+        finishing: _PointState | None = None,
+    ) -> None:
+        """Progress: points done (with ``finishing``, the point about to be stored, counted),
+        bench time, ETA (from the points executed so far; during a thermal hold, its own
+        estimate to equilibrium plus the other points' if known)."""
+        done, executed_n, executed_s = (
+            self._points_done,
+            self._executed_points,
+            self._executed_bench_s,
         )
+        if finishing is not None:
+            done, executed_n = done + 1, executed_n + 1
+            executed_s += self._bench.time_s - finishing.t_start_s
+        remaining = self.points_total - done
+        eta = executed_s / executed_n * remaining if executed_n else None
         if thermal is not None and thermal.get("eta_equilibrium_s") is not None:
-            others = (
-                self._executed_bench_s / self._executed_points * (remaining - 1)
-                if self._executed_points
-                else 0.0
-            )
+            others = executed_s / executed_n * (remaining - 1) if executed_n else 0.0
             eta = float(thermal["eta_equilibrium_s"]) + others
         self._sink.progress(
-            Progress(self._points_done, self.points_total, self._bench.time_s, eta, label, thermal)
+            Progress(done, self.points_total, self._bench.time_s, eta, label, thermal)
         )
 
     def _require_point(self, step: object) -> _PointState:
@@ -439,9 +481,13 @@ class Runner:
     ) -> bool:
         """Feed blocks to ``done`` until it says so (not before ``min_s`` of bench time) or
         ``max_s`` has passed; True if it said so. Every block is judged, also before ``min_s``."""
+        return self._watch_verdicts(lambda: done(self._read(block_s)), min_s, max_s)
+
+    def _watch_verdicts(self, next_verdict: Callable[[], bool], min_s: float, max_s: float) -> bool:
+        """``_watch`` with the reading in ``next_verdict`` (a block or a span of means)."""
         t0 = self._bench.time_s
         while True:
-            verdict = done(self._read(block_s))
+            verdict = next_verdict()
             elapsed = self._bench.time_s - t0
             if elapsed >= min_s and verdict:
                 return True
@@ -482,7 +528,7 @@ class Runner:
     def _measure(self, step: Measure) -> None:
         point = self._require_point(step)
         t0 = self._bench.time_s
-        block = SampleBlock.concat(list(self._blocks(step.window_s, self._block_s)))
+        block = SampleBlock.concat(list(self._blocks(step.window_s, self._window_block_s)))
         settle = point.settle_s if math.isfinite(point.settle_s) else t0 - point.t_start_s
         self._emit_point(
             point,
@@ -527,32 +573,36 @@ class Runner:
         )
         evidence = {**evidence, "uncertainty": u}
         begin = point.begin
-        self._sink.point(
-            PointRecord(
-                index=begin.index,
-                kind=begin.kind,
-                label=begin.label,
-                speed_target_rpm=begin.speed_rpm,
-                torque_target_nm=begin.torque_nm,
-                quadrant=begin.quadrant,
-                stats=channel_stats(block, channels),
-                p_mech_w=p_mech,
-                p_mech_w_u95=_u95(u, "p_mech_w"),
-                p_elec_w=p_elec,
-                p_elec_w_u95=_u95(u, "p_elec_w"),
-                loss_w=p_elec - p_mech,
-                loss_w_u95=_u95(u, "loss_w"),
-                efficiency=eta,
-                efficiency_u95=_u95(u, "efficiency"),
-                steady=bool(point.steady),
-                settle_s=settle_s,
-                measure_s=measure_s,
-                t_start_s=point.t_start_s,
-                t_end_s=self._bench.time_s,
-                evidence=evidence,
-                identified=identified,
-            )
+        record = PointRecord(
+            index=begin.index,
+            kind=begin.kind,
+            label=begin.label,
+            speed_target_rpm=begin.speed_rpm,
+            torque_target_nm=begin.torque_nm,
+            quadrant=begin.quadrant,
+            stats=channel_stats(block, channels),
+            p_mech_w=p_mech,
+            p_mech_w_u95=_u95(u, "p_mech_w"),
+            p_elec_w=p_elec,
+            p_elec_w_u95=_u95(u, "p_elec_w"),
+            loss_w=p_elec - p_mech,
+            loss_w_u95=_u95(u, "loss_w"),
+            efficiency=eta,
+            efficiency_u95=_u95(u, "efficiency"),
+            steady=bool(point.steady),
+            settle_s=settle_s,
+            measure_s=measure_s,
+            t_start_s=point.t_start_s,
+            t_end_s=self._bench.time_s,
+            evidence=evidence,
+            identified=identified,
         )
+        # the progress with this point done comes before the point: a store that holds
+        # progress commits it in the point's transaction (``DbSink(hold=True)``)
+        self._report_progress(None, finishing=point)
+        self._sink.point(record)
+        point.recorded = True
+        self._count_done(point)
         self._judge_plausibility(point, block, p_mech)
 
     def _judge_plausibility(self, point: _PointState, block: SampleBlock, p_mech: float) -> None:
@@ -594,14 +644,30 @@ class Runner:
         t0 = self._bench.time_s
         progress = ThermalProgress(step, t0)
 
-        def done(block: SampleBlock) -> bool:
-            status = detector.update(block)
+        # means without samples (``features.WindowMeans``) when nothing else sees the blocks;
+        # until the bench gives them (the shaft still settling), blocks short enough for the
+        # simulator's prefix scan: a hold that reaches its fixed point never loads the modal
+        # filters (``scipy.signal``)
+        fast = isinstance(self._bench, WindowMeans) and self._on_block is None
+        sample_block_s = min(self._hold_block_s, WINDOW_BLOCK_S) if fast else self._hold_block_s
+
+        def judged(status: ThermalStatus) -> bool:
             if progress.due(self._bench.time_s):
                 self._report_progress(point.begin.label, thermal=progress.of(status))
             return status.stop
 
+        def next_verdict() -> bool:
+            if fast and detector.takes_means:
+                means = self._read_means(self._hold_block_s, step.criteria.sample_s)
+                if means is not None:
+                    channel = step.criteria.channel
+                    return judged(
+                        detector.update_means(means.t_s, means.means[channel], means.t_end_s)
+                    )
+            return judged(detector.update(self._read(sample_block_s)))
+
         try:
-            reached = self._watch(done, self._hold_block_s, step.min_s, step.max_s)
+            reached = self._watch_verdicts(next_verdict, step.min_s, step.max_s)
         except Exception as exc:  # aborted, alarm, fault: the curve so far is kept
             self._keep_partial_thermal(point, detector, exc)
             raise
