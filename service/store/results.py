@@ -60,7 +60,12 @@ def add_point_records(
 ) -> None:
     """Store a point (if any) and events with Core inserts that return nothing: one statement
     for the events, one for the point (no ORM object, no ``RETURNING``; on PostgreSQL each row
-    the ORM inserts is a round trip of its own). Refusals as ``add_point``."""
+    the ORM inserts is a round trip of its own). Refusals as ``add_point``; an identify point
+    is a bench calibration too, as there."""
+    if record is not None:
+        refuse_if_released(s, run_id, f"storing point {record.index}")
+    elif events:
+        refuse_if_released(s, run_id, "storing events")
     rows = [
         {
             "run_id": run_id,
@@ -78,6 +83,8 @@ def add_point_records(
             insert(_POINTS),
             {"run_id": run_id, "point_index": record.index, "record": record.to_json()},
         )
+        if record.identified is not None:
+            calibrations.add_for_run(s, run_id, record.index, record.identified)
 
 
 def explain_point_refusal(s: Session, run_id: int, index: int) -> Exception | None:

@@ -165,8 +165,9 @@ def test_polled_messages_are_sent_only_when_asked_by_remote_frame(
     blk = bench.read(0.5)
     frames = rig.sniffer.of(ODX_BUS_VI, t0)
     asks = [t for t, m in frames if m.is_remote_frame]
-    answers = [t for t, m in frames if not m.is_remote_frame]
     assert 35 <= len(asks) <= 60  # every 10 ms
+    # the answer to a remote frame sent just before t0 may arrive after it: it was asked for
+    answers = [t for t, m in frames if not m.is_remote_frame and t >= asks[0]]
     assert 0 <= len(asks) - len(answers) <= 3  # one answer per remote frame, none unasked
     temps = rig.sniffer.of(ODX_TEMPERATURE, t0)
     assert 3 <= sum(m.is_remote_frame for _, m in temps) <= 7  # every 100 ms
