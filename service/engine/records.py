@@ -36,6 +36,8 @@ EventKind = Literal[
     "steady",  # a wait_steady decision, with its evidence
     "thermal",  # a thermal-hold decision or prediction
     "cooldown",
+    "plausibility",  # a warning: the bench drifted from its calibration (engine.plausibility)
+    "deviation",  # a deviation from the method, for the report (a sensor past due, allowed)
     "info",
 ]
 

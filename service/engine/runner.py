@@ -631,7 +631,9 @@ class Runner:
         if verdict is not None and verdict.drifted:
             data = {"point": begin.index, "calibration": self._plausibility.calibration}
             self._event(
-                "info", verdict.message(begin.label), {**data, "plausibility": verdict.data()}
+                "plausibility",
+                verdict.message(begin.label),
+                {**data, "plausibility": verdict.data()},
             )
 
     def _hold(self, step: Hold) -> None:

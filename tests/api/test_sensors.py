@@ -96,6 +96,9 @@ def test_policy_deviation_runs_with_a_recorded_deviation(make_api: Callable[...,
     assert len(deviations) == 1
     assert f"sensor {past.json()['id']}" in deviations[0]["message"]
     assert deviations[0]["data"]["sensor"]["due_on"] == past.json()["due_on"]
+    # a kind of its own, so a client can ask for the deviations alone
+    only = api.get(f"/runs/{run['id']}/events?kind=deviation")
+    assert only.status_code == 200 and only.json() == deviations
     calibration = api.repo.get_run_documents(run["id"]).bench_snapshot["calibration"]
     assert calibration["policy"] == "deviation" and calibration["past_due"] == [past.json()["id"]]
 

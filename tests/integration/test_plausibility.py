@@ -61,7 +61,7 @@ def test_a_friction_rise_of_40_percent_warns_at_the_first_point(
     warnings = _warnings(worn, 0, calibration)
     first = warnings[0]
     assert first.data["point"] == 0
-    assert first.message.startswith("plausibility warning:")
+    assert first.kind == "plausibility" and first.message.startswith("plausibility warning:")
     found = re.search(r"friction up (\d+) %", first.message)
     assert found is not None, first.message
     assert 30 <= int(found.group(1)) <= 50

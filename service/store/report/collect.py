@@ -253,7 +253,7 @@ def deviations(
     for note in notes:
         out.append(Deviation("efficiency", note))
     for e in events:
-        if e.kind in ALARM_KINDS or e.kind == "limit_warning":
+        if e.kind in ALARM_KINDS or e.kind in ("limit_warning", "plausibility"):
             out.append(Deviation(e.kind.replace("_", " "), _event_text(e)))
         elif e.kind == "deviation" or "deviation" in e.data:
             out.append(Deviation("recorded deviation", _event_text(e)))
