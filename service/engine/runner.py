@@ -9,6 +9,7 @@ hold on the simulator takes as long as the simulator needs to compute it.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -603,36 +604,21 @@ class Runner:
         self._sink.point(record)
         point.recorded = True
         self._count_done(point)
-        self._judge_plausibility(point, block, p_mech)
+        self._judge_plausibility(record, block)
 
-    def _judge_plausibility(self, point: _PointState, block: SampleBlock, p_mech: float) -> None:
-        """A warning event when the point disagrees with the calibration in force."""
+    def _judge_plausibility(self, record: PointRecord, block: SampleBlock) -> None:
+        """A warning event when the point disagrees with the calibration in force (judged over
+        the span of the samples it was measured from)."""
         if self._plausibility is None:
             return
-        begin = point.begin
-        record = PointRecord(
-            index=begin.index,
-            kind=begin.kind,
-            label=begin.label,
-            speed_target_rpm=begin.speed_rpm,
-            torque_target_nm=begin.torque_nm,
-            quadrant=begin.quadrant,
-            stats=channel_stats(block, ("speed_rpm", "torque_nm")),
-            p_mech_w=p_mech,
-            p_elec_w=math.nan,
-            efficiency=math.nan,
-            steady=bool(point.steady),
-            settle_s=math.nan,
-            measure_s=float(block.t_s[-1] - block.t_s[0]) if len(block) > 1 else math.nan,
-            t_start_s=point.t_start_s,
-            t_end_s=self._bench.time_s,
-        )
+        span_s = float(block.t_s[-1] - block.t_s[0]) if len(block) > 1 else math.nan
+        record = dataclasses.replace(record, measure_s=span_s)
         verdict = self._plausibility.judge(record, self._bench.commands.decoupling)
         if verdict is not None and verdict.drifted:
-            data = {"point": begin.index, "calibration": self._plausibility.calibration}
+            data = {"point": record.index, "calibration": self._plausibility.calibration}
             self._event(
                 "plausibility",
-                verdict.message(begin.label),
+                verdict.message(record.label),
                 {**data, "plausibility": verdict.data()},
             )
 
