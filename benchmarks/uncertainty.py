@@ -30,7 +30,7 @@ import numpy as np
 
 from service import sequencing
 from service.bench.port import SampleBlock, efficiency
-from service.bench.simulated import DEFAULT_SIM_SENSORS, SimulatedBench
+from service.bench.simulated import DEFAULT_SIM_SENSORS, ERROR_FIELDS, SimulatedBench
 from service.engine.execute import execute
 from service.engine.records import MemorySink, PointRecord
 from sim.params import SimParams
@@ -40,24 +40,12 @@ SEQUENCE = "efficiency_map"
 GOAL_COVERAGE = 0.95
 GOAL_RATIO = 3.0
 
-#: SimParams field of each actual error -> (channel, the declared bound it is drawn within)
-ERRORS: dict[str, tuple[str, str]] = {
-    "torque_offset_nm": ("torque_nm", "offset"),
-    "torque_gain_error": ("torque_nm", "gain_error"),
-    "torque_drift_nm_per_h": ("torque_nm", "drift_per_h"),
-    "dc_voltage_offset_v": ("dc_voltage_v", "offset"),
-    "dc_voltage_gain_error": ("dc_voltage_v", "gain_error"),
-    "dc_current_offset_a": ("dc_current_a", "offset"),
-    "dc_current_gain_error": ("dc_current_a", "gain_error"),
-    "dc_current_drift_a_per_h": ("dc_current_a", "drift_per_h"),
-}
-
 
 def drawn_errors(seed: int) -> dict[str, float]:
     """The plant's sensor errors for ``seed``: each uniform within its declared bound."""
     rng = np.random.default_rng(1000 + seed)
     out: dict[str, float] = {}
-    for name, (channel, term) in ERRORS.items():
+    for name, (channel, term) in ERROR_FIELDS.items():
         bound = float(getattr(DEFAULT_SIM_SENSORS[channel], term))
         out[name] = float(rng.uniform(-bound, bound))
     return out

@@ -86,7 +86,7 @@ DEFAULT_SIM_SENSORS: dict[str, SensorSpec] = {
 
 #: SimParams fields of the plant's actual sensor errors (when the simulator has them) -> the
 #: channel and the declared bound they must lie within
-_ERROR_FIELDS: dict[str, tuple[str, str]] = {
+ERROR_FIELDS: dict[str, tuple[str, str]] = {
     "torque_offset_nm": ("torque_nm", "offset"),
     "torque_gain_error": ("torque_nm", "gain_error"),
     "torque_drift_nm_per_h": ("torque_nm", "drift_per_h"),
@@ -120,7 +120,7 @@ def declared_sensors(
 def sensors_outside(params: SimParams, sensors: Mapping[str, SensorSpec]) -> list[str]:
     """The plant's actual sensor errors (``SimParams``) that exceed the declared bounds."""
     out: list[str] = []
-    for name, (ch, term) in _ERROR_FIELDS.items():
+    for name, (ch, term) in ERROR_FIELDS.items():
         actual = getattr(params, name, None)
         if actual is None:
             continue
